@@ -1,0 +1,1 @@
+"""Environment layer: TaskBatch, the batched pursuit-evasion env, scenarios, feasibility."""

@@ -1,0 +1,283 @@
+"""The batched multi-UAV pursuit-evasion environment.
+
+Every parallel copy is reset from an explicit task (a row of a :class:`TaskBatch`); the
+environment never chooses tasks itself. With a ``task_sampler`` it resets finished copies
+automatically from that sampler (a training distribution, a test scenario, a curriculum);
+without one it replays the tasks it was last reset with.
+
+Per step: the four drones advance through the Crazyflie model (dualcl.sim.dynamics), landed
+drones rest on the floor, the arena and the obstacles are solid, then the evader moves by Eq. (1)
+at its constant speed. Capture and collision are judged on the new positions.
+
+Units and frames: SI, world frame z up, arena axis on z; quaternions (w, x, y, z) body -> world;
+angular velocity in the body frame. Observation layouts: :data:`OBS_LAYOUT`, :data:`STATE_LAYOUT`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from dualcl.env.task import TaskBatch
+from dualcl.sim.crazyflie import CrazyflieParams
+from dualcl.sim.dynamics import DT, CrazyflieDynamics, DroneState, quat_axes
+from dualcl.sim.evader import MIN_DISTANCE, evader_direction
+from dualcl.sim.geometry import (DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRONES, Arena,
+                                 confine, cylinder_surface_distance)
+
+
+@dataclass
+class RewardConfig:
+    """The paper's rewards are on; the release's extra terms are switches, off by default."""
+
+    capture: float = 10.0  # to every drone, on each step where any drone is within d_c
+    collision: float = -1.0  # to a drone within d_col of an obstacle surface
+    speed_penalty: bool = False  # release: -100 per step when a drone asks for more than v_p
+    speed_penalty_value: float = -100.0
+    out_of_arena_penalty: bool = False  # release: -100 per step when the wall/ceiling pushes back
+    out_of_arena_value: float = -100.0
+    distance_shaping: bool = False  # -weight * (drone-evader distance) per step and drone
+    distance_weight: float = 1.0
+
+
+@dataclass
+class EnvConfig:
+    episode_length: int = 800  # T, steps; no early termination on capture
+    dt: float = DT  # s per step and action
+    substeps: int = 2  # physics substeps per step (see dualcl.sim.dynamics)
+    max_speed: float = 1.0  # v_p, hard limit on drone speed [m/s]
+    collision_radius: float = DRONE_COLLISION_RADIUS  # d_col [m]
+    arena: Arena = field(default_factory=Arena)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    check_actions: bool = True  # raise on NaN/inf actions (one host sync per step)
+
+    def __post_init__(self):
+        if self.episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+        if not self.dt > 0:
+            raise ValueError(f"dt must be > 0, got {self.dt}")
+        if not self.collision_radius > 0:
+            raise ValueError(f"collision_radius must be > 0, got {self.collision_radius}")
+
+
+def _layout(parts: list[tuple[str, int]]) -> dict[str, slice]:
+    out, i = {}, 0
+    for name, n in parts:
+        out[name] = slice(i, i + n)
+        i += n
+    return out
+
+
+OWN_STATE = [("pos", 3), ("quat", 4), ("vel", 3), ("ang_vel_body", 3), ("heading", 3), ("up", 3),
+             ("throttle", 4)]
+OWN_STATE_DIM = sum(n for _, n in OWN_STATE)  # 23
+OBSTACLE_FEATURES = 5  # per slot: dx, dy (axis relative to the drone), height, radius, active
+#: Observation of drone i, in this order. Inactive obstacle slots are all zeros.
+OBS_LAYOUT = _layout(OWN_STATE + [
+    ("evader_rel_pos", 3),  # x_e - x_i
+    ("evader_rel_vel", 3),  # v_e - v_i
+    ("others_rel_pos", 3 * (NUM_DRONES - 1)),  # x_j - x_i for j != i, increasing j
+    ("evader_pos", 3), ("evader_vel", 3), ("time_fraction", 1),  # t / T
+    ("obstacles", OBSTACLE_FEATURES * MAX_OBSTACLES),
+])
+OBS_DIM = max(s.stop for s in OBS_LAYOUT.values())  # 70
+#: Centralised state for the critic: every drone's own state, evader, time, obstacles (absolute).
+STATE_LAYOUT = _layout([("drones", OWN_STATE_DIM * NUM_DRONES), ("evader_pos", 3),
+                        ("evader_vel", 3), ("time_fraction", 1),
+                        ("obstacles", OBSTACLE_FEATURES * MAX_OBSTACLES)])  # x, y, height, radius, active
+STATE_DIM = max(s.stop for s in STATE_LAYOUT.values())  # 124
+
+
+@dataclass
+class StepOutput:
+    obs: torch.Tensor  # [E, N, OBS_DIM]
+    state: torch.Tensor  # [E, STATE_DIM]
+    reward: torch.Tensor  # [E, N]
+    done: torch.Tensor  # [E] bool; True on the last step (t = T) of an episode
+    info: dict  # per-step flags; "episode" (finished episodes' stats) and "final_obs"/"final_state" when any done
+
+
+class PursuitEvasionEnv:
+    """``num_envs`` copies of the 4-drone pursuit-evasion task, stepped together."""
+
+    def __init__(self, num_envs: int, config: EnvConfig | None = None, device: str | torch.device = "cpu",
+                 task_sampler=None, seed: int = 0, params: CrazyflieParams = CrazyflieParams()):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.num_envs, self.num_drones = num_envs, NUM_DRONES
+        self.config = config or EnvConfig()
+        self.device = torch.device(device)
+        self.arena = self.config.arena
+        self.dynamics = CrazyflieDynamics(params, dt=self.config.dt, substeps=self.config.substeps,
+                                          max_speed=self.config.max_speed, device=self.device)
+        self.task_sampler = task_sampler
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        N = NUM_DRONES
+        others = [[j for j in range(N) if j != i] for i in range(N)]
+        self._others = torch.tensor(others, device=self.device)  # [N, N-1]
+        self.tasks: TaskBatch | None = None
+        self._step_fn = self._advance  # replaced by a compiled version in compile()
+
+    # ------------------------------------------------------------------ public API
+    def compile(self, **kwargs) -> "PursuitEvasionEnv":
+        """Use torch.compile for the tensor part of step() (opt-in speed path)."""
+        self._step_fn = torch.compile(self._advance, **kwargs)
+        return self
+
+    def reset(self, tasks: TaskBatch | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Start every copy from ``tasks`` (or from the sampler). Returns (obs, state)."""
+        if tasks is None:
+            if self.task_sampler is None:
+                raise ValueError("reset() needs a TaskBatch when the env has no task_sampler")
+            tasks = self.task_sampler.sample(self.num_envs, self.generator)
+        if tasks.num_envs != self.num_envs:
+            raise ValueError(f"TaskBatch has {tasks.num_envs} tasks for {self.num_envs} envs")
+        if tasks.num_drones != self.num_drones:
+            raise ValueError(f"TaskBatch has {tasks.num_drones} drones per task, the env flies {self.num_drones}")
+        if tasks.max_obstacles != MAX_OBSTACLES:
+            raise ValueError(f"TaskBatch has {tasks.max_obstacles} obstacle slots, the observation has {MAX_OBSTACLES}")
+        tasks = tasks.to(self.device).validate(self.arena, clearance=0.0)
+        self.tasks = tasks
+        self.drones = self.dynamics.hover_state(tasks.drone_pos.float())
+        self.evader_pos = tasks.evader_pos.clone()
+        self.evader_vel = torch.zeros_like(self.evader_pos)
+        E = self.num_envs
+        self.t = torch.zeros(E, dtype=torch.long, device=self.device)
+        self.ep_captured = torch.zeros(E, dtype=torch.bool, device=self.device)
+        self.ep_capture_step = torch.full((E,), self.config.episode_length, dtype=torch.long, device=self.device)
+        self.ep_collisions = torch.zeros(E, device=self.device)
+        self.ep_return = torch.zeros(E, device=self.device)
+        self.ep_min_distance = torch.linalg.vector_norm(
+            self.drones.pos - self.evader_pos[:, None], dim=-1).min(-1).values
+        return self._observe()
+
+    def step(self, actions: torch.Tensor) -> StepOutput:
+        """Advance every copy by one step with CTBR actions [num_envs, num_drones, 4] in [-1, 1]."""
+        if self.tasks is None:
+            raise RuntimeError("call reset() before step()")
+        self._check_actions(actions)
+        (self.drones, self.evader_pos, self.evader_vel, self.t, self.ep_captured, self.ep_capture_step,
+         self.ep_collisions, self.ep_return, self.ep_min_distance, reward, captured, collision,
+         hit, min_dist, obs, state) = self._step_fn(
+            self.drones, self.evader_pos, self.t, self.ep_captured, self.ep_capture_step,
+            self.ep_collisions, self.ep_return, self.ep_min_distance, actions, self.tasks)
+        done = self.t >= self.config.episode_length
+        info = {"captured": captured, "collision": collision, "hit_boundary": hit, "min_distance": min_dist}
+        if bool(done.any()):
+            info["episode"] = {"done": done, "captured": self.ep_captured.clone(),
+                               "capture_step": self.ep_capture_step.clone(),
+                               "collisions": self.ep_collisions.clone(), "return": self.ep_return.clone(),
+                               "min_distance": self.ep_min_distance.clone()}
+            info["final_obs"], info["final_state"] = obs, state
+            obs, state = self._auto_reset(done)
+        return StepOutput(obs, state, reward, done, info)
+
+    # ------------------------------------------------------------------ internals
+    def _check_actions(self, actions) -> None:
+        E, N = self.num_envs, self.num_drones
+        if not isinstance(actions, torch.Tensor):
+            raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+        if tuple(actions.shape) != (E, N, 4):
+            raise ValueError(f"actions have shape {tuple(actions.shape)}, expected ({E}, {N}, 4) "
+                             "= [num_envs, num_drones, (roll rate, pitch rate, yaw rate, thrust)]")
+        if not actions.is_floating_point():
+            raise TypeError(f"actions must be floating point, got {actions.dtype}")
+        if actions.device != self.device:
+            raise ValueError(f"actions are on {actions.device}, the env runs on {self.device}")
+        if self.config.check_actions:
+            bad = ~torch.isfinite(actions)
+            if bool(bad.any()):
+                idx = tuple(int(i) for i in bad.nonzero()[0])
+                raise ValueError(f"actions hold a non-finite value {actions[idx].item()} at "
+                                 f"[env, drone, channel] = {list(idx)}")
+
+    def _auto_reset(self, done: torch.Tensor):
+        new = self.task_sampler.sample(self.num_envs, self.generator) if self.task_sampler else self.tasks
+        tasks = self.tasks.where(done, new.to(self.device)) if not bool(done.all()) else new
+        if bool(done.all()):
+            return self.reset(tasks)
+        # Partial reset: keep the running copies' state, restart the finished ones.
+        keep = {k: getattr(self, k) for k in ("evader_pos", "evader_vel", "t", "ep_captured",
+                                               "ep_capture_step", "ep_collisions", "ep_return",
+                                               "ep_min_distance")}
+        old = self.drones
+        self.reset(tasks)
+        m3 = done[:, None, None]
+        self.drones = DroneState(*(torch.where(m3, getattr(self.drones, f), getattr(old, f))
+                                   for f in ("pos", "quat", "vel", "ang_vel", "throttle")))
+        for k, v in keep.items():
+            m = done.view(-1, *([1] * (v.dim() - 1)))
+            setattr(self, k, torch.where(m, getattr(self, k), v))
+        return self._observe()
+
+    def _advance(self, drones: DroneState, evader_pos, t, ep_captured, ep_capture_step, ep_collisions,
+                 ep_return, ep_min_distance, actions, tasks: TaskBatch):
+        """The tensor part of a step: physics, evader, rewards, bookkeeping, observations."""
+        cfg, arena = self.config, self.arena
+        obst = (tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height, tasks.obstacle_active)
+        d, asked = self.dynamics.step(drones, actions)
+        # The floor holds a landed drone still.
+        landed = d.pos[..., 2:] <= 0
+        pos = torch.cat([d.pos[..., :2], d.pos[..., 2:].clamp(min=0)], -1)
+        vel = torch.where(landed, torch.zeros_like(d.vel), d.vel)
+        ang_vel = torch.where(landed, torch.zeros_like(d.ang_vel), d.ang_vel)
+        pos, vel, hit = confine(pos, vel, arena, *obst)
+        drones = DroneState(pos, d.quat, vel, ang_vel, d.throttle)
+
+        # Evader: Eq. (1) direction at constant speed, kept inside the arena and out of obstacles.
+        direction = evader_direction(evader_pos, pos, arena, *obst)
+        e_new = evader_pos + tasks.evader_speed[:, None] * direction * cfg.dt
+        e_new = torch.cat([e_new[:, :2], e_new[:, 2:].clamp(MIN_DISTANCE, arena.height - MIN_DISTANCE)], -1)
+        e_new, _, _ = confine(e_new[:, None], torch.zeros_like(e_new[:, None]), arena, *obst)
+        e_new = e_new[:, 0]
+        evader_vel = (e_new - evader_pos) / cfg.dt
+
+        t = t + 1
+        dist = torch.linalg.vector_norm(pos - e_new[:, None], dim=-1)  # [E, N]
+        min_dist = dist.min(-1).values
+        captured = min_dist < tasks.catch_radius
+        gap = cylinder_surface_distance(pos, tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height)
+        gap = torch.where(tasks.obstacle_active[:, None, :], gap, torch.full_like(gap, float("inf")))
+        collision = (gap < cfg.collision_radius).any(-1)  # [E, N]
+
+        rw = cfg.rewards
+        reward = rw.capture * captured[:, None].float() + rw.collision * collision.float()
+        if rw.speed_penalty:
+            reward = reward + rw.speed_penalty_value * (asked > cfg.max_speed + 1e-6).float()
+        if rw.out_of_arena_penalty:
+            reward = reward + rw.out_of_arena_value * hit.float()
+        if rw.distance_shaping:
+            reward = reward - rw.distance_weight * dist
+
+        first = captured & ~ep_captured
+        ep_capture_step = torch.where(first, t, ep_capture_step)
+        ep_captured = ep_captured | captured
+        ep_collisions = ep_collisions + collision.float().sum(-1)
+        ep_return = ep_return + reward.mean(-1)
+        ep_min_distance = torch.minimum(ep_min_distance, min_dist)
+        obs, state = self._features(drones, e_new, evader_vel, t, tasks)
+        return (drones, e_new, evader_vel, t, ep_captured, ep_capture_step, ep_collisions, ep_return,
+                ep_min_distance, reward, captured, collision, hit, min_dist, obs, state)
+
+    def _observe(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._features(self.drones, self.evader_pos, self.evader_vel, self.t, self.tasks)
+
+    def _features(self, drones: DroneState, evader_pos, evader_vel, t, tasks: TaskBatch):
+        E, N = drones.pos.shape[:2]
+        heading, up = quat_axes(drones.quat)
+        own = torch.cat([drones.pos, drones.quat, drones.vel, drones.ang_vel, heading, up,
+                         drones.throttle], -1)  # [E, N, 23]
+        frac = (t.float() / self.config.episode_length)[:, None]
+        others = drones.pos[:, self._others] - drones.pos[:, :, None]  # [E, N, N-1, 3]
+        act = tasks.obstacle_active[..., None].float()
+        props = torch.stack([tasks.obstacle_height, tasks.obstacle_radius], -1)  # [E, M, 2]
+        rel_xy = tasks.obstacle_xy[:, None] - drones.pos[:, :, None, :2]  # [E, N, M, 2]
+        obst = torch.cat([rel_xy, props[:, None].expand(E, N, -1, -1), act[:, None].expand(E, N, -1, -1)],
+                         -1) * act[:, None]
+        obs = torch.cat([
+            own, evader_pos[:, None] - drones.pos, evader_vel[:, None] - drones.vel,
+            others.reshape(E, N, -1), evader_pos[:, None].expand(E, N, 3), evader_vel[:, None].expand(E, N, 3),
+            frac[:, None].expand(E, N, 1), obst.reshape(E, N, -1)], -1)
+        obst_abs = torch.cat([tasks.obstacle_xy, props, act], -1) * act
+        state = torch.cat([own.reshape(E, -1), evader_pos, evader_vel, frac, obst_abs.reshape(E, -1)], -1)
+        return obs, state

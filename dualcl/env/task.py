@@ -1,0 +1,154 @@
+"""TaskBatch: the explicit parameters of one pursuit-evasion task per parallel environment.
+
+A task tau is data (capture radius, evader speed, spawn positions, obstacles). The environment
+is reset from a TaskBatch and never decides what to play; samplers (training distribution, test
+scenarios, scenario files, curricula) produce TaskBatches.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+from dualcl.sim.geometry import DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRONES, Arena
+
+
+@dataclass
+class TaskBatch:
+    """One task per env. Shapes (E = num_envs, N = drones, M = obstacle slots):
+
+    catch_radius [E] m, evader_speed [E] m/s, drone_pos [E, N, 3], evader_pos [E, 3],
+    obstacle_xy [E, M, 2] (axis position), obstacle_height [E, M], obstacle_radius [E, M],
+    obstacle_active [E, M] bool. Inactive slots are ignored by physics, the evader and the
+    observations, whatever numbers they hold.
+    """
+
+    catch_radius: torch.Tensor
+    evader_speed: torch.Tensor
+    drone_pos: torch.Tensor
+    evader_pos: torch.Tensor
+    obstacle_xy: torch.Tensor
+    obstacle_height: torch.Tensor
+    obstacle_radius: torch.Tensor
+    obstacle_active: torch.Tensor
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def empty(cls, num_envs: int, num_drones: int = NUM_DRONES, max_obstacles: int = MAX_OBSTACLES,
+              device: torch.device | str = "cpu") -> "TaskBatch":
+        """All-zero tasks without obstacles (fill the columns you need)."""
+        z = lambda *s: torch.zeros(*s, device=device)  # noqa: E731
+        return cls(z(num_envs), z(num_envs), z(num_envs, num_drones, 3), z(num_envs, 3),
+                   z(num_envs, max_obstacles, 2), z(num_envs, max_obstacles),
+                   z(num_envs, max_obstacles),
+                   torch.zeros(num_envs, max_obstacles, dtype=torch.bool, device=device))
+
+    # ------------------------------------------------------------------ basic properties
+    @property
+    def num_envs(self) -> int:
+        return self.catch_radius.shape[0]
+
+    @property
+    def num_drones(self) -> int:
+        return self.drone_pos.shape[1]
+
+    @property
+    def max_obstacles(self) -> int:
+        return self.obstacle_xy.shape[1]
+
+    @property
+    def device(self) -> torch.device:
+        return self.catch_radius.device
+
+    def _map(self, fn) -> "TaskBatch":
+        return TaskBatch(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+
+    def to(self, device) -> "TaskBatch":
+        return self._map(lambda t: t.to(device))
+
+    def clone(self) -> "TaskBatch":
+        return self._map(lambda t: t.clone())
+
+    def __getitem__(self, index) -> "TaskBatch":
+        """Select envs by an index, slice or boolean mask (keeps the batch axis)."""
+        if isinstance(index, int):
+            index = slice(index, index + 1)
+        return self._map(lambda t: t[index])
+
+    def where(self, mask: torch.Tensor, other: "TaskBatch") -> "TaskBatch":
+        """Row-wise choice: ``other``'s task where ``mask`` [E] is True, this one elsewhere."""
+        def pick(name):
+            a, b = getattr(self, name), getattr(other, name)
+            m = mask.view(-1, *([1] * (a.dim() - 1)))
+            return torch.where(m, b, a)
+        return TaskBatch(**{f.name: pick(f.name) for f in fields(self)})
+
+    @staticmethod
+    def cat(batches: list["TaskBatch"]) -> "TaskBatch":
+        return TaskBatch(**{f.name: torch.cat([getattr(b, f.name) for b in batches])
+                            for f in fields(TaskBatch)})
+
+    # ------------------------------------------------------------------ validation
+    def validate(self, arena: Arena = Arena(), clearance: float = DRONE_COLLISION_RADIUS) -> "TaskBatch":
+        """Raise ValueError naming the first bad value; return self when the batch is sound.
+
+        Checks shapes, finiteness, positive radii, non-negative speeds, obstacles inside the arena,
+        spawns inside the arena and not inside (or within ``clearance`` of) an active obstacle.
+        """
+        E, N, M = self.num_envs, self.num_drones, self.max_obstacles
+        expected = {"catch_radius": (E,), "evader_speed": (E,), "drone_pos": (E, N, 3),
+                    "evader_pos": (E, 3), "obstacle_xy": (E, M, 2), "obstacle_height": (E, M),
+                    "obstacle_radius": (E, M), "obstacle_active": (E, M)}
+        for name, shape in expected.items():
+            t = getattr(self, name)
+            if not isinstance(t, torch.Tensor):
+                raise TypeError(f"TaskBatch.{name} must be a torch.Tensor, got {type(t).__name__}")
+            if tuple(t.shape) != shape:
+                raise ValueError(f"TaskBatch.{name} has shape {tuple(t.shape)}, expected {shape}")
+            if t.device != self.device:
+                raise ValueError(f"TaskBatch.{name} is on {t.device}, the batch is on {self.device}")
+            if name != "obstacle_active":
+                if not t.is_floating_point():
+                    raise TypeError(f"TaskBatch.{name} must be floating point, got {t.dtype}")
+                bad = ~torch.isfinite(t)
+                if bad.any():
+                    raise ValueError(f"TaskBatch.{name} holds a non-finite value at "
+                                     f"{_first(bad)}: {t[bad][0].item()}")
+        if self.obstacle_active.dtype != torch.bool:
+            raise TypeError(f"TaskBatch.obstacle_active must be bool, got {self.obstacle_active.dtype}")
+        _check(self.catch_radius > 0, self.catch_radius, "catch_radius", "must be > 0")
+        _check(self.evader_speed >= 0, self.evader_speed, "evader_speed", "must be >= 0")
+        act = self.obstacle_active
+        _check((self.obstacle_radius > 0) | ~act, self.obstacle_radius, "obstacle_radius", "must be > 0")
+        _check((self.obstacle_height > 0) | ~act, self.obstacle_height, "obstacle_height", "must be > 0")
+        rho = torch.linalg.vector_norm(self.obstacle_xy, dim=-1)
+        _check((rho < arena.radius) | ~act, rho, "obstacle_xy",
+               f"an active obstacle's axis must lie inside the arena (|xy| < {arena.radius}); |xy|")
+        for name, pos in (("drone_pos", self.drone_pos), ("evader_pos", self.evader_pos[:, None])):
+            r = torch.linalg.vector_norm(pos[..., :2], dim=-1)
+            _check(r <= arena.radius, r, name, f"must lie inside the arena (|xy| <= {arena.radius}); |xy|")
+            z = pos[..., 2]
+            _check((z >= 0) & (z <= arena.height), z, name, f"z must lie in [0, {arena.height}]; z")
+            gap = _surface_gap(pos, self)
+            _check(gap >= clearance, gap, name,
+                   f"must be at least {clearance} m from every active obstacle; distance to obstacle")
+        return self
+
+
+def _surface_gap(points: torch.Tensor, tasks: TaskBatch) -> torch.Tensor:
+    """Distance from points [E, P, 3] to the nearest active obstacle surface, [E, P]."""
+    from dualcl.sim.geometry import cylinder_surface_distance
+    d = cylinder_surface_distance(points, tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height)
+    d = torch.where(tasks.obstacle_active[:, None, :], d, torch.full_like(d, float("inf")))
+    return d.min(-1).values if d.shape[-1] else torch.full(points.shape[:2], float("inf"),
+                                                           device=points.device)
+
+
+def _first(mask: torch.Tensor) -> tuple:
+    return tuple(int(i) for i in mask.nonzero()[0])
+
+
+def _check(ok: torch.Tensor, values: torch.Tensor, name: str, rule: str) -> None:
+    if not bool(ok.all()):
+        bad = ~ok
+        raise ValueError(f"TaskBatch.{name} {rule}: got {values[bad][0].item():.6g} at index {_first(bad)}")

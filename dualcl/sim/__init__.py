@@ -1,0 +1,1 @@
+"""Simulator layer: Crazyflie parameters, dynamics, evader field, geometry. Knows nothing of tasks."""
