@@ -20,10 +20,11 @@ import torch
 
 from dualcl.env.task import TaskBatch
 from dualcl.sim.crazyflie import CrazyflieParams
-from dualcl.sim.dynamics import DT, CrazyflieDynamics, DroneState, quat_axes
-from dualcl.sim.evader import MIN_DISTANCE, evader_direction
+from dualcl.sim.dynamics import DT, CrazyflieDynamics, DroneComponents, DroneState
+from dualcl.sim.evader import MIN_DISTANCE, evader_direction_components
 from dualcl.sim.geometry import (DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRONES, Arena,
-                                 confine, cylinder_surface_distance)
+                                 confine_components, obstacle_slots, surface_gap_components)
+from dualcl.sim.vec import pack, quat_axes, unpack
 
 
 @dataclass
@@ -98,7 +99,11 @@ class StepOutput:
 
 
 class PursuitEvasionEnv:
-    """``num_envs`` copies of the 4-drone pursuit-evasion task, stepped together."""
+    """``num_envs`` copies of the 4-drone pursuit-evasion task, stepped together.
+
+    Internally the state is kept as component arrays (dualcl.sim.vec); ``drones``, ``evader_pos``
+    and ``evader_vel`` give it batch-first.
+    """
 
     def __init__(self, num_envs: int, config: EnvConfig | None = None, device: str | torch.device = "cpu",
                  task_sampler=None, seed: int = 0, params: CrazyflieParams = CrazyflieParams()):
@@ -113,12 +118,24 @@ class PursuitEvasionEnv:
         self.task_sampler = task_sampler
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         N = NUM_DRONES
-        others = [[j for j in range(N) if j != i] for i in range(N)]
-        self._others = torch.tensor(others, device=self.device)  # [N, N-1]
+        # others[i] = the other drones of drone i, in increasing order: [N, N-1].
+        self._others = torch.tensor([[j for j in range(N) if j != i] for i in range(N)], device=self.device)
         self.tasks: TaskBatch | None = None
         self._step_fn = self._advance  # replaced by a compiled version in compile()
 
     # ------------------------------------------------------------------ public API
+    @property
+    def drones(self) -> DroneState:
+        return self._drones.packed()
+
+    @property
+    def evader_pos(self) -> torch.Tensor:
+        return pack(self._evader)
+
+    @property
+    def evader_vel(self) -> torch.Tensor:
+        return pack(self._evader_vel)
+
     def compile(self, **kwargs) -> "PursuitEvasionEnv":
         """Use torch.compile for the tensor part of step() (opt-in speed path)."""
         self._step_fn = torch.compile(self._advance, **kwargs)
@@ -130,6 +147,8 @@ class PursuitEvasionEnv:
             if self.task_sampler is None:
                 raise ValueError("reset() needs a TaskBatch when the env has no task_sampler")
             tasks = self.task_sampler.sample(self.num_envs, self.generator)
+        if not isinstance(tasks, TaskBatch):
+            raise TypeError(f"reset() takes a TaskBatch, got {type(tasks).__name__}")
         if tasks.num_envs != self.num_envs:
             raise ValueError(f"TaskBatch has {tasks.num_envs} tasks for {self.num_envs} envs")
         if tasks.num_drones != self.num_drones:
@@ -138,9 +157,13 @@ class PursuitEvasionEnv:
             raise ValueError(f"TaskBatch has {tasks.max_obstacles} obstacle slots, the observation has {MAX_OBSTACLES}")
         tasks = tasks.to(self.device).validate(self.arena, clearance=0.0)
         self.tasks = tasks
-        self.drones = self.dynamics.hover_state(tasks.drone_pos.float())
-        self.evader_pos = tasks.evader_pos.clone()
-        self.evader_vel = torch.zeros_like(self.evader_pos)
+        self._slots_drones = obstacle_slots(tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height,
+                                            tasks.obstacle_active, self.num_drones)
+        self._slots_evader = obstacle_slots(tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height,
+                                            tasks.obstacle_active)
+        self._drones = DroneComponents.of(self.dynamics.hover_state(tasks.drone_pos.float()))
+        self._evader = unpack(tasks.evader_pos.float())
+        self._evader_vel = tuple(torch.zeros_like(c) for c in self._evader)
         E = self.num_envs
         self.t = torch.zeros(E, dtype=torch.long, device=self.device)
         self.ep_captured = torch.zeros(E, dtype=torch.bool, device=self.device)
@@ -148,19 +171,21 @@ class PursuitEvasionEnv:
         self.ep_collisions = torch.zeros(E, device=self.device)
         self.ep_return = torch.zeros(E, device=self.device)
         self.ep_min_distance = torch.linalg.vector_norm(
-            self.drones.pos - self.evader_pos[:, None], dim=-1).min(-1).values
-        return self._observe()
+            tasks.drone_pos - tasks.evader_pos[:, None], dim=-1).min(-1).values.float()
+        return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
+                              self._slots_evader)
 
     def step(self, actions: torch.Tensor) -> StepOutput:
         """Advance every copy by one step with CTBR actions [num_envs, num_drones, 4] in [-1, 1]."""
         if self.tasks is None:
             raise RuntimeError("call reset() before step()")
         self._check_actions(actions)
-        (self.drones, self.evader_pos, self.evader_vel, self.t, self.ep_captured, self.ep_capture_step,
+        (self._drones, self._evader, self._evader_vel, self.t, self.ep_captured, self.ep_capture_step,
          self.ep_collisions, self.ep_return, self.ep_min_distance, reward, captured, collision,
          hit, min_dist, obs, state) = self._step_fn(
-            self.drones, self.evader_pos, self.t, self.ep_captured, self.ep_capture_step,
-            self.ep_collisions, self.ep_return, self.ep_min_distance, actions, self.tasks)
+            self._drones, self._evader, self.t, self.ep_captured, self.ep_capture_step,
+            self.ep_collisions, self.ep_return, self.ep_min_distance, actions, self.tasks.catch_radius,
+            self.tasks.evader_speed, self._slots_drones, self._slots_evader)
         done = self.t >= self.config.episode_length
         info = {"captured": captured, "collision": collision, "hit_boundary": hit, "min_distance": min_dist}
         if bool(done.any()):
@@ -192,53 +217,53 @@ class PursuitEvasionEnv:
                                  f"[env, drone, channel] = {list(idx)}")
 
     def _auto_reset(self, done: torch.Tensor):
+        """Restart finished copies from the sampler (or their old tasks); keep the others."""
         new = self.task_sampler.sample(self.num_envs, self.generator) if self.task_sampler else self.tasks
-        tasks = self.tasks.where(done, new.to(self.device)) if not bool(done.all()) else new
         if bool(done.all()):
-            return self.reset(tasks)
-        # Partial reset: keep the running copies' state, restart the finished ones.
-        keep = {k: getattr(self, k) for k in ("evader_pos", "evader_vel", "t", "ep_captured",
-                                               "ep_capture_step", "ep_collisions", "ep_return",
-                                               "ep_min_distance")}
-        old = self.drones
-        self.reset(tasks)
-        m3 = done[:, None, None]
-        self.drones = DroneState(*(torch.where(m3, getattr(self.drones, f), getattr(old, f))
-                                   for f in ("pos", "quat", "vel", "ang_vel", "throttle")))
-        for k, v in keep.items():
-            m = done.view(-1, *([1] * (v.dim() - 1)))
-            setattr(self, k, torch.where(m, getattr(self, k), v))
-        return self._observe()
+            return self.reset(new)
+        running = {k: getattr(self, k) for k in ("_drones", "_evader", "_evader_vel", "t", "ep_captured",
+                                                  "ep_capture_step", "ep_collisions", "ep_return",
+                                                  "ep_min_distance")}
+        self.reset(self.tasks.where(done, new.to(self.device)))
 
-    def _advance(self, drones: DroneState, evader_pos, t, ep_captured, ep_capture_step, ep_collisions,
-                 ep_return, ep_min_distance, actions, tasks: TaskBatch):
+        def merge(fresh, old):
+            if isinstance(fresh, torch.Tensor):
+                m = done.view(-1, *([1] * (fresh.dim() - 1)))
+                return torch.where(m, fresh, old)
+            return type(fresh)(*(merge(f, o) for f, o in zip(fresh, old)))
+        for k, old in running.items():
+            setattr(self, k, merge(getattr(self, k), old))
+        return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
+                              self._slots_evader)
+
+    def _advance(self, drones: DroneComponents, evader, t, ep_captured, ep_capture_step, ep_collisions,
+                 ep_return, ep_min_distance, actions, catch_radius, evader_speed, slots_d, slots_e):
         """The tensor part of a step: physics, evader, rewards, bookkeeping, observations."""
         cfg, arena = self.config, self.arena
-        obst = (tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height, tasks.obstacle_active)
-        d, asked = self.dynamics.step(drones, actions)
+        d, asked = self.dynamics.step_components(drones, actions)
         # The floor holds a landed drone still.
-        landed = d.pos[..., 2:] <= 0
-        pos = torch.cat([d.pos[..., :2], d.pos[..., 2:].clamp(min=0)], -1)
-        vel = torch.where(landed, torch.zeros_like(d.vel), d.vel)
-        ang_vel = torch.where(landed, torch.zeros_like(d.ang_vel), d.ang_vel)
-        pos, vel, hit = confine(pos, vel, arena, *obst)
-        drones = DroneState(pos, d.quat, vel, ang_vel, d.throttle)
+        (px, py, pz), (vx, vy, vz) = d.pos, d.vel
+        landed = pz <= 0
+        pz = pz.clamp(min=0)
+        still = lambda c: torch.where(landed, torch.zeros_like(c), c)  # noqa: E731
+        pos, vel, hit = confine_components((px, py, pz), (still(vx), still(vy), still(vz)), arena, slots_d)
+        drones = DroneComponents(pos, d.quat, vel, tuple(still(w) for w in d.ang_vel), d.throttle)
 
         # Evader: Eq. (1) direction at constant speed, kept inside the arena and out of obstacles.
-        direction = evader_direction(evader_pos, pos, arena, *obst)
-        e_new = evader_pos + tasks.evader_speed[:, None] * direction * cfg.dt
-        e_new = torch.cat([e_new[:, :2], e_new[:, 2:].clamp(MIN_DISTANCE, arena.height - MIN_DISTANCE)], -1)
-        e_new, _, _ = confine(e_new[:, None], torch.zeros_like(e_new[:, None]), arena, *obst)
-        e_new = e_new[:, 0]
-        evader_vel = (e_new - evader_pos) / cfg.dt
+        direction = evader_direction_components(evader, pos, arena, slots_e)
+        step = evader_speed * cfg.dt
+        ex, ey, ez = (c + step * u for c, u in zip(evader, direction))
+        ez = ez.clamp(MIN_DISTANCE, arena.height - MIN_DISTANCE)
+        zero = torch.zeros_like(ex)
+        e_new, _, _ = confine_components((ex, ey, ez), (zero, zero, zero), arena, slots_e)
+        evader_vel = tuple((n - o) / cfg.dt for n, o in zip(e_new, evader))
 
         t = t + 1
-        dist = torch.linalg.vector_norm(pos - e_new[:, None], dim=-1)  # [E, N]
+        dist = torch.sqrt((pos[0] - e_new[0][:, None]) ** 2 + (pos[1] - e_new[1][:, None]) ** 2
+                          + (pos[2] - e_new[2][:, None]) ** 2)  # [E, N]
         min_dist = dist.min(-1).values
-        captured = min_dist < tasks.catch_radius
-        gap = cylinder_surface_distance(pos, tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height)
-        gap = torch.where(tasks.obstacle_active[:, None, :], gap, torch.full_like(gap, float("inf")))
-        collision = (gap < cfg.collision_radius).any(-1)  # [E, N]
+        captured = min_dist < catch_radius
+        collision = surface_gap_components(pos, slots_d) < cfg.collision_radius  # [E, N]
 
         rw = cfg.rewards
         reward = rw.capture * captured[:, None].float() + rw.collision * collision.float()
@@ -255,29 +280,33 @@ class PursuitEvasionEnv:
         ep_collisions = ep_collisions + collision.float().sum(-1)
         ep_return = ep_return + reward.mean(-1)
         ep_min_distance = torch.minimum(ep_min_distance, min_dist)
-        obs, state = self._features(drones, e_new, evader_vel, t, tasks)
+        obs, state = self._features(drones, e_new, evader_vel, t, slots_d, slots_e)
         return (drones, e_new, evader_vel, t, ep_captured, ep_capture_step, ep_collisions, ep_return,
                 ep_min_distance, reward, captured, collision, hit, min_dist, obs, state)
 
-    def _observe(self) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._features(self.drones, self.evader_pos, self.evader_vel, self.t, self.tasks)
-
-    def _features(self, drones: DroneState, evader_pos, evader_vel, t, tasks: TaskBatch):
-        E, N = drones.pos.shape[:2]
+    def _features(self, drones: DroneComponents, evader, evader_vel, t, slots_d, slots_e):
+        """Observations [E, N, OBS_DIM] and centralised state [E, STATE_DIM] (see the layouts)."""
+        px, py, pz = drones.pos
+        E, N = px.shape
         heading, up = quat_axes(drones.quat)
-        own = torch.cat([drones.pos, drones.quat, drones.vel, drones.ang_vel, heading, up,
-                         drones.throttle], -1)  # [E, N, 23]
-        frac = (t.float() / self.config.episode_length)[:, None]
-        others = drones.pos[:, self._others] - drones.pos[:, :, None]  # [E, N, N-1, 3]
-        act = tasks.obstacle_active[..., None].float()
-        props = torch.stack([tasks.obstacle_height, tasks.obstacle_radius], -1)  # [E, M, 2]
-        rel_xy = tasks.obstacle_xy[:, None] - drones.pos[:, :, None, :2]  # [E, N, M, 2]
-        obst = torch.cat([rel_xy, props[:, None].expand(E, N, -1, -1), act[:, None].expand(E, N, -1, -1)],
-                         -1) * act[:, None]
-        obs = torch.cat([
-            own, evader_pos[:, None] - drones.pos, evader_vel[:, None] - drones.vel,
-            others.reshape(E, N, -1), evader_pos[:, None].expand(E, N, 3), evader_vel[:, None].expand(E, N, 3),
-            frac[:, None].expand(E, N, 1), obst.reshape(E, N, -1)], -1)
-        obst_abs = torch.cat([tasks.obstacle_xy, props, act], -1) * act
-        state = torch.cat([own.reshape(E, -1), evader_pos, evader_vel, frac, obst_abs.reshape(E, -1)], -1)
+        own = [*drones.pos, *drones.quat, *drones.vel, *drones.ang_vel, *heading, *up, *drones.throttle]
+        frac = t.to(px.dtype) / self.config.episode_length
+        glob = [*evader, *evader_vel, frac]  # [E] each
+        per_env = lambda c: c[:, None].expand(E, N)  # noqa: E731
+        rel = [evader[k][:, None] - drones.pos[k] for k in range(3)]
+        rel += [evader_vel[k][:, None] - drones.vel[k] for k in range(3)]
+        others = [drones.pos[k].index_select(1, self._others[:, j]) - drones.pos[k]
+                  for j in range(N - 1) for k in range(3)]
+        obst, obst_abs = [], []
+        for o_d, o_e in zip(slots_d, slots_e):
+            a_d, a_e = o_d.active.to(px.dtype), o_e.active.to(px.dtype)
+            # Inactive slots read all zeros.
+            obst += [(o_d.x - px) * a_d, (o_d.y - py) * a_d, o_d.height * a_d, o_d.radius * a_d, a_d]
+            obst_abs += [o_e.x * a_e, o_e.y * a_e, o_e.height * a_e, o_e.radius * a_e, a_e]
+        # Stacking on a new first axis is a plain copy; one transpose then gives batch-first (far
+        # cheaper on a CPU than stacking 70 components on the last axis).
+        feat = torch.stack(own + rel + others + [per_env(c) for c in glob] + obst, 0)  # [70, E, N]
+        obs = feat.permute(1, 2, 0).contiguous()
+        own_state = feat[:OWN_STATE_DIM].permute(1, 2, 0).reshape(E, -1)
+        state = torch.cat([own_state, torch.stack(glob + obst_abs, 0).T], -1)
         return obs, state

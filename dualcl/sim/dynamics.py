@@ -9,12 +9,13 @@ lag per substep is chosen so that it compounds to the release's 0.43 per 16 ms s
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import torch
 
 from dualcl.sim.crazyflie import GRAVITY, CrazyflieParams
+from dualcl.sim.vec import cross, norm, pack, quat_axes, quat_from_rotvec, quat_mul, unpack
 
 DT = 0.016  # s, one policy step
 
@@ -31,37 +32,27 @@ class DroneState:
         return DroneState(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
 
 
-# ---------------------------------------------------------------------- quaternion helpers
-def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([aw * bw - ax * bx - ay * by - az * bz,
-                        aw * bx + ax * bw + ay * bz - az * by,
-                        aw * by - ax * bz + ay * bw + az * bx,
-                        aw * bz + ax * by - ay * bx + az * bw], -1)
+class DroneComponents(NamedTuple):
+    """The same state unpacked into contiguous component arrays [E, N] (see dualcl.sim.vec)."""
+    pos: tuple
+    quat: tuple
+    vel: tuple
+    ang_vel: tuple
+    throttle: tuple
 
+    @classmethod
+    def of(cls, s: DroneState) -> "DroneComponents":
+        return cls(unpack(s.pos), unpack(s.quat), unpack(s.vel), unpack(s.ang_vel), unpack(s.throttle))
 
-def quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """World-frame body x axis (heading) and body z axis (up) of unit quaternions."""
-    w, x, y, z = q.unbind(-1)
-    heading = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
-    up = torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
-    return heading, up
-
-
-def quat_from_rotvec(v: torch.Tensor) -> torch.Tensor:
-    """exp map: rotation vector (axis * angle) -> unit quaternion; exact for small angles too."""
-    angle = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
-    half = 0.5 * angle
-    # sin(half)/angle -> 1/2 as angle -> 0; the Taylor branch avoids 0/0.
-    k = torch.where(angle > 1e-6, torch.sin(half) / angle.clamp(min=1e-12), 0.5 - angle ** 2 / 48)
-    return torch.cat([torch.cos(half), v * k], -1)
+    def packed(self) -> DroneState:
+        return DroneState(pack(self.pos), pack(self.quat), pack(self.vel), pack(self.ang_vel),
+                          pack(self.throttle))
 
 
 class CrazyflieDynamics:
     """Constant tensors of the model on one device, and the batched step."""
 
-    def __init__(self, params: CrazyflieParams = CrazyflieParams(), dt: float = DT, substeps: int = 4,
+    def __init__(self, params: CrazyflieParams = CrazyflieParams(), dt: float = DT, substeps: int = 2,
                  max_speed: float | None = 1.0, gravity: float = GRAVITY,
                  device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32):
         if substeps < 1:
@@ -71,17 +62,15 @@ class CrazyflieDynamics:
         self.params, self.dt, self.substeps, self.max_speed = params, dt, substeps, max_speed
         self.h = dt / substeps
         self.gravity = gravity
-        kw = dict(device=device, dtype=dtype)
+        # Python floats: constants enter the arithmetic as scalars (cheap in eager, folded by compile).
         A = params.allocation_matrix()
-        self.allocation = A.to(**kw)  # [4, 4]
-        self.mixer = torch.linalg.inv(A).to(**kw)  # wrench -> rotor thrusts
-        self.inertia = torch.tensor(params.inertia, **kw)
-        self.rate_gain = torch.tensor(params.rate_gain, **kw)
+        self.allocation = A.tolist()  # [4][4]: (torque x, y, z, thrust) = A @ rotor thrusts
+        self.mixer = torch.linalg.inv(A).tolist()  # wrench -> rotor thrusts
+        self.inertia = params.inertia
+        self.rate_gain = params.rate_gain
         self.f_max = params.max_rotor_thrust
-        # (1 - a_sub)^substeps = 1 - 0.43 * dt / 0.016: same time constant as the release.
-        per_step = params.rotor_lag_per_step
-        self.rotor_alpha = 1.0 - (1.0 - per_step) ** (dt / DT / substeps)
-        self.gravity_vec = torch.tensor([0.0, 0.0, -gravity], **kw)
+        # (1 - a_sub)^substeps = 1 - 0.43 per 16 ms: the release's rotor time constant.
+        self.rotor_alpha = 1.0 - (1.0 - params.rotor_lag_per_step) ** (dt / DT / substeps)
 
     def hover_state(self, pos: torch.Tensor) -> DroneState:
         """Level, at rest, rotors spun up to hover throttle, at the given positions [E, N, 3]."""
@@ -92,52 +81,67 @@ class CrazyflieDynamics:
                           torch.full((E, N, 4), self.params.hover_throttle, device=pos.device,
                                      dtype=pos.dtype))
 
-    def action_to_command(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """CTBR action in [-1, 1]^4 -> (desired body rates [.., 3] rad/s, collective thrust [..] N).
+    def action_to_command(self, action: torch.Tensor) -> tuple[tuple, torch.Tensor]:
+        """CTBR action [..., 4] in [-1, 1] -> (desired body rates (x, y, z) rad/s, thrust N).
 
-        action[..., :3]: roll, pitch, yaw rate, scaled by pi rad/s; action[..., 3]: thrust, mapped
-        linearly from [-1, 1] to [0, max total thrust]. Values outside [-1, 1] are clipped.
+        action[..., :3]: roll, pitch, yaw rate, scaled by pi rad/s; action[..., 3]: collective
+        thrust, mapped linearly from [-1, 1] to [0, max total thrust]. Values outside [-1, 1] are
+        clipped.
         """
-        a = action.clamp(-1.0, 1.0)
-        rates = a[..., :3] * self.params.max_body_rate
-        thrust = (a[..., 3] + 1.0) * 0.5 * self.params.max_total_thrust
-        return rates, thrust
-
-    def rotor_targets(self, ang_vel: torch.Tensor, rate_cmd: torch.Tensor,
-                      thrust_cmd: torch.Tensor) -> torch.Tensor:
-        """Body-rate P loop and mixer: desired torque = gain * (rate_cmd - rate), the mixer solves
-        for four rotor thrusts, clipped to [0, f_max]; returns target throttles sqrt(f / f_max)."""
-        torque = self.rate_gain * (rate_cmd - ang_vel)
-        wrench = torch.cat([torque, thrust_cmd[..., None]], -1)
-        f = (wrench @ self.mixer.T).clamp(0.0, self.f_max)
-        return torch.sqrt(f / self.f_max)
+        a = unpack(action.clamp(-1.0, 1.0))
+        r = self.params.max_body_rate
+        thrust = (a[3] + 1.0) * (0.5 * self.params.max_total_thrust)
+        return (a[0] * r, a[1] * r, a[2] * r), thrust
 
     def step(self, s: DroneState, action: torch.Tensor) -> tuple[DroneState, torch.Tensor]:
-        """Advance one policy step. Returns the new state and the largest speed each drone asked
-        for before the speed limit ([E, N], m/s; what a speed penalty would look at)."""
+        """Advance one policy step (batch-first in and out); see :meth:`step_components`."""
+        c, asked = self.step_components(DroneComponents.of(s), action)
+        return c.packed(), asked
+
+    def step_components(self, s: DroneComponents, action: torch.Tensor) -> tuple[DroneComponents, torch.Tensor]:
+        """Advance one policy step. Returns the new state and, per drone, the largest speed the
+        dynamics asked for before the speed limit ([E, N] m/s; what a speed penalty looks at)."""
         rate_cmd, thrust_cmd = self.action_to_command(action)
-        pos, quat, vel, w, thr = s.pos, s.quat, s.vel, s.ang_vel, s.throttle
-        h, I = self.h, self.inertia
-        asked = torch.zeros_like(pos[..., 0])
+        (px, py, pz), quat, (vx, vy, vz), (wx, wy, wz), thr = s
+        h, (Ix, Iy, Iz), (gx, gy, gz) = self.h, self.inertia, self.rate_gain
+        A, Minv, f_max, alpha = self.allocation, self.mixer, self.f_max, self.rotor_alpha
+        m, c_drag = self.params.mass, self.params.drag_coefficient
+        asked = torch.zeros_like(px)
         for _ in range(self.substeps):
-            target = self.rotor_targets(w, rate_cmd, thrust_cmd)
-            thr = thr + self.rotor_alpha * (target - thr)
-            f = self.f_max * thr * thr  # thrust ~ throttle^2
-            wrench = f @ self.allocation.T  # [.., 4]: torque xyz, collective thrust
-            # Euler's equation in the body frame.
-            w_dot = (wrench[..., :3] - torch.linalg.cross(w, I * w)) / I
-            w = w + w_dot * h
-            quat = quat_mul(quat, quat_from_rotvec(w * h))
-            quat = quat / torch.linalg.vector_norm(quat, dim=-1, keepdim=True)
-            _, up = quat_axes(quat)
-            acc = up * (wrench[..., 3:] / self.params.mass) + self.gravity_vec \
-                - self.params.drag_coefficient * vel
-            new_vel = vel + acc * h
+            # Body-rate P loop: desired torque = gain * (rate_cmd - rate); the mixer solves for the
+            # four rotor thrusts, clipped to [0, f_max]; rotors follow with a first-order lag on
+            # throttle (= rotor speed / max), thrust ~ throttle^2.
+            tx, ty, tz = gx * (rate_cmd[0] - wx), gy * (rate_cmd[1] - wy), gz * (rate_cmd[2] - wz)
+            f = []
+            new_thr = []
+            for i in range(4):
+                f_des = (Minv[i][0] * tx + Minv[i][1] * ty + Minv[i][2] * tz + Minv[i][3] * thrust_cmd)
+                target = torch.sqrt(f_des.clamp(0.0, f_max) / f_max)
+                t_i = thr[i] + alpha * (target - thr[i])
+                new_thr.append(t_i)
+                f.append(f_max * t_i * t_i)
+            thr = tuple(new_thr)
+            torque = [A[k][0] * f[0] + A[k][1] * f[1] + A[k][2] * f[2] + A[k][3] * f[3] for k in range(3)]
+            collective = f[0] + f[1] + f[2] + f[3]
+            # Euler's equation in the body frame: I w' = torque - w x (I w).
+            gyro = cross((wx, wy, wz), (Ix * wx, Iy * wy, Iz * wz))
+            wx = wx + h * (torque[0] - gyro[0]) / Ix
+            wy = wy + h * (torque[1] - gyro[1]) / Iy
+            wz = wz + h * (torque[2] - gyro[2]) / Iz
+            quat = quat_mul(quat, quat_from_rotvec((wx * h, wy * h, wz * h)))
+            qn = torch.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2 + quat[3] ** 2)
+            quat = tuple(q / qn for q in quat)
+            _, (ux, uy, uz) = quat_axes(quat)
+            a_t = collective / m
+            nvx = vx + h * (ux * a_t - c_drag * vx)
+            nvy = vy + h * (uy * a_t - c_drag * vy)
+            nvz = vz + h * (uz * a_t - self.gravity - c_drag * vz)
             if self.max_speed is not None:
-                speed = torch.linalg.vector_norm(new_vel, dim=-1, keepdim=True)
-                asked = torch.maximum(asked, speed[..., 0])
-                new_vel = new_vel * (self.max_speed / speed.clamp(min=self.max_speed))
+                speed = norm((nvx, nvy, nvz))
+                asked = torch.maximum(asked, speed)
+                k = self.max_speed / speed.clamp(min=self.max_speed)
+                nvx, nvy, nvz = nvx * k, nvy * k, nvz * k
             # Trapezoid on velocity: exact for constant acceleration (free fall, hover).
-            pos = pos + 0.5 * (vel + new_vel) * h
-            vel = new_vel
-        return DroneState(pos, quat, vel, w, thr), asked
+            px, py, pz = px + 0.5 * h * (vx + nvx), py + 0.5 * h * (vy + nvy), pz + 0.5 * h * (vz + nvz)
+            vx, vy, vz = nvx, nvy, nvz
+        return DroneComponents((px, py, pz), quat, (vx, vy, vz), (wx, wy, wz), thr), asked

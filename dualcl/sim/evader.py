@@ -16,32 +16,40 @@ from __future__ import annotations
 
 import torch
 
-from dualcl.sim.geometry import Arena
+from dualcl.sim.geometry import Arena, ObstacleSlot, obstacle_slots
+from dualcl.sim.vec import pack, unpack
 
 MIN_DISTANCE = 1e-3  # m; distances are clamped here so that no term is infinite
+
+
+def evader_direction_components(e: tuple, drones: tuple, arena: Arena,
+                                slots: tuple[ObstacleSlot, ...]) -> tuple:
+    """Unit direction of Eq. (1). e: evader (x, y, z) each [E]; drones: (x, y, z) each [E, N];
+    slots: obstacle slots with [E] components. Returns (x, y, z) each [E]."""
+    ex, ey, ez = e
+    dx, dy, dz = ex[:, None] - drones[0], ey[:, None] - drones[1], ez[:, None] - drones[2]
+    inv_d2 = 1.0 / (dx * dx + dy * dy + dz * dz).clamp(min=MIN_DISTANCE ** 2)
+    fx, fy, fz = (dx * inv_d2).sum(-1), (dy * inv_d2).sum(-1), (dz * inv_d2).sum(-1)
+
+    for o in slots:
+        rx, ry = ex - o.x, ey - o.y
+        rho = torch.sqrt(rx * rx + ry * ry)
+        gap = (rho - o.radius).clamp(min=MIN_DISTANCE)  # |d_j|
+        in_way = o.active & (ez < o.height)
+        k = in_way / (rho.clamp(min=1e-9) * gap)  # d_j / |d_j|^2 = (unit radial) / |d_j|
+        fx, fy = fx + rx * k, fy + ry * k
+
+    fz = fz + 1.0 / ez.clamp(min=MIN_DISTANCE) - 1.0 / (arena.height - ez).clamp(min=MIN_DISTANCE)
+    r = torch.sqrt(ex * ex + ey * ey)
+    k = -1.0 / (r.clamp(min=1e-9) * (arena.radius - r).clamp(min=MIN_DISTANCE))  # inward / d_wall
+    fx, fy = fx + ex * k, fy + ey * k
+    n = torch.sqrt(fx * fx + fy * fy + fz * fz).clamp(min=1e-12)
+    return fx / n, fy / n, fz / n
 
 
 def evader_direction(evader_pos: torch.Tensor, drone_pos: torch.Tensor, arena: Arena,
                      obstacle_xy: torch.Tensor, obstacle_radius: torch.Tensor,
                      obstacle_height: torch.Tensor, obstacle_active: torch.Tensor) -> torch.Tensor:
-    """Unit direction of Eq. (1). evader_pos [E, 3], drone_pos [E, N, 3], obstacles [E, M(, 2)]."""
-    away = evader_pos[:, None, :] - drone_pos  # [E, N, 3]
-    d2 = (away ** 2).sum(-1, keepdim=True).clamp(min=MIN_DISTANCE ** 2)
-    force = (away / d2).sum(1)
-
-    rel = evader_pos[:, None, :2] - obstacle_xy  # [E, M, 2]
-    rho = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)
-    gap = (rho - obstacle_radius[..., None]).clamp(min=MIN_DISTANCE)  # |d_j|
-    in_way = obstacle_active & (evader_pos[:, None, 2] < obstacle_height)
-    # d_j / |d_j|^2 = (unit radial) / |d_j|
-    push = rel / rho.clamp(min=1e-9) / gap * in_way[..., None]
-    force = force + torch.cat([push.sum(1), torch.zeros_like(force[:, :1])], -1)
-
-    z = evader_pos[:, 2:]
-    floor = 1.0 / z.clamp(min=MIN_DISTANCE)
-    ceiling = -1.0 / (arena.height - z).clamp(min=MIN_DISTANCE)
-    r = torch.linalg.vector_norm(evader_pos[:, :2], dim=-1, keepdim=True)
-    inward = -evader_pos[:, :2] / r.clamp(min=1e-9)
-    wall = inward / (arena.radius - r).clamp(min=MIN_DISTANCE)
-    force = force + torch.cat([wall, floor + ceiling], -1)
-    return force / torch.linalg.vector_norm(force, dim=-1, keepdim=True).clamp(min=1e-12)
+    """Batch-first Eq. (1): evader_pos [E, 3], drone_pos [E, N, 3], obstacles [E, M(, 2)] -> [E, 3]."""
+    slots = obstacle_slots(obstacle_xy, obstacle_radius, obstacle_height, obstacle_active)
+    return pack(evader_direction_components(unpack(evader_pos), unpack(drone_pos), arena, slots))

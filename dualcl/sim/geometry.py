@@ -8,8 +8,11 @@ evader and ``[num_envs, max_obstacles, ...]`` for obstacles (with an ``active`` 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
+
+from dualcl.sim.vec import pack, unpack
 
 # Numbers of the paper / the authors' release (see shared/reference-notes.md).
 ARENA_RADIUS = 0.9  # R_a [m]
@@ -58,50 +61,79 @@ def cylinder_surface_distance(points: torch.Tensor, centres: torch.Tensor, radiu
     return outside + inside
 
 
-def confine(pos: torch.Tensor, vel: torch.Tensor, arena: Arena, obstacle_xy: torch.Tensor,
-            obstacle_radius: torch.Tensor, obstacle_height: torch.Tensor,
-            obstacle_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Project points [E, P, 3] (with velocities) back into the free space.
+class ObstacleSlot(NamedTuple):
+    """One obstacle slot as component arrays of one shape ([E] or expanded to [E, P])."""
+    x: torch.Tensor
+    y: torch.Tensor
+    radius: torch.Tensor
+    height: torch.Tensor
+    active: torch.Tensor  # bool
+
+
+def obstacle_slots(xy: torch.Tensor, radius: torch.Tensor, height: torch.Tensor, active: torch.Tensor,
+                   points_per_env: int | None = None) -> tuple[ObstacleSlot, ...]:
+    """Split obstacles [E, M(, 2)] into M slots; with ``points_per_env`` P, expand each to a
+    contiguous [E, P] so that per-point arithmetic needs no broadcasting (see dualcl.sim.vec)."""
+    def col(t):
+        return t if points_per_env is None else t[:, None].expand(-1, points_per_env).contiguous()
+    return tuple(ObstacleSlot(col(xy[:, m, 0]), col(xy[:, m, 1]), col(radius[:, m]), col(height[:, m]),
+                              col(active[:, m])) for m in range(xy.shape[1]))
+
+
+def confine_components(pos: tuple, vel: tuple, arena: Arena, slots: tuple[ObstacleSlot, ...]):
+    """Project points (with velocities) back into the free space; components of one shape.
 
     The arena wall and the ceiling are solid: a point beyond them is put back on them and loses
     its outward velocity. A point inside an active obstacle is moved out through the nearer face
-    (side or top) and loses its velocity into that face. The floor is left to the caller (drones
-    land, the evader is clamped). Returns (pos, vel, hit_boundary [E, P]) where hit_boundary says
-    the wall or ceiling had to push the point back. Obstacles are assumed not to overlap (as on
-    the training grid); a point is pushed out of its deepest obstacle only.
+    (side or top) and loses its velocity into that face; slots are handled in turn. The floor is
+    left to the caller (drones land, the evader is clamped). Returns (pos, vel, hit_boundary),
+    where hit_boundary says the wall or the ceiling had to push the point back.
     """
-    xy, z = pos[..., :2], pos[..., 2:]
-    rho = torch.linalg.vector_norm(xy, dim=-1, keepdim=True)
-    radial = xy / rho.clamp(min=1e-9)
+    (x, y, z), (vx, vy, vz) = pos, vel
+    rho = torch.sqrt(x * x + y * y)
+    ux, uy = x / rho.clamp(min=1e-9), y / rho.clamp(min=1e-9)
     out_wall = rho > arena.radius
-    xy = torch.where(out_wall, radial * arena.radius, xy)
-    v_rad = (vel[..., :2] * radial).sum(-1, keepdim=True)
-    vxy = torch.where(out_wall & (v_rad > 0), vel[..., :2] - v_rad * radial, vel[..., :2])
+    x, y = torch.where(out_wall, ux * arena.radius, x), torch.where(out_wall, uy * arena.radius, y)
+    v_out = (vx * ux + vy * uy).clamp(min=0) * out_wall
+    vx, vy = vx - v_out * ux, vy - v_out * uy
     out_top = z > arena.height
-    z = torch.where(out_top, torch.full_like(z, arena.height), z)
-    vz = torch.where(out_top, vel[..., 2:].clamp(max=0), vel[..., 2:])
-    hit = (out_wall | out_top)[..., 0]
+    z = z.clamp(max=arena.height)
+    vz = torch.where(out_top, vz.clamp(max=0), vz)
+    hit = out_wall | out_top
+    for o in slots:
+        dx, dy = x - o.x, y - o.y
+        o_rho = torch.sqrt(dx * dx + dy * dy)
+        side_depth = o.radius - o_rho  # > 0 inside the side surface
+        top_depth = o.height - z  # > 0 below the top face
+        inside = (side_depth > 0) & (top_depth > 0) & o.active
+        through_side = inside & (side_depth <= top_depth)
+        through_top = inside & ~through_side
+        ox, oy = dx / o_rho.clamp(min=1e-9), dy / o_rho.clamp(min=1e-9)
+        x = torch.where(through_side, o.x + ox * o.radius, x)
+        y = torch.where(through_side, o.y + oy * o.radius, y)
+        v_in = (vx * ox + vy * oy).clamp(max=0) * through_side
+        vx, vy = vx - v_in * ox, vy - v_in * oy
+        z = torch.where(through_top, o.height, z)
+        vz = torch.where(through_top, vz.clamp(min=0), vz)
+    return (x, y, z), (vx, vy, vz), hit
 
-    # Obstacles: [E, P, M] geometry, then apply the push of the deepest one.
-    rel = xy[..., :, None, :] - obstacle_xy[..., None, :, :]
-    o_rho = torch.linalg.vector_norm(rel, dim=-1)
-    side_depth = obstacle_radius[..., None, :] - o_rho  # > 0 inside the side surface
-    top_depth = obstacle_height[..., None, :] - z  # > 0 below the top face
-    depth = torch.minimum(side_depth, top_depth)
-    depth = torch.where(obstacle_active[..., None, :], depth, torch.full_like(depth, -1.0))
-    deepest, j = depth.max(-1, keepdim=True)  # [E, P, 1]
-    inside = deepest > 0
-    pick = (torch.arange(depth.shape[-1], device=pos.device) == j).to(pos.dtype)  # one-hot [E, P, M]
-    centre = (pick[..., None] * obstacle_xy[..., None, :, :]).sum(-2)  # [E, P, 2]
-    radius = (pick * obstacle_radius[..., None, :]).sum(-1, keepdim=True)
-    top = (pick * obstacle_height[..., None, :]).sum(-1, keepdim=True)
-    through_side = inside & ((pick * side_depth).sum(-1, keepdim=True) <= (pick * top_depth).sum(-1, keepdim=True))
-    through_top = inside & ~through_side
-    o_radial = xy - centre
-    o_radial = o_radial / torch.linalg.vector_norm(o_radial, dim=-1, keepdim=True).clamp(min=1e-9)
-    xy = torch.where(through_side, centre + o_radial * radius, xy)
-    v_in = (vxy * o_radial).sum(-1, keepdim=True)
-    vxy = torch.where(through_side & (v_in < 0), vxy - v_in * o_radial, vxy)
-    z = torch.where(through_top, top, z)
-    vz = torch.where(through_top, vz.clamp(min=0), vz)
-    return torch.cat([xy, z], -1), torch.cat([vxy, vz], -1), hit
+
+def surface_gap_components(pos: tuple, slots: tuple[ObstacleSlot, ...]) -> torch.Tensor:
+    """Distance from points to the nearest active obstacle surface (inf without obstacles)."""
+    x, y, z = pos
+    gap = torch.full_like(x, float("inf"))
+    for o in slots:
+        radial = (torch.sqrt((x - o.x) ** 2 + (y - o.y) ** 2) - o.radius).clamp(min=0)
+        vertical = (z - o.height).clamp(min=0)
+        d = torch.sqrt(radial * radial + vertical * vertical)
+        gap = torch.where(o.active, torch.minimum(gap, d), gap)
+    return gap
+
+
+def confine(pos: torch.Tensor, vel: torch.Tensor, arena: Arena, obstacle_xy: torch.Tensor,
+            obstacle_radius: torch.Tensor, obstacle_height: torch.Tensor,
+            obstacle_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Batch-first :func:`confine_components`: points and velocities [E, P, 3]."""
+    slots = obstacle_slots(obstacle_xy, obstacle_radius, obstacle_height, obstacle_active, pos.shape[1])
+    p, v, hit = confine_components(unpack(pos), unpack(vel), arena, slots)
+    return pack(p), pack(v), hit

@@ -1,0 +1,485 @@
+"""Task samplers: the training distribution, the six test scenarios and user scenario files.
+
+Every sampler has ``sample(num_envs, generator=None) -> TaskBatch`` and returns feasible tasks
+only (see :mod:`dualcl.env.feasibility`). Pass a ``torch.Generator`` on the sampler's device for
+reproducible draws.
+
+Spawn rules
+-----------
+*grid* (the training rule): the drones and the evader sit on distinct cell centres of the 12 x 12
+spawn grid, on cells inside the arena and clear of every obstacle (low or tall), at z uniform in
+[0.02, 1.18]. When both the drones and the evader use it, tasks are drawn uniformly among the
+feasible ones in a single pass, with the same distribution as rejection sampling: a component of
+the layout's free grid is picked with weight n (n-1) ... (n-N) (the number of ordered spawn
+tuples inside it, n = its spawn cells), then the N + 1 cells are drawn without replacement from it.
+
+*box*: points uniform in an axis-aligned box, rejected (and redrawn, vectorised) when further than
+R_a - d_col from the arena axis or closer than d_col to any obstacle surface. A box point's grid
+cell can be blocked although the point is clear, so the feasibility filter, which then counts it
+infeasible, is applied only when the layout's tall obstacles split the free grid; infeasible rows
+are redrawn in a bounded loop.
+
+Scenario file format (YAML)
+---------------------------
+::
+
+    name: my-maze             # optional, default: the file name without extension
+    catch_radius: 0.12        # optional, default from the caller; > 0 [m]
+    evader_speed: 2.4         # optional, default from the caller; >= 0 [m/s]
+    obstacles:                # optional, at most 5 vertical cylinders standing on the floor
+      - {x: 0.0, y: 0.0, height: 1.2, radius: 0.3}   # x, y, height required; radius optional (0.3)
+    drones: grid              # optional (default grid): "grid" = training spawn rule, or a box:
+    evader: {x: [-0.7, 0.7], y: [0.5, 0.8], z: [0.6, 1.15]}
+
+Obstacle axes must lie inside the arena (|xy| < 0.9), 0 < height <= 1.2 (1.2 = tall: blocks the
+way; lower ones can be flown over), radius > 0. A box needs x, y and z as [lo, hi] with lo <= hi,
+x and y within [-0.9, 0.9], z within [0, 1.2]. Any other key is an error. When every obstacle sits
+on a distinct plus cell of the training layouts it takes that cell's slot (as in training);
+otherwise obstacles fill the slots in file order.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import torch
+import yaml
+
+from dualcl.env.feasibility import (INSIDE_RADIUS, NUM_CELLS, PLUS_CELLS, LayoutTable, cell_centres,
+                                    cell_of, feasible_from_labels, training_layouts)
+from dualcl.env.task import TaskBatch
+from dualcl.sim.geometry import (ARENA_HEIGHT, ARENA_RADIUS, DRONE_COLLISION_RADIUS, LOW_HEIGHT,
+                                 MAX_OBSTACLES, NUM_DRONES, OBSTACLE_RADIUS, TALL_HEIGHT,
+                                 cylinder_surface_distance)
+
+SPAWN_Z = (0.02, 1.18)  # z range of the grid spawn rule [m]
+_FIRST_CANDIDATES = 4  # rejection sampling: candidates per missing sample in the first attempt,
+_MAX_DRAWS = 1 << 18  # doubled in each further attempt while an attempt draws at most this many,
+_ATTEMPTS = 64  # for at most this many attempts
+_PROBE_SIZE = 4096  # draws used at construction to prove a scenario can be sampled
+
+
+# ---------------------------------------------------------------------- scenario description
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned spawn box; each field is (lo, hi) in metres."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+    z: tuple[float, float]
+
+    def bounds(self, device) -> tuple[torch.Tensor, torch.Tensor]:
+        lo, hi = zip(self.x, self.y, self.z)
+        return torch.tensor(lo, device=device), torch.tensor(hi, device=device)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A vertical cylinder standing on the floor with its axis at (x, y)."""
+
+    x: float
+    y: float
+    height: float
+    radius: float = OBSTACLE_RADIUS
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A fixed obstacle layout with spawn rules; ``None`` spawn = grid rule, ``None`` catch radius
+    or evader speed = the caller's value."""
+
+    name: str
+    obstacles: tuple[Obstacle, ...] = ()
+    drones: Box | None = None
+    evader: Box | None = None
+    catch_radius: float | None = None
+    evader_speed: float | None = None
+
+    def obstacle_tensors(self, device="cpu") -> tuple[torch.Tensor, ...]:
+        """(obstacle_xy [1, 5, 2], height [1, 5], radius [1, 5], active [1, 5]) of this layout."""
+        slots = [PLUS_CELLS.index((o.x, o.y)) if (o.x, o.y) in PLUS_CELLS else None
+                 for o in self.obstacles]
+        if None in slots or len(set(slots)) < len(slots):
+            slots = list(range(len(self.obstacles)))
+        xy, height, radius = [list(c) for c in PLUS_CELLS], [0.0] * MAX_OBSTACLES, [0.0] * MAX_OBSTACLES
+        active = [False] * MAX_OBSTACLES
+        for slot, o in zip(slots, self.obstacles):
+            xy[slot], height[slot], radius[slot], active[slot] = [o.x, o.y], o.height, o.radius, True
+        return (torch.tensor([xy], device=device), torch.tensor([height], device=device),
+                torch.tensor([radius], device=device), torch.tensor([active], device=device))
+
+    def to_dict(self) -> dict:
+        """The scenario file form (see the module docstring)."""
+        out: dict = {"name": self.name}
+        for key in ("catch_radius", "evader_speed"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        out["obstacles"] = [{"x": o.x, "y": o.y, "height": o.height, "radius": o.radius}
+                            for o in self.obstacles]
+        for key in ("drones", "evader"):
+            box = getattr(self, key)
+            out[key] = "grid" if box is None else {"x": list(box.x), "y": list(box.y), "z": list(box.z)}
+        return out
+
+    @classmethod
+    def from_dict(cls, data, source: str = "<scenario>", default_name: str = "scenario") -> "ScenarioSpec":
+        """Validate a scenario file's content strictly; ValueError names ``source`` and the key."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: a scenario file must hold a mapping of keys, "
+                             f"got {type(data).__name__}")
+        _no_unknown_keys(data, ("name", "catch_radius", "evader_speed", "obstacles", "drones",
+                                "evader"), "", source)
+        name = data.get("name", default_name)
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{source}: name must be a non-empty string, got {name!r}")
+        catch_radius = evader_speed = None
+        if data.get("catch_radius") is not None:
+            catch_radius = _number(data["catch_radius"], "catch_radius", source)
+            if catch_radius <= 0:
+                raise ValueError(f"{source}: catch_radius must be > 0, got {catch_radius}")
+        if data.get("evader_speed") is not None:
+            evader_speed = _number(data["evader_speed"], "evader_speed", source)
+            if evader_speed < 0:
+                raise ValueError(f"{source}: evader_speed must be >= 0, got {evader_speed}")
+        obstacles = data.get("obstacles") or []
+        if not isinstance(obstacles, list):
+            raise ValueError(f"{source}: obstacles must be a list, got {obstacles!r}")
+        if len(obstacles) > MAX_OBSTACLES:
+            raise ValueError(f"{source}: obstacles holds {len(obstacles)} entries, at most "
+                             f"{MAX_OBSTACLES} are allowed")
+        return cls(name, tuple(_obstacle(o, f"obstacles[{k}]", source) for k, o in enumerate(obstacles)),
+                   _spawn(data.get("drones", "grid"), "drones", source),
+                   _spawn(data.get("evader", "grid"), "evader", source), catch_radius, evader_speed)
+
+
+def load_scenario_file(path: str | os.PathLike) -> ScenarioSpec:
+    """Read and validate a YAML scenario file."""
+    path = os.fspath(path)
+    with open(path) as f:
+        try:
+            data = yaml.safe_load(f)
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML: {e}") from None
+    stem = os.path.splitext(os.path.basename(path))[0]
+    return ScenarioSpec.from_dict(data, source=path, default_name=stem)
+
+
+def save_scenario_file(spec: ScenarioSpec, path: str | os.PathLike) -> None:
+    """Write ``spec`` in the scenario file format."""
+    with open(path, "w") as f:
+        yaml.safe_dump(spec.to_dict(), f, sort_keys=False)
+
+
+def _no_unknown_keys(data: dict, allowed: tuple[str, ...], prefix: str, source: str) -> None:
+    for key in data:
+        if key not in allowed:
+            raise ValueError(f"{source}: unknown key {prefix}{key!r} (allowed: {', '.join(allowed)})")
+
+
+def _number(value, key: str, source: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{source}: {key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _obstacle(entry, key: str, source: str) -> Obstacle:
+    if not isinstance(entry, dict):
+        raise ValueError(f"{source}: {key} must be a mapping {{x, y, height, radius}}, got {entry!r}")
+    _no_unknown_keys(entry, ("x", "y", "height", "radius"), f"{key}.", source)
+    for required in ("x", "y", "height"):
+        if required not in entry:
+            raise ValueError(f"{source}: {key} is missing {required!r}")
+    x, y, height = (_number(entry[k], f"{key}.{k}", source) for k in ("x", "y", "height"))
+    radius = _number(entry.get("radius", OBSTACLE_RADIUS), f"{key}.radius", source)
+    if radius <= 0:
+        raise ValueError(f"{source}: {key}.radius must be > 0, got {radius}")
+    if not 0 < height <= ARENA_HEIGHT:
+        raise ValueError(f"{source}: {key}.height must be in (0, {ARENA_HEIGHT}] (the arena height), "
+                         f"got {height}")
+    if math.hypot(x, y) >= ARENA_RADIUS:
+        raise ValueError(f"{source}: {key} axis (x={x}, y={y}) lies outside the arena "
+                         f"(|xy| must be < {ARENA_RADIUS})")
+    return Obstacle(x, y, height, radius)
+
+
+def _spawn(entry, key: str, source: str) -> Box | None:
+    if entry == "grid":
+        return None
+    if not isinstance(entry, dict):
+        raise ValueError(f"{source}: {key} must be 'grid' or a box {{x: [lo, hi], y: [lo, hi], "
+                         f"z: [lo, hi]}}, got {entry!r}")
+    _no_unknown_keys(entry, ("x", "y", "z"), f"{key}.", source)
+    limits = {"x": (-ARENA_RADIUS, ARENA_RADIUS), "y": (-ARENA_RADIUS, ARENA_RADIUS),
+              "z": (0.0, ARENA_HEIGHT)}
+    ranges = {}
+    for axis, (low, high) in limits.items():
+        name = f"{key}.{axis}"
+        if axis not in entry:
+            raise ValueError(f"{source}: {key} box is missing {axis!r}")
+        value = entry[axis]
+        if not isinstance(value, list) or len(value) != 2:
+            raise ValueError(f"{source}: {name} must be a list [lo, hi], got {value!r}")
+        lo, hi = (_number(v, name, source) for v in value)
+        if lo > hi:
+            raise ValueError(f"{source}: {name} = {value} has lo > hi")
+        if lo < low or hi > high:
+            raise ValueError(f"{source}: {name} = {value} lies outside the arena "
+                             f"({axis} must stay within [{low}, {high}])")
+        ranges[axis] = (lo, hi)
+    return Box(**ranges)
+
+
+def _named_scenarios() -> dict[str, ScenarioSpec]:
+    tall = lambda x, y: Obstacle(x, y, TALL_HEIGHT)  # noqa: E731
+    low = lambda x, y: Obstacle(x, y, LOW_HEIGHT)  # noqa: E731
+    specs = [
+        ScenarioSpec("empty"),
+        ScenarioSpec("1-central-tower", (tall(0.0, 0.0),)),
+        ScenarioSpec("2-curve-search", (tall(0.0, 0.0), tall(0.0, 0.6))),
+        ScenarioSpec("3-central-tower", (tall(0.0, 0.0), low(0.6, 0.0), low(-0.6, 0.0))),
+        ScenarioSpec("4-curve-search", (tall(0.0, 0.0), low(0.6, 0.0), low(-0.6, 0.0), low(0.0, 0.6))),
+        ScenarioSpec("5-central-tower",
+                     (tall(0.0, 0.0), low(0.6, 0.0), low(-0.6, 0.0), low(0.0, 0.6), low(0.0, -0.6)),
+                     drones=Box((-0.7, 0.7), (-0.8, -0.5), (0.6, 1.15)),
+                     evader=Box((-0.7, 0.7), (0.5, 0.8), (0.6, 1.15))),
+    ]
+    return {s.name: s for s in specs}
+
+
+NAMED_SCENARIOS = _named_scenarios()
+SCENARIO_NAMES = tuple(NAMED_SCENARIOS)
+
+
+# ---------------------------------------------------------------------- sampling helpers
+def _column(value, num_envs: int, device) -> torch.Tensor:
+    """A float [E] column from a scalar or an [E] tensor."""
+    t = torch.as_tensor(value, dtype=torch.float32, device=device)
+    if t.dim() == 0:
+        return t.expand(num_envs).clone()
+    if tuple(t.shape) != (num_envs,):
+        raise ValueError(f"expected a scalar or a [{num_envs}] tensor, got shape {tuple(t.shape)}")
+    return t.clone()
+
+
+def _cell_positions(cells: torch.Tensor, generator, device) -> torch.Tensor:
+    """Cell centres of ``cells`` [...] with z uniform in SPAWN_Z, [..., 3]."""
+    z = SPAWN_Z[0] + (SPAWN_Z[1] - SPAWN_Z[0]) * torch.rand(cells.shape, generator=generator,
+                                                            device=device)
+    return torch.cat([cell_centres(device)[cells], z[..., None]], -1)
+
+
+def _random_cells(allowed: torch.Tensor, count: int, generator) -> torch.Tensor:
+    """``count`` distinct cells per row of ``allowed`` [E, 144], uniformly, as [E, count]."""
+    scores = torch.rand(allowed.shape, generator=generator, device=allowed.device)
+    return scores.masked_fill(~allowed, -math.inf).topk(count, dim=1).indices
+
+
+def _first_accepted(draw, accept, count: int, where: str) -> tuple[torch.Tensor, ...]:
+    """``count`` samples by vectorised rejection: ``draw(n)`` gives a tuple of [n, ...] candidates,
+    ``accept(*candidates)`` a bool [n]. Each sample is the first accepted candidate of its own
+    i.i.d. stream, which is exactly the rejection-sampling distribution."""
+    out, todo = None, None
+    for attempt in range(_ATTEMPTS):
+        missing = count if todo is None else len(todo)
+        per_item = max(1, min(_FIRST_CANDIDATES << attempt, _MAX_DRAWS // max(missing, 1)))
+        drawn = draw(missing * per_item)
+        ok = accept(*drawn).view(missing, per_item)
+        if out is None:
+            out = tuple(torch.empty(count, *t.shape[1:], dtype=t.dtype, device=t.device) for t in drawn)
+            todo = torch.arange(count, device=ok.device)
+        hit = ok.any(1)
+        pick = (torch.arange(missing, device=ok.device) * per_item + ok.int().argmax(1))[hit]
+        for o, t in zip(out, drawn):
+            o[todo[hit]] = t[pick]
+        todo = todo[~hit]
+        if len(todo) == 0:
+            return out
+    raise RuntimeError(f"{where}: {len(todo)} of {count} samples were still rejected after "
+                       f"{_ATTEMPTS} attempts: the valid region is too small")
+
+
+class _GridSpawner:
+    """Draws num_spawns distinct spawn cells sharing one component, uniformly among such tuples."""
+
+    def __init__(self, table: LayoutTable, num_spawns: int):
+        self.table, self.num_spawns = table, num_spawns
+        usable = table.spawn_free & (table.components >= 0)
+        per_component = torch.zeros(table.components.shape, dtype=torch.float64,
+                                    device=table.components.device)
+        per_component.scatter_add_(1, table.components.clamp(min=0), usable.double())
+        # ordered tuples of distinct cells inside each component: n (n-1) ... (n - num_spawns + 1)
+        weights = torch.ones_like(per_component)
+        for k in range(num_spawns):
+            weights *= (per_component - k).clamp(min=0)
+        self.cumulative = weights.cumsum(1)  # inverse-CDF sampling: much faster than multinomial
+        self.feasible = self.cumulative[:, -1] > 0  # [L]
+
+    def sample(self, layout_idx: torch.Tensor, generator) -> torch.Tensor:
+        """Cells [E, num_spawns] for layouts ``layout_idx`` [E]."""
+        cumulative = self.cumulative[layout_idx]
+        u = torch.rand(layout_idx.shape[0], 1, dtype=torch.float64, generator=generator,
+                       device=layout_idx.device)
+        # a target in (0, total]: the first label whose cumulative weight reaches it has weight > 0
+        component = torch.searchsorted(cumulative, (1 - u) * cumulative[:, -1:])
+        allowed = self.table.spawn_free[layout_idx] & (self.table.components[layout_idx] == component)
+        return _random_cells(allowed, self.num_spawns, generator)
+
+
+def _layout_batch(obstacles: tuple[torch.Tensor, ...], drone_pos, evader_pos, catch_radius,
+                  evader_speed) -> TaskBatch:
+    E = drone_pos.shape[0]
+    return TaskBatch(_column(catch_radius, E, drone_pos.device),
+                     _column(evader_speed, E, drone_pos.device), drone_pos, evader_pos, *obstacles)
+
+
+# ---------------------------------------------------------------------- training distribution
+class TrainingTaskSampler:
+    """The training distribution: 0-3 obstacles (count uniform, then a layout uniform among the
+    131 training layouts with that count), grid spawns, feasible tasks only."""
+
+    def __init__(self, catch_radius=0.12, evader_speed=2.4, num_drones: int = NUM_DRONES,
+                 device: torch.device | str = "cpu"):
+        self.catch_radius, self.evader_speed = catch_radius, evader_speed
+        self.num_drones, self.device = num_drones, torch.device(device)
+        self.layouts = training_layouts(self.device)
+        self._spawner = _GridSpawner(self.layouts, num_drones + 1)
+        # layouts are ordered by count, so each count is a contiguous index range
+        self._group_size = torch.bincount(self.layouts.count, minlength=4)
+        self._group_start = torch.cumsum(self._group_size, 0) - self._group_size
+
+    def sample_layout_indices(self, num_envs: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Layout indices [E] into ``self.layouts``: count uniform in 0..3, then uniform."""
+        count = torch.randint(4, (num_envs,), generator=generator, device=self.device)
+        size = self._group_size[count]
+        offset = (torch.rand(num_envs, generator=generator, device=self.device) * size).long()
+        return self._group_start[count] + torch.minimum(offset, size - 1)
+
+    def sample_for_layouts(self, layout_idx: torch.Tensor, generator: torch.Generator | None = None,
+                           catch_radius=None, evader_speed=None) -> TaskBatch:
+        """Feasible grid spawns on the given layouts; catch_radius / evader_speed (scalar or [E])
+        default to the sampler's."""
+        cells = self._spawner.sample(layout_idx, generator)
+        pos = _cell_positions(cells, generator, self.device)
+        t = self.layouts
+        obstacles = (t.obstacle_xy[layout_idx], t.obstacle_height[layout_idx],
+                     t.obstacle_radius[layout_idx], t.obstacle_active[layout_idx])
+        return _layout_batch(obstacles, pos[:, :-1], pos[:, -1],
+                             self.catch_radius if catch_radius is None else catch_radius,
+                             self.evader_speed if evader_speed is None else evader_speed)
+
+    def sample(self, num_envs: int, generator: torch.Generator | None = None, catch_radius=None,
+               evader_speed=None) -> TaskBatch:
+        return self.sample_for_layouts(self.sample_layout_indices(num_envs, generator), generator,
+                                       catch_radius, evader_speed)
+
+
+# ---------------------------------------------------------------------- fixed scenarios
+class ScenarioSampler:
+    """Tasks of one fixed scenario (a named test scenario or a scenario file).
+
+    The file's catch_radius / evader_speed win over the constructor's. Raises ValueError (naming
+    ``source``) when the scenario cannot produce a valid, feasible task.
+    """
+
+    def __init__(self, spec: ScenarioSpec, catch_radius=0.12, evader_speed=2.4,
+                 num_drones: int = NUM_DRONES, device: torch.device | str = "cpu",
+                 source: str | None = None):
+        self.spec, self.name = spec, spec.name
+        self.catch_radius = catch_radius if spec.catch_radius is None else spec.catch_radius
+        self.evader_speed = evader_speed if spec.evader_speed is None else spec.evader_speed
+        self.num_drones, self.device = num_drones, torch.device(device)
+        self._where = source or spec.name
+        self._obstacles = spec.obstacle_tensors(self.device)
+        self.layout = LayoutTable.from_obstacles(*self._obstacles)
+        if spec.drones is None and spec.evader is None:
+            self._grid = _GridSpawner(self.layout, num_drones + 1)
+            if not bool(self._grid.feasible[0]):
+                raise ValueError(f"{self._where}: infeasible scenario: no connected free region holds "
+                                 f"{num_drones + 1} spawn cells for the drones and the evader")
+            return
+        self._grid = None
+        for role, box, needed in (("drones", spec.drones, num_drones), ("evader", spec.evader, 1)):
+            if box is None and int(self.layout.spawn_free.sum()) < needed:
+                raise ValueError(f"{self._where}: infeasible scenario: fewer than {needed} free spawn "
+                                 f"cells for the {role}")
+            if box is not None and not bool(self._box_valid(self._box_candidates(
+                    box, _PROBE_SIZE, self._probe_generator())).any()):
+                raise ValueError(f"{self._where}: infeasible scenario: no point of the {role} box "
+                                 f"{box} is inside the arena and clear of the obstacles")
+        labels = self.layout.components[0]
+        self._filtered = len(labels[labels >= 0].unique()) > 1
+        if self._filtered:
+            drones, evader = self._draw(_PROBE_SIZE, self._probe_generator())
+            if not bool(self._feasible(drones, evader).any()):
+                raise ValueError(f"{self._where}: infeasible scenario: the feasibility filter rejected "
+                                 f"all {_PROBE_SIZE} sampled tasks (tall obstacles separate the "
+                                 f"drones' spawn region from the evader's)")
+
+    def sample(self, num_envs: int, generator: torch.Generator | None = None, catch_radius=None,
+               evader_speed=None) -> TaskBatch:
+        if self._grid is not None:
+            pos = _cell_positions(self._grid.sample(torch.zeros(num_envs, dtype=torch.long,
+                                                                device=self.device), generator),
+                                  generator, self.device)
+            drones, evader = pos[:, :-1], pos[:, -1]
+        else:
+            draw = lambda n: self._draw(n, generator)  # noqa: E731
+            drones, evader = (_first_accepted(draw, self._feasible, num_envs, self._where)
+                              if self._filtered else draw(num_envs))
+        return _layout_batch(tuple(t.expand(num_envs, *t.shape[1:]).clone() for t in self._obstacles),
+                             drones, evader,
+                             self.catch_radius if catch_radius is None else catch_radius,
+                             self.evader_speed if evader_speed is None else evader_speed)
+
+    def _probe_generator(self) -> torch.Generator:
+        return torch.Generator(device=self.device).manual_seed(0)
+
+    def _draw(self, num_envs: int, generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unfiltered spawns: drones [E, N, 3], evader [E, 3]."""
+        free = self.layout.spawn_free.expand(num_envs, NUM_CELLS)
+        if self.spec.drones is None:
+            drones = _cell_positions(_random_cells(free, self.num_drones, generator), generator, self.device)
+        else:
+            drones = self._box_points(self.spec.drones, num_envs * self.num_drones, generator)
+            drones = drones.view(num_envs, self.num_drones, 3)
+        if self.spec.evader is None:
+            evader = _cell_positions(_random_cells(free, 1, generator)[:, 0], generator, self.device)
+        else:
+            evader = self._box_points(self.spec.evader, num_envs, generator)
+        return drones, evader
+
+    def _feasible(self, drones: torch.Tensor, evader: torch.Tensor) -> torch.Tensor:
+        labels = self.layout.components.expand(drones.shape[0], NUM_CELLS)
+        return feasible_from_labels(labels, cell_of(drones), cell_of(evader))
+
+    def _box_candidates(self, box: Box, count: int, generator) -> torch.Tensor:
+        lo, hi = box.bounds(self.device)
+        return lo + (hi - lo) * torch.rand(count, 3, generator=generator, device=self.device)
+
+    def _box_valid(self, points: torch.Tensor) -> torch.Tensor:
+        """Inside R_a - d_col and at least d_col from every obstacle surface, for points [..., 3]."""
+        flat = points.reshape(1, -1, 3)
+        xy, height, radius, active = self._obstacles
+        gap = cylinder_surface_distance(flat, xy, radius, height)  # [1, P, M]
+        clear = ((gap >= DRONE_COLLISION_RADIUS) | ~active[:, None, :]).all(-1)
+        inside = torch.linalg.vector_norm(flat[..., :2], dim=-1) <= INSIDE_RADIUS
+        return (clear & inside).view(points.shape[:-1])
+
+    def _box_points(self, box: Box, count: int, generator) -> torch.Tensor:
+        """``count`` points uniform over the valid part of ``box``, [count, 3]."""
+        draw = lambda n: (self._box_candidates(box, n, generator),)  # noqa: E731
+        return _first_accepted(draw, self._box_valid, count, f"{self._where}: box {box}")[0]
+
+
+def get_scenario(name_or_path: str | os.PathLike, catch_radius=0.12, evader_speed=2.4,
+                 device: torch.device | str = "cpu", num_drones: int = NUM_DRONES) -> ScenarioSampler:
+    """A sampler for a named test scenario (see SCENARIO_NAMES) or a .yaml/.yml scenario file."""
+    text = os.fspath(name_or_path)
+    if text.lower().endswith((".yaml", ".yml")):
+        return ScenarioSampler(load_scenario_file(text), catch_radius, evader_speed, num_drones,
+                               device, source=text)
+    if text not in NAMED_SCENARIOS:
+        raise ValueError(f"unknown scenario {text!r}; valid names: {', '.join(SCENARIO_NAMES)} "
+                         f"(or a path to a .yaml/.yml scenario file)")
+    return ScenarioSampler(NAMED_SCENARIOS[text], catch_radius, evader_speed, num_drones, device)
