@@ -55,7 +55,7 @@ from dualcl.sim.geometry import (ARENA_HEIGHT, ARENA_RADIUS, DRONE_COLLISION_RAD
 
 SPAWN_Z = (0.02, 1.18)  # z range of the grid spawn rule [m]
 _FIRST_CANDIDATES = 4  # rejection sampling: candidates per missing sample in the first attempt,
-_MAX_DRAWS = 1 << 18  # doubled in each further attempt while an attempt draws at most this many,
+_MAX_DRAWS = 1 << 16  # doubled in each further attempt while an attempt draws at most this many,
 _ATTEMPTS = 64  # for at most this many attempts
 _PROBE_SIZE = 4096  # draws used at construction to prove a scenario can be sampled
 
@@ -275,21 +275,20 @@ def _random_cells(allowed: torch.Tensor, count: int, generator) -> torch.Tensor:
     return scores.masked_fill(~allowed, -math.inf).topk(count, dim=1).indices
 
 
-def _first_accepted(draw, accept, count: int, where: str) -> tuple[torch.Tensor, ...]:
+def _first_accepted(draw, accept, count: int, device, where: str) -> tuple[torch.Tensor, ...]:
     """``count`` samples by vectorised rejection: ``draw(n)`` gives a tuple of [n, ...] candidates,
     ``accept(*candidates)`` a bool [n]. Each sample is the first accepted candidate of its own
     i.i.d. stream, which is exactly the rejection-sampling distribution."""
-    out, todo = None, None
+    out, todo = None, torch.arange(count, device=device)
     for attempt in range(_ATTEMPTS):
-        missing = count if todo is None else len(todo)
+        missing = len(todo)
         per_item = max(1, min(_FIRST_CANDIDATES << attempt, _MAX_DRAWS // max(missing, 1)))
         drawn = draw(missing * per_item)
         ok = accept(*drawn).view(missing, per_item)
         if out is None:
-            out = tuple(torch.empty(count, *t.shape[1:], dtype=t.dtype, device=t.device) for t in drawn)
-            todo = torch.arange(count, device=ok.device)
+            out = tuple(torch.empty(count, *t.shape[1:], dtype=t.dtype, device=device) for t in drawn)
         hit = ok.any(1)
-        pick = (torch.arange(missing, device=ok.device) * per_item + ok.int().argmax(1))[hit]
+        pick = (torch.arange(missing, device=device) * per_item + ok.int().argmax(1))[hit]
         for o, t in zip(out, drawn):
             o[todo[hit]] = t[pick]
         todo = todo[~hit]
@@ -304,10 +303,10 @@ class _GridSpawner:
 
     def __init__(self, table: LayoutTable, num_spawns: int):
         self.table, self.num_spawns = table, num_spawns
-        usable = table.spawn_free & (table.components >= 0)
+        # spawn cells per component label (a spawn-free cell is never blocked for connectivity)
         per_component = torch.zeros(table.components.shape, dtype=torch.float64,
                                     device=table.components.device)
-        per_component.scatter_add_(1, table.components.clamp(min=0), usable.double())
+        per_component.scatter_add_(1, table.components.clamp(min=0), table.spawn_free.double())
         # ordered tuples of distinct cells inside each component: n (n-1) ... (n - num_spawns + 1)
         weights = torch.ones_like(per_component)
         for k in range(num_spawns):
@@ -425,7 +424,7 @@ class ScenarioSampler:
             drones, evader = pos[:, :-1], pos[:, -1]
         else:
             draw = lambda n: self._draw(n, generator)  # noqa: E731
-            drones, evader = (_first_accepted(draw, self._feasible, num_envs, self._where)
+            drones, evader = (_first_accepted(draw, self._feasible, num_envs, self.device, self._where)
                               if self._filtered else draw(num_envs))
         return _layout_batch(tuple(t.expand(num_envs, *t.shape[1:]).clone() for t in self._obstacles),
                              drones, evader,
@@ -469,7 +468,8 @@ class ScenarioSampler:
     def _box_points(self, box: Box, count: int, generator) -> torch.Tensor:
         """``count`` points uniform over the valid part of ``box``, [count, 3]."""
         draw = lambda n: (self._box_candidates(box, n, generator),)  # noqa: E731
-        return _first_accepted(draw, self._box_valid, count, f"{self._where}: box {box}")[0]
+        return _first_accepted(draw, self._box_valid, count, self.device,
+                               f"{self._where}: box {box}")[0]
 
 
 def get_scenario(name_or_path: str | os.PathLike, catch_radius=0.12, evader_speed=2.4,

@@ -10,7 +10,8 @@ from dataclasses import dataclass, fields
 
 import torch
 
-from dualcl.sim.geometry import DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRONES, Arena
+from dualcl.sim.geometry import (DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRONES, OBSTACLE_RADIUS, Arena,
+                                 cylinder_surface_distance)
 
 
 @dataclass
@@ -42,6 +43,34 @@ class TaskBatch:
                    z(num_envs, max_obstacles, 2), z(num_envs, max_obstacles),
                    z(num_envs, max_obstacles),
                    torch.zeros(num_envs, max_obstacles, dtype=torch.bool, device=device))
+
+    @classmethod
+    def single(cls, drone_pos, evader_pos, obstacles=(), catch_radius: float = 0.12,
+               evader_speed: float = 2.4, num_envs: int = 1, max_obstacles: int = MAX_OBSTACLES,
+               device: torch.device | str = "cpu") -> "TaskBatch":
+        """One task from plain numbers, repeated ``num_envs`` times.
+
+        drone_pos: N x 3 positions; evader_pos: 3 numbers; obstacles: (x, y, height[, radius])
+        tuples, radius defaulting to 0.3 m.
+        """
+        drones = torch.as_tensor(drone_pos, dtype=torch.float32, device=device)
+        if drones.dim() != 2 or drones.shape[1] != 3:
+            raise ValueError(f"drone_pos must be N x 3, got shape {tuple(drones.shape)}")
+        if len(obstacles) > max_obstacles:
+            raise ValueError(f"{len(obstacles)} obstacles given, at most {max_obstacles} slots")
+        t = cls.empty(num_envs, drones.shape[0], max_obstacles, device)
+        t.catch_radius[:] = catch_radius
+        t.evader_speed[:] = evader_speed
+        t.drone_pos[:] = drones
+        t.evader_pos[:] = torch.as_tensor(evader_pos, dtype=torch.float32, device=device)
+        for k, ob in enumerate(obstacles):
+            if len(ob) not in (3, 4):
+                raise ValueError(f"obstacle {k} must be (x, y, height[, radius]), got {ob}")
+            t.obstacle_xy[:, k] = torch.tensor(ob[:2], dtype=torch.float32)
+            t.obstacle_height[:, k] = ob[2]
+            t.obstacle_radius[:, k] = ob[3] if len(ob) == 4 else OBSTACLE_RADIUS
+            t.obstacle_active[:, k] = True
+        return t
 
     # ------------------------------------------------------------------ basic properties
     @property
@@ -137,7 +166,6 @@ class TaskBatch:
 
 def _surface_gap(points: torch.Tensor, tasks: TaskBatch) -> torch.Tensor:
     """Distance from points [E, P, 3] to the nearest active obstacle surface, [E, P]."""
-    from dualcl.sim.geometry import cylinder_surface_distance
     d = cylinder_surface_distance(points, tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height)
     d = torch.where(tasks.obstacle_active[:, None, :], d, torch.full_like(d, float("inf")))
     return d.min(-1).values if d.shape[-1] else torch.full(points.shape[:2], float("inf"),

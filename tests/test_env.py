@@ -1,0 +1,247 @@
+"""The batched pursuit-evasion environment: flags, rewards, confinement, layout, determinism."""
+import pytest
+import torch
+
+from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT, STATE_DIM, STATE_LAYOUT, EnvConfig, PursuitEvasionEnv
+from dualcl.env.task import TaskBatch
+from dualcl.sim.crazyflie import CrazyflieParams
+from dualcl.sim.geometry import cylinder_surface_distance
+
+HOVER = CrazyflieParams().hover_thrust_action
+FAR = [[-0.6, -0.4, 0.3], [-0.6, 0.4, 0.3], [0.0, -0.7, 0.9]]  # three drones out of the way
+
+
+def hover(env):
+    a = torch.zeros(env.num_envs, 4, 4)
+    a[..., 3] = HOVER
+    return a
+
+
+def central_tower_tasks(n, **kw):
+    return TaskBatch.single([[0.6, 0.0, 0.9], [-0.6, 0.0, 0.9], [0.0, 0.5, 0.9], [0.0, -0.5, 0.3]],
+                            [0.0, 0.75, 0.6], [(0.0, 0.0, 1.2), (0.6, 0.0, 0.6), (-0.6, 0.0, 0.6)],
+                            num_envs=n, **kw)
+
+
+def test_layout_sizes():
+    assert OBS_DIM == 70 and STATE_DIM == 124
+    assert OBS_LAYOUT["obstacles"] == slice(45, 70) and STATE_LAYOUT["drones"] == slice(0, 92)
+
+
+@pytest.mark.parametrize("offset,expected", [(-1e-4, True), (1e-4, False)])
+def test_capture_flag_at_threshold(offset, expected):
+    d_c = 0.12
+    tasks = TaskBatch.single([[d_c + offset, 0.0, 0.6]] + FAR, [0.0, 0.0, 0.6], catch_radius=d_c, evader_speed=0.0)
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks)
+    out = env.step(hover(env))
+    assert bool(out.info["captured"][0]) is expected
+    assert torch.allclose(out.reward[0], torch.full((4,), 10.0 if expected else 0.0))
+    assert out.info["min_distance"][0].item() == pytest.approx(d_c + offset, abs=2e-5)
+
+
+@pytest.mark.parametrize("offset,expected", [(-1e-4, True), (1e-4, False)])
+def test_collision_flag_at_threshold(offset, expected):
+    # Tall obstacle at (0.5, 0), r = 0.3: its surface is at x = 0.2.
+    x = 0.2 - (0.05 + offset)
+    tasks = TaskBatch.single([[x, 0.0, 0.6]] + FAR, [0.0, 0.8, 0.6], [(0.5, 0.0, 1.2)], evader_speed=0.0)
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks)
+    out = env.step(hover(env))
+    assert out.info["collision"][0].tolist() == [expected, False, False, False]
+    assert out.reward[0].tolist() == [-1.0 if expected else 0.0, 0.0, 0.0, 0.0]
+
+
+def test_collision_above_a_low_obstacle_counts_its_top():
+    # Low obstacle (0.6 m) under the drone: the gap is vertical, z - 0.6.
+    env = PursuitEvasionEnv(2)
+    tasks = TaskBatch.cat([TaskBatch.single([[0.5, 0.0, 0.6 + z]] + FAR, [0.0, 0.8, 0.6], [(0.5, 0.0, 0.6)],
+                                            evader_speed=0.0) for z in (0.0499, 0.0501)])
+    env.reset(tasks)
+    out = env.step(hover(env))
+    assert out.info["collision"][:, 0].tolist() == [True, False]
+
+
+def test_capture_and_collision_rewards_add():
+    tasks = TaskBatch.single([[0.15, 0.0, 0.6], [-0.05, 0.0, 0.6], [-0.6, 0.4, 0.3], [0.0, -0.7, 0.9]],
+                             [0.0, 0.0, 0.6], [(0.5, 0.0, 1.2)], catch_radius=0.1, evader_speed=0.0)
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks)
+    out = env.step(hover(env))
+    # drone 0 is 0.05 m from the obstacle surface at x = 0.2 minus hover drift: in collision.
+    assert out.reward[0].tolist() == [9.0, 10.0, 10.0, 10.0]
+
+
+def test_episode_end_statistics():
+    cfg = EnvConfig(episode_length=5)
+    tasks = TaskBatch.cat([
+        TaskBatch.single([[0.05, 0.0, 0.6]] + FAR, [0.0, 0.0, 0.6], evader_speed=0.0),  # caught at step 1
+        TaskBatch.single([[0.5, 0.0, 0.6]] + FAR, [0.0, 0.0, 0.6], evader_speed=0.0),  # never caught
+    ])
+    env = PursuitEvasionEnv(2, cfg)
+    env.reset(tasks)
+    for k in range(5):
+        out = env.step(hover(env))
+        assert out.done.tolist() == [k == 4] * 2
+    ep = out.info["episode"]
+    assert ep["captured"].tolist() == [True, False]
+    assert ep["capture_step"].tolist() == [1, 5]  # T when never caught
+    assert ep["return"].tolist() == pytest.approx([50.0, 0.0])
+    # Auto-reset without a sampler replays the same tasks: time restarts at 0.
+    assert env.t.tolist() == [0, 0]
+    assert torch.allclose(out.obs[:, 0, OBS_LAYOUT["pos"]], tasks.drone_pos[:, 0])
+    assert "final_obs" in out.info and out.info["final_obs"][0, 0, OBS_LAYOUT["time_fraction"]].item() == 1.0
+
+
+def test_observation_layout_matches_the_state():
+    env = PursuitEvasionEnv(3)
+    obs, state = env.reset(central_tower_tasks(3))
+    for _ in range(10):
+        out = env.step(torch.rand(3, 4, 4) * 2 - 1)
+    obs, state = out.obs, out.state
+    pos = env.drones.pos
+    e, ev = env.evader_pos, env.evader_vel
+    assert torch.allclose(obs[..., OBS_LAYOUT["pos"]], pos)
+    assert torch.allclose(obs[..., OBS_LAYOUT["evader_rel_pos"]], e[:, None] - pos, atol=1e-6)
+    assert torch.allclose(obs[..., OBS_LAYOUT["evader_rel_vel"]], ev[:, None] - env.drones.vel, atol=1e-5)
+    others = obs[..., OBS_LAYOUT["others_rel_pos"]].reshape(3, 4, 3, 3)
+    assert torch.allclose(others[:, 1, 0], pos[:, 0] - pos[:, 1], atol=1e-6)  # drone 1 sees 0, 2, 3
+    assert torch.allclose(others[:, 1, 2], pos[:, 3] - pos[:, 1], atol=1e-6)
+    assert torch.allclose(obs[..., OBS_LAYOUT["time_fraction"]], torch.full((3, 4, 1), 10 / 800))
+    slots = obs[..., OBS_LAYOUT["obstacles"]].reshape(3, 4, 5, 5)
+    assert torch.allclose(slots[:, 0, 0], torch.stack([-pos[:, 0, 0], -pos[:, 0, 1], torch.full((3,), 1.2),
+                                                       torch.full((3,), 0.3), torch.ones(3)], -1), atol=1e-6)
+    assert slots[:, :, 3:].abs().max() == 0  # inactive slots are all zeros
+    assert torch.allclose(state[:, STATE_LAYOUT["drones"]].reshape(3, 4, 23), obs[..., :23])
+    assert torch.allclose(state[:, STATE_LAYOUT["evader_pos"]], e)
+    heading = obs[..., OBS_LAYOUT["heading"]]
+    assert torch.allclose(torch.linalg.vector_norm(heading, dim=-1), torch.ones(3, 4), atol=1e-5)
+
+
+def test_drones_and_evader_stay_in_free_space():
+    n = 32
+    env = PursuitEvasionEnv(n, EnvConfig(episode_length=400), seed=1)
+    tasks = central_tower_tasks(n)
+    env.reset(tasks)
+    g = torch.Generator().manual_seed(0)
+    hits = collisions = 0
+    # Full-throttle random rates: drones slam into the walls, the ceiling and the obstacles.
+    for _ in range(400):
+        a = torch.rand(n, 4, 4, generator=g) * 2 - 1
+        a[..., 3] = a[..., 3].abs()
+        out = env.step(a)
+        hits += int(out.info["hit_boundary"].sum())
+        collisions += int(out.info["collision"].sum())
+        for pts in (env.drones.pos, env.evader_pos[:, None]):
+            d = cylinder_surface_distance(pts, tasks.obstacle_xy[:, :3], tasks.obstacle_radius[:, :3],
+                                          tasks.obstacle_height[:, :3])
+            assert d.min() > -1e-5
+            assert torch.linalg.vector_norm(pts[..., :2], dim=-1).max() <= 0.9 + 1e-5
+            assert pts[..., 2].min() >= 0 and pts[..., 2].max() <= 1.2 + 1e-6
+        assert torch.linalg.vector_norm(env.drones.vel, dim=-1).max() <= 1.0 + 1e-5
+    assert hits > 0 and collisions > 0  # the walls and the obstacles were really tested
+
+
+def test_evader_keeps_its_speed_in_open_space():
+    tasks = TaskBatch.single([[0.5, 0.0, 0.6]] + FAR, [0.0, 0.2, 0.6], evader_speed=2.4)
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks)
+    env.step(hover(env))
+    speed = torch.linalg.vector_norm(env.evader_vel).item()
+    assert speed == pytest.approx(2.4, rel=1e-4)
+
+
+def test_floor_holds_a_landed_drone_still():
+    tasks = TaskBatch.single([[0.3, 0.0, 0.3]] + FAR, [0.0, 0.7, 0.6], evader_speed=0.0)
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks)
+    a = hover(env)
+    a[0, 0, 3] = -1.0  # drone 0 cuts its thrust
+    for _ in range(100):
+        env.step(a)
+    s = env.drones
+    assert s.pos[0, 0, 2].item() == 0.0
+    assert s.vel[0, 0].abs().max() == 0 and s.ang_vel[0, 0].abs().max() == 0
+    assert s.pos[0, 0, :2].tolist() == pytest.approx([0.3, 0.0], abs=1e-3)
+
+
+def test_same_seed_same_trajectory_and_batch_independence():
+    def run(tasks, seed, steps=150):
+        env = PursuitEvasionEnv(tasks.num_envs)
+        env.reset(tasks)
+        g = torch.Generator().manual_seed(seed)
+        traj = []
+        for _ in range(steps):
+            acts = torch.rand(tasks.num_envs, 4, 4, generator=g) * 2 - 1
+            out = env.step(acts)
+            traj.append(out.obs)
+        return torch.stack(traj), g
+
+    tasks = central_tower_tasks(6)
+    tasks.evader_pos[:, 0] = torch.linspace(-0.3, 0.3, 6)
+    a, _ = run(tasks, 5)
+    b, _ = run(tasks, 5)
+    assert torch.equal(a, b)
+    # Env 4 alone, fed the same actions it got in the batch, follows the same trajectory.
+    g = torch.Generator().manual_seed(5)
+    actions = [torch.rand(6, 4, 4, generator=g) * 2 - 1 for _ in range(150)]
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks[4])
+    single = torch.stack([env.step(act[4:5]).obs for act in actions])
+    assert torch.allclose(single[:, 0], a[:, 4], atol=1e-5)
+
+
+def test_bad_actions_are_refused_with_the_bad_value():
+    env = PursuitEvasionEnv(2)
+    env.reset(central_tower_tasks(2))
+    with pytest.raises(ValueError, match=r"shape \(2, 4, 3\)"):
+        env.step(torch.zeros(2, 4, 3))
+    with pytest.raises(TypeError, match="floating point"):
+        env.step(torch.zeros(2, 4, 4, dtype=torch.long))
+    with pytest.raises(TypeError, match="torch.Tensor"):
+        env.step([[0.0] * 4] * 4)
+    bad = torch.zeros(2, 4, 4)
+    bad[1, 2, 3] = float("nan")
+    with pytest.raises(ValueError, match=r"nan at \[env, drone, channel\] = \[1, 2, 3\]"):
+        env.step(bad)
+    bad[1, 2, 3] = float("inf")
+    with pytest.raises(ValueError, match="inf"):
+        env.step(bad)
+    assert torch.isfinite(env.drones.pos).all()  # nothing reached the state
+
+
+def test_step_before_reset():
+    with pytest.raises(RuntimeError, match="reset"):
+        PursuitEvasionEnv(1).step(torch.zeros(1, 4, 4))
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("catch_radius", -0.1, "catch_radius must be > 0: got -0.1"),
+    ("catch_radius", 0.0, "catch_radius must be > 0: got 0"),
+    ("evader_speed", -1.0, "evader_speed must be >= 0: got -1"),
+    ("obstacle_radius", -0.3, "obstacle_radius must be > 0: got -0.3"),
+])
+def test_bad_task_values_are_named(field, value, message):
+    tasks = central_tower_tasks(2)
+    getattr(tasks, field)[1] = value
+    with pytest.raises(ValueError, match=message):
+        PursuitEvasionEnv(2).reset(tasks)
+
+
+def test_bad_task_geometry_is_named():
+    tasks = central_tower_tasks(1)
+    tasks.obstacle_xy[0, 1] = torch.tensor([1.0, 0.0])
+    with pytest.raises(ValueError, match=r"obstacle_xy .*got 1"):
+        PursuitEvasionEnv(1).reset(tasks)
+    tasks = central_tower_tasks(1)
+    tasks.drone_pos[0, 2] = torch.tensor([0.1, 0.0, 0.5])  # inside the central tower
+    with pytest.raises(ValueError, match=r"drone_pos must be at least 0.0 m from every active obstacle.*\(0, 2\)"):
+        PursuitEvasionEnv(1).reset(tasks)
+    tasks = central_tower_tasks(1)
+    tasks.evader_pos[0] = torch.tensor([0.0, 0.95, 0.5])
+    with pytest.raises(ValueError, match="evader_pos must lie inside the arena"):
+        PursuitEvasionEnv(1).reset(tasks)
+    with pytest.raises(ValueError, match="2 tasks for 3 envs"):
+        PursuitEvasionEnv(3).reset(central_tower_tasks(2))
+    with pytest.raises(ValueError, match="num_envs"):
+        PursuitEvasionEnv(0)
