@@ -66,9 +66,11 @@ def blocked_grid(obstacles, radius: torch.Tensor | None = None, height: torch.Te
         xy = obstacles
     if tall_only:
         active = active & (height >= TALL_THRESHOLD)
-    centres = cell_centres(xy.device)
-    dist = torch.linalg.vector_norm(centres[None, :, None, :] - xy[:, None, :, :], dim=-1)  # [E, C, M]
-    covered = ((dist <= (radius + DRONE_COLLISION_RADIUS)[:, None, :]) & active[:, None, :]).any(-1)
+    centres = cell_centres(xy.device)[None, :, None, :]
+    # squared distances [E, C, M], per coordinate: several times faster than a norm over a size-2 axis
+    dist2 = (centres[..., 0] - xy[:, None, :, 0]) ** 2 + (centres[..., 1] - xy[:, None, :, 1]) ** 2
+    reach2 = torch.where(active, (radius + DRONE_COLLISION_RADIUS) ** 2, -1.0)  # inactive: no reach
+    covered = (dist2 <= reach2[:, None, :]).any(-1)
     return covered | ~inside_cells(xy.device)
 
 
@@ -81,25 +83,23 @@ def connected_components(blocked: torch.Tensor) -> torch.Tensor:
     labels are then constant on each component, and the component's smallest cell keeps its own
     index because no label ever leaves its component.
     """
-    E = blocked.shape[0]
-    free = ~blocked.view(E, GRID_SIZE, GRID_SIZE)
+    E, device = blocked.shape[0], blocked.device
+    blocked_2d = blocked.reshape(E, GRID_SIZE, GRID_SIZE)
     sentinel = NUM_CELLS  # above every label: blocked cells never win a minimum
-    index = torch.arange(NUM_CELLS, device=blocked.device).view(1, GRID_SIZE, GRID_SIZE)
-    labels = torch.where(free, index, sentinel)
-    padded = torch.full((E, GRID_SIZE + 2, GRID_SIZE + 2), sentinel, dtype=torch.long,
-                        device=blocked.device)
+    labels = torch.arange(NUM_CELLS, dtype=torch.int32, device=device).repeat(E, 1)  # int32: faster
+    labels = labels.masked_fill_(blocked, sentinel).view(E, GRID_SIZE, GRID_SIZE)
+    padded = torch.full((E, GRID_SIZE + 2, GRID_SIZE + 2), sentinel, dtype=torch.int32, device=device)
     while True:
         padded[:, 1:-1, 1:-1] = labels
         new = torch.minimum(torch.minimum(padded[:, :-2, 1:-1], padded[:, 2:, 1:-1]),
                             torch.minimum(padded[:, 1:-1, :-2], padded[:, 1:-1, 2:]))
-        new = torch.where(free, torch.minimum(new, labels), sentinel).view(E, NUM_CELLS)
-        jumped = new.gather(1, new.clamp(max=NUM_CELLS - 1))
-        new = torch.where(free.view(E, NUM_CELLS), torch.minimum(new, jumped), sentinel)
-        new = new.view(E, GRID_SIZE, GRID_SIZE)
+        new = torch.minimum(new, labels).masked_fill_(blocked_2d, sentinel).view(E, NUM_CELLS)
+        jumped = new.gather(1, new.clamp(max=NUM_CELLS - 1).long())
+        new = torch.minimum(new, jumped).masked_fill_(blocked, sentinel).view(E, GRID_SIZE, GRID_SIZE)
         if torch.equal(new, labels):
             break
         labels = new
-    return torch.where(free, labels, -1).view(E, NUM_CELLS)
+    return labels.view(E, NUM_CELLS).long().masked_fill_(blocked, -1)
 
 
 def feasible_from_labels(labels: torch.Tensor, drone_cells: torch.Tensor,

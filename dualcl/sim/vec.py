@@ -60,3 +60,12 @@ def quat_from_rotvec(v: Vec) -> Quat:
     # sin(half) / angle -> 1/2 as angle -> 0; the series branch avoids 0 / 0.
     k = torch.where(angle > 1e-4, torch.sin(half) / angle.clamp(min=1e-12), 0.5 - angle * angle / 48)
     return (torch.cos(half), v[0] * k, v[1] * k, v[2] * k)
+
+
+def quat_rotate_inverse(q: Quat, v: Vec) -> Vec:
+    """World vector -> body frame: R(q)^T v."""
+    w, x, y, z = q
+    # t = 2 (q_vec x v); v' = v - w t + q_vec x t  (rotation by the conjugate)
+    tx, ty, tz = 2 * (y * v[2] - z * v[1]), 2 * (z * v[0] - x * v[2]), 2 * (x * v[1] - y * v[0])
+    return (v[0] - w * tx + (y * tz - z * ty), v[1] - w * ty + (z * tx - x * tz),
+            v[2] - w * tz + (x * ty - y * tx))

@@ -1,0 +1,98 @@
+"""`dualcl`: one command with a subcommand per job. Run `dualcl SUBCOMMAND --help`."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise SystemExit(f"--device {name}: CUDA is not available on this machine (torch {torch.__version__})")
+    return torch.device(name)
+
+
+def cmd_render(args) -> int:
+    from dualcl.env.pursuit import EnvConfig
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.render import render_episode
+    from dualcl.eval.rollout import record_episode
+    from dualcl.policies.scripted import make_policy
+
+    device = pick_device(args.device)
+    sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
+                           device=device)
+    tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
+    policy = make_policy(args.policy)
+    meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed}
+    ep = record_episode(policy, tasks, EnvConfig(episode_length=args.steps), meta=meta)
+    paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem}-{args.policy}",
+                           video=None if args.video == "none" else args.video)
+    metrics = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed,
+               "catch_radius": ep.catch_radius, "evader_speed": ep.evader_speed, "captured": ep.captured,
+               "capture_step": ep.capture_step, "capture_time_s": round(ep.capture_step * ep.dt, 3),
+               "collisions": ep.collisions, "min_distance": round(ep.min_distance, 4),
+               "files": {k: str(v) for k, v in paths.items()}}
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    print(f"{args.scenario} / {args.policy} (seed {args.seed}, d_c = {ep.catch_radius} m, "
+          f"v_e = {ep.evader_speed} m/s): " + (f"captured at step {ep.capture_step} "
+                                                f"({ep.capture_step * ep.dt:.2f} s)" if ep.captured else
+                                                f"not captured in {args.steps} steps"))
+    print(f"  collisions (drone-steps): {ep.collisions}, closest approach {ep.min_distance:.3f} m")
+    for kind, path in paths.items():
+        print(f"  {kind}: {path}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    if args.what == "sim":
+        from dualcl.bench.sim import main as bench_sim
+        return bench_sim(args)
+    raise SystemExit(f"unknown benchmark {args.what!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dualcl", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("render", help="play one episode and write a PNG (top + side view) and a GIF")
+    r.add_argument("--scenario", default="3-central-tower", help="scenario name or YAML file")
+    r.add_argument("--policy", default="chase", help="built-in policy: hover, random, chase")
+    r.add_argument("--out", default="runs/render", help="output folder")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--catch-radius", type=float, default=0.12, help="d_c [m]")
+    r.add_argument("--evader-speed", type=float, default=2.4, help="v_e [m/s]")
+    r.add_argument("--steps", type=int, default=800, help="episode length T")
+    r.add_argument("--video", choices=["gif", "mp4", "none"], default="gif")
+    r.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    r.set_defaults(fn=cmd_render)
+
+    b = sub.add_parser("bench", help="print speed figures (env-steps/s)")
+    b.add_argument("what", choices=["sim"])
+    b.add_argument("--envs", type=int, nargs="+", default=[256, 1024, 4096])
+    b.add_argument("--compile", action="store_true", help="also time torch.compile")
+    b.add_argument("--steps", type=int, default=200, help="timed steps per setting")
+    b.add_argument("--loop-envs", type=int, default=16, help="envs in the per-environment Python loop baseline")
+    b.add_argument("--device", default="cpu")
+    b.add_argument("--json", help="write the table here")
+    b.set_defaults(fn=cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"dualcl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
