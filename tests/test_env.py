@@ -245,3 +245,37 @@ def test_bad_task_geometry_is_named():
         PursuitEvasionEnv(3).reset(central_tower_tasks(2))
     with pytest.raises(ValueError, match="num_envs"):
         PursuitEvasionEnv(0)
+
+
+def test_auto_reset_from_a_sampler_is_seeded():
+    from dualcl.env.scenarios import TrainingTaskSampler
+
+    def run(seed):
+        env = PursuitEvasionEnv(8, EnvConfig(episode_length=20), task_sampler=TrainingTaskSampler(), seed=seed)
+        obs, _ = env.reset()
+        starts = [obs[..., OBS_LAYOUT["pos"]].clone()]
+        for _ in range(45):  # two automatic resets
+            out = env.step(torch.zeros(8, 4, 4))
+            if bool(out.done.any()):
+                starts.append(out.obs[..., OBS_LAYOUT["pos"]].clone())
+                assert env.t.max() == 0
+        return torch.stack(starts)
+
+    a, b, c = run(0), run(0), run(1)
+    assert a.shape[0] == 3 and torch.equal(a, b) and not torch.equal(a, c)
+    assert not torch.equal(a[0], a[1])  # a new task after the reset
+
+
+def test_partial_reset_keeps_running_envs():
+    tasks = central_tower_tasks(2)
+    env = PursuitEvasionEnv(2, EnvConfig(episode_length=10))
+    env.reset(tasks)
+    for _ in range(4):
+        env.step(hover(env))
+    env.t[0] = 9  # env 0 is about to finish, env 1 is at step 4
+    before = env.drones.pos[1].clone()
+    out = env.step(hover(env))
+    assert out.done.tolist() == [True, False]
+    assert env.t.tolist() == [0, 5]
+    assert torch.allclose(env.drones.pos[0], tasks.drone_pos[0])  # restarted
+    assert torch.allclose(env.drones.pos[1], before, atol=1e-4)  # kept flying (hovering)

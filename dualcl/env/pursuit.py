@@ -230,7 +230,8 @@ class PursuitEvasionEnv:
             if isinstance(fresh, torch.Tensor):
                 m = done.view(-1, *([1] * (fresh.dim() - 1)))
                 return torch.where(m, fresh, old)
-            return type(fresh)(*(merge(f, o) for f, o in zip(fresh, old)))
+            merged = [merge(f, o) for f, o in zip(fresh, old)]
+            return type(fresh)(*merged) if hasattr(fresh, "_fields") else tuple(merged)
         for k, old in running.items():
             setattr(self, k, merge(getattr(self, k), old))
         return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,

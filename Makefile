@@ -1,0 +1,32 @@
+# Two commands matter on a fresh machine: `make run` and `make test` (both set up .venv/ first).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+# torch 2.13.0: on this project's machines pip takes the CPU wheel from local disk (find-links);
+# elsewhere plain PyPI serves the CUDA build for Linux. Override e.g. TORCH="torch==2.13.0+cpu".
+TORCH  ?= torch==2.13.0
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup run test bench clean
+
+$(STAMP): pyproject.toml Makefile
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --disable-pip-version-check "$(TORCH)"
+	$(BIN)/pip install -q --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+# The main job on a small default: one episode of 3-Central Tower with the built-in chase policy,
+# capture metrics printed, PNG + GIF written to runs/demo/.
+run: setup
+	$(BIN)/dualcl render --scenario 3-central-tower --policy chase --seed 0 --out runs/demo
+
+test: setup
+	$(BIN)/pytest -q
+
+bench: setup
+	$(BIN)/dualcl bench sim --envs 256 1024 4096 --compile --json runs/bench/sim.json
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

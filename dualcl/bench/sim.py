@@ -1,0 +1,175 @@
+"""Simulator speed in env-steps/s: the batched env (eager and compiled) against a per-env Python loop.
+
+One env-step = one ``PursuitEvasionEnv.step`` of one environment copy: all four drones advanced
+through the Crazyflie model (2 physics substeps), the evader moved by Eq. (1), capture/collision
+judged, rewards and the observations [4, 70] and critic state [124] computed. Batched, E copies
+step at once, so env-steps/s = E * steps / seconds. Random actions uniform in [-1, 1] are drawn
+on the device inside the timed loop, as an RL loop would produce them.
+
+Timing window: the env is reset from the training distribution (``TrainingTaskSampler``, with
+obstacles), stepped ``WARMUP`` steps, then timed. The timed window never contains an episode end
+(auto-reset on step 800): when it would reach one, the timer stops, the env is reset untimed and
+timing resumes, so ``--steps`` larger than 800 - WARMUP also works.
+Compiled rows start from ``torch._dynamo.reset()`` so each compiles afresh with static shapes;
+their compile + warm-up seconds are reported apart and are not in env-steps/s.
+The baseline is ``--loop-envs`` separate ``PursuitEvasionEnv(1)`` stepped one after another in a
+Python loop (same model, batch of one each, eager), timed over min(steps, 50) steps.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import sys
+import time
+
+import torch
+
+from dualcl.env.pursuit import PursuitEvasionEnv
+from dualcl.env.scenarios import TrainingTaskSampler
+
+WARMUP = 20
+LOOP_STEPS = 50
+RESET_REPS = 10
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def time_steps(envs: list[PursuitEvasionEnv], sampler, steps: int, g: torch.Generator) -> float:
+    """Seconds for ``steps`` steps of every env in ``envs`` (stepped in a Python loop), random
+    actions included, episode ends excluded (see the module docstring). Envs must be freshly reset
+    and warmed up by WARMUP steps."""
+    device, limit = envs[0].device, envs[0].config.episode_length - 1
+    t, done, total = WARMUP, 0, 0.0
+    while done < steps:
+        if t >= limit:  # an episode end is next: reset outside the timer
+            for env in envs:
+                env.reset(sampler.sample(env.num_envs, g))
+            t = 0
+        n = min(steps - done, limit - t)
+        _sync(device)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            for env in envs:
+                env.step(torch.rand(env.num_envs, env.num_drones, 4, generator=g, device=device) * 2 - 1)
+        _sync(device)
+        total += time.perf_counter() - t0
+        t, done = t + n, done + n
+    return total
+
+
+def warm_up(envs: list[PursuitEvasionEnv], sampler, g: torch.Generator) -> float:
+    """Reset every env from the sampler and step it WARMUP times; returns the seconds taken."""
+    device = envs[0].device
+    _sync(device)
+    t0 = time.perf_counter()
+    for env in envs:
+        env.reset(sampler.sample(env.num_envs, g))
+    for _ in range(WARMUP):
+        for env in envs:
+            env.step(torch.rand(env.num_envs, env.num_drones, 4, generator=g, device=device) * 2 - 1)
+    _sync(device)
+    return time.perf_counter() - t0
+
+
+def bench_batched(num_envs: int, steps: int, device, compile: bool, g) -> dict:
+    sampler = TrainingTaskSampler(device=device)
+    env = PursuitEvasionEnv(num_envs, device=device)
+    if compile:
+        torch._dynamo.reset()
+        env.compile()
+    warm_s = warm_up([env], sampler, g)
+    sec = time_steps([env], sampler, steps, g)
+    return {"envs": num_envs, "mode": "compiled" if compile else "eager", "steps": steps,
+            "seconds": sec, "env_steps_per_s": num_envs * steps / sec,
+            "compile_warmup_s": warm_s if compile else None}
+
+
+def bench_loop(loop_envs: int, steps: int, device, g) -> dict:
+    sampler = TrainingTaskSampler(device=device)
+    envs = [PursuitEvasionEnv(1, device=device) for _ in range(loop_envs)]
+    warm_up(envs, sampler, g)
+    sec = time_steps(envs, sampler, steps, g)
+    return {"envs": loop_envs, "mode": "python loop of env(1)", "steps": steps, "seconds": sec,
+            "env_steps_per_s": loop_envs * steps / sec, "compile_warmup_s": None}
+
+
+def bench_reset(num_envs: int, device, g, reps: int = RESET_REPS) -> dict:
+    """Median ms of sampler.sample(num_envs) alone and of sample + env.reset together."""
+    sampler = TrainingTaskSampler(device=device)
+    env = PursuitEvasionEnv(num_envs, device=device)
+    env.reset(sampler.sample(num_envs, g))  # first-call overheads out of the figures
+    sample_ms, total_ms = [], []
+    for _ in range(reps):
+        _sync(device)
+        t0 = time.perf_counter()
+        tasks = sampler.sample(num_envs, g)
+        _sync(device)
+        t1 = time.perf_counter()
+        env.reset(tasks)
+        _sync(device)
+        t2 = time.perf_counter()
+        sample_ms.append(1e3 * (t1 - t0))
+        total_ms.append(1e3 * (t2 - t0))
+    return {"envs": num_envs, "reps": reps, "sample_ms_median": statistics.median(sample_ms),
+            "sample_and_reset_ms_median": statistics.median(total_ms)}
+
+
+def machine_info(device: torch.device) -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    info = {"cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "device": str(device), "python": platform.python_version()}
+    if device.type == "cuda":
+        info["gpu"] = torch.cuda.get_device_name(device)
+    return info
+
+
+def main(args) -> int:
+    from dualcl.cli import pick_device
+    device = pick_device(args.device)
+    g = torch.Generator(device=device).manual_seed(0)
+    loop_steps = min(args.steps, LOOP_STEPS)
+    _log(f"[bench] loop baseline: {args.loop_envs} x env(1), {loop_steps} steps ...")
+    loop = bench_loop(args.loop_envs, loop_steps, device, g)
+    _log(f"[bench]   {loop['env_steps_per_s']:.0f} env-steps/s")
+    rows = []
+    for n in args.envs:
+        for compile in ([False, True] if args.compile else [False]):
+            _log(f"[bench] {n} envs, {'compiled' if compile else 'eager'}, {args.steps} steps ...")
+            row = bench_batched(n, args.steps, device, compile, g)
+            row["x_loop"] = row["env_steps_per_s"] / loop["env_steps_per_s"]
+            rows.append(row)
+            _log(f"[bench]   {row['env_steps_per_s']:.0f} env-steps/s")
+    n_reset = max(args.envs)
+    _log(f"[bench] reset timing, {n_reset} envs x {RESET_REPS} ...")
+    reset = bench_reset(n_reset, device, g)
+    info = machine_info(device)
+
+    print("| envs | mode | env-steps/s | x loop | compile + warm-up s |")
+    print("|---:|---|---:|---:|---:|")
+    print(f"| {loop['envs']} | python loop of env(1) | {loop['env_steps_per_s']:,.0f} | 1.0 | |")
+    for r in rows:
+        c = "" if r["compile_warmup_s"] is None else f"{r['compile_warmup_s']:.1f}"
+        print(f"| {r['envs']} | {r['mode']} | {r['env_steps_per_s']:,.0f} | {r['x_loop']:.1f} | {c} |")
+    print(f"\nreset of {reset['envs']} envs (median of {reset['reps']}): sample + reset "
+          f"{reset['sample_and_reset_ms_median']:.1f} ms, of which sampling {reset['sample_ms_median']:.1f} ms")
+    print(f"machine: {info['cpu']}; torch {info['torch']}; {info['threads']} threads; device {info['device']}"
+          + (f" ({info['gpu']})" if "gpu" in info else ""))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"loop_baseline": loop, "rows": rows, "reset": reset, "machine": info,
+                       "warmup_steps": WARMUP, "command": sys.argv}, f, indent=2)
+        _log(f"[bench] wrote {args.json}")
+    return 0

@@ -1,0 +1,259 @@
+"""Render a recorded :class:`~dualcl.eval.rollout.Episode`: a still figure and an animation.
+
+``render_episode`` writes ``<name>.png`` with two panels side by side, a top view (x-y) and a
+side view (x-z), both to scale: the arena, the obstacles as filled circles / rectangles of their
+true size (tall ones, which reach the ceiling, dark grey; low ones light grey), each drone's
+trajectory, the evader's trajectory in red and, when the evader was caught, the capture point
+with the catch radius around it. It also writes an animation of the top view (markers with short
+trails, every ``stride``-th recorded step) as a GIF through PIL, or as an MP4 through ffmpeg.
+
+Everything is drawn on :class:`matplotlib.figure.Figure` objects with the Agg canvas, so no
+pyplot global state is touched and no display is needed.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
+from PIL import Image
+
+from dualcl.eval.rollout import Episode
+
+DRONE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink",
+                 "tab:olive", "tab:cyan")
+EVADER_COLOUR = "tab:red"
+TALL_COLOUR, LOW_COLOUR = "0.35", "0.78"
+MAX_FRAMES = 220  # the animation's stride grows until it has at most this many frames
+TRAIL_SECONDS = 0.5  # length of the trails behind the markers in the animation
+ANIMATION_SIZE_IN, ANIMATION_DPI = 4.0, 60
+GIF_COLOURS, GIF_PALETTE_SAMPLES = 64, 8
+
+
+def check_episode(ep: Episode) -> int:
+    """Validate the trajectory shapes and return the number of recorded states T + 1."""
+    d, e = np.shape(ep.drone_pos), np.shape(ep.evader_pos)
+    if len(d) != 3 or d[2] != 3 or d[0] == 0 or d[1] == 0:
+        raise ValueError(f"drone_pos must be a non-empty [T + 1, N, 3] array, got shape {d}")
+    if len(e) != 2 or e[1] != 3 or e[0] == 0:
+        raise ValueError(f"evader_pos must be a non-empty [T + 1, 3] array, got shape {e}")
+    if d[0] != e[0]:
+        raise ValueError(f"drone_pos {d} and evader_pos {e} cover different numbers of steps")
+    if ep.captured and not 0 <= ep.capture_step < d[0]:
+        raise ValueError(f"capture_step {ep.capture_step} is outside the recorded steps 0..{d[0] - 1}")
+    return d[0]
+
+
+def is_tall(height: float, ep: Episode) -> bool:
+    """A tall obstacle reaches the ceiling and cannot be flown over."""
+    return height >= ep.arena_height - 1e-6
+
+
+def obstacle_colour(height: float, ep: Episode) -> str:
+    return TALL_COLOUR if is_tall(height, ep) else LOW_COLOUR
+
+
+def draw_arena_top(ax: Axes, ep: Episode) -> None:
+    """Arena wall and obstacles (filled circles of their true radius) in the x-y plane."""
+    ax.add_patch(Circle((0, 0), ep.arena_radius, fill=False, edgecolor="k", linewidth=1.2, zorder=1))
+    for x, y, h, r in ep.obstacles:
+        ax.add_patch(Circle((x, y), r, facecolor=obstacle_colour(h, ep), edgecolor="0.2", linewidth=0.6,
+                            zorder=2))
+    lim = 1.06 * ep.arena_radius
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def draw_capture(ax: Axes, ep: Episode, axes: tuple[int, int]) -> None:
+    """Star at the evader's position at the capture step and the catch radius around it."""
+    if not ep.captured:
+        return
+    p = ep.evader_pos[ep.capture_step, list(axes)]
+    ax.add_patch(Circle(tuple(p), ep.catch_radius, fill=False, edgecolor="k", linestyle="--", linewidth=0.8,
+                        zorder=5))
+    ax.plot(*p, marker="*", markersize=14, color="gold", markeredgecolor="k", linestyle="none", zorder=6,
+            label="capture")
+
+
+def draw_trajectories(ax: Axes, ep: Episode, axes: tuple[int, int]) -> None:
+    """Each drone's and the evader's path projected on ``axes``, with a marker at the start."""
+    for i in range(ep.drone_pos.shape[1]):
+        c = DRONE_COLOURS[i % len(DRONE_COLOURS)]
+        path = ep.drone_pos[:, i][:, list(axes)]
+        ax.plot(path[:, 0], path[:, 1], color=c, linewidth=1.2, zorder=3, label=f"drone {i}")
+        ax.plot(*path[0], marker="o", markersize=6, color=c, markeredgecolor="k", zorder=4)
+    path = ep.evader_pos[:, list(axes)]
+    ax.plot(path[:, 0], path[:, 1], color=EVADER_COLOUR, linewidth=1.6, zorder=3, label="evader")
+    ax.plot(*path[0], marker="s", markersize=6, color=EVADER_COLOUR, markeredgecolor="k", zorder=4)
+    draw_capture(ax, ep, axes)
+
+
+def draw_top_view(ax: Axes, ep: Episode) -> None:
+    """Top view (x-y): arena, obstacles to scale, trajectories and the capture point."""
+    draw_arena_top(ax, ep)
+    draw_trajectories(ax, ep, (0, 1))
+    ax.set_title("top view (x-y)")
+
+
+def draw_side_view(ax: Axes, ep: Episode) -> None:
+    """Side view (x-z): floor, ceiling, walls, obstacles as rectangles to scale, trajectories."""
+    R, H = ep.arena_radius, ep.arena_height
+    ax.plot([-R, R], [0, 0], color="k", linewidth=1.2)
+    ax.plot([-R, R], [H, H], color="k", linewidth=1.2)
+    ax.plot([-R, -R], [0, H], color="k", linewidth=1.2)
+    ax.plot([R, R], [0, H], color="k", linewidth=1.2)
+    for x, _, h, r in ep.obstacles:
+        ax.add_patch(Rectangle((x - r, 0), 2 * r, h, facecolor=obstacle_colour(h, ep), edgecolor="0.2",
+                               linewidth=0.6, alpha=0.8, zorder=2))
+    draw_trajectories(ax, ep, (0, 2))
+    ax.set_xlim(-1.06 * R, 1.06 * R)
+    ax.set_ylim(-0.06 * R, H + 0.06 * R)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_title("side view (x-z)")
+
+
+def episode_title(ep: Episode) -> str:
+    """Scenario/policy line (from ``ep.meta``) and the outcome line."""
+    head = " | ".join(f"{k}: {ep.meta[k]}" for k in ("scenario", "policy", "seed") if k in ep.meta)
+    if ep.captured:
+        outcome = f"captured at step {ep.capture_step} (t = {ep.capture_step * ep.dt:.2f} s)"
+    else:
+        outcome = "not captured"
+    outcome += f" | collisions: {ep.collisions} | min distance: {ep.min_distance:.3f} m"
+    return f"{head}\n{outcome}" if head else outcome
+
+
+def render_figure(ep: Episode, path: Path) -> None:
+    """The two-panel still image."""
+    fig = Figure(figsize=(11, 5.4), dpi=110)
+    FigureCanvasAgg(fig)
+    top, side = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1]})
+    draw_top_view(top, ep)
+    draw_side_view(side, ep)
+    handles, labels = top.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False, fontsize=9)
+    fig.suptitle(episode_title(ep), fontsize=11)
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.16, top=0.86, wspace=0.18)
+    fig.savefig(path)
+
+
+def frame_steps(num_states: int, stride: int) -> np.ndarray:
+    """Recorded steps shown in the animation: every ``stride``-th one (``stride`` raised so that
+    there are at most MAX_FRAMES of them), starting at step 0."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    stride = max(stride, -(-num_states // MAX_FRAMES))
+    return np.arange(0, num_states, stride)
+
+
+def animation_frames(ep: Episode, steps: np.ndarray):
+    """Yield the top-view animation frames as [H, W, 3] uint8 arrays."""
+    fig = Figure(figsize=(ANIMATION_SIZE_IN, ANIMATION_SIZE_IN), dpi=ANIMATION_DPI)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.02, 0.02, 0.96, 0.88))
+    draw_arena_top(ax, ep)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+    n = ep.drone_pos.shape[1]
+    colours = [DRONE_COLOURS[i % len(DRONE_COLOURS)] for i in range(n)] + [EVADER_COLOUR]
+    paths = [ep.drone_pos[:, i, :2] for i in range(n)] + [ep.evader_pos[:, :2]]
+    trails = [ax.plot([], [], color=c, linewidth=1.2, zorder=3)[0] for c in colours]
+    markers = [ax.plot([], [], marker="o", markersize=6, color=c, markeredgecolor="k", zorder=4)[0]
+               for c in colours]
+    markers[-1].set_marker("s")
+    catch = ax.add_patch(Circle((0, 0), ep.catch_radius, fill=False, edgecolor=EVADER_COLOUR, linestyle="--",
+                                linewidth=0.8, zorder=4))
+    star = ax.plot([], [], marker="*", markersize=12, color="gold", markeredgecolor="k", zorder=6)[0]
+    if ep.captured:
+        star.set_data(*ep.evader_pos[ep.capture_step, :2, None])
+    title = ax.set_title("", fontsize=10)
+    trail = max(1, round(TRAIL_SECONDS / ep.dt))
+    for k in steps:
+        lo = max(0, k - trail)
+        for line, dot, path in zip(trails, markers, paths):
+            line.set_data(path[lo:k + 1, 0], path[lo:k + 1, 1])
+            dot.set_data(path[k:k + 1, 0], path[k:k + 1, 1])
+        catch.center = tuple(ep.evader_pos[k, :2])
+        caught = ep.captured and k >= ep.capture_step
+        star.set_visible(caught)
+        title.set_text(f"t = {k * ep.dt:.2f} s" + ("   captured" if caught else ""))
+        canvas.draw()
+        yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def save_gif(frames, path: Path, fps: int) -> None:
+    """GIF with one shared, undithered palette (from a sample of frames), which keeps it small."""
+    frames = list(frames)
+    sample = np.concatenate(frames[::max(1, len(frames) // GIF_PALETTE_SAMPLES)] + frames[-1:], axis=0)
+    palette = Image.fromarray(sample).quantize(GIF_COLOURS, dither=Image.Dither.NONE)
+    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps, loop=0, optimize=True)
+
+
+def find_ffmpeg() -> str:
+    """The ffmpeg executable from imageio-ffmpeg, else from PATH; RuntimeError when neither exists."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        exe = shutil.which("ffmpeg")
+    else:
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    if exe is None:
+        raise RuntimeError("video='mp4' needs ffmpeg, which was not found (install imageio-ffmpeg or put "
+                           "ffmpeg on PATH); use video='gif' instead")
+    return exe
+
+
+def save_mp4(frames, path: Path, fps: int, exe: str) -> None:
+    """Pipe raw RGB frames into the ffmpeg executable ``exe`` (H.264)."""
+    frames = iter(frames)
+    first = next(frames)
+    h, w = first.shape[:2]
+    cmd = [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
+           "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p", "-vcodec", "libx264", str(path)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    for f in (first, *frames):
+        proc.stdin.write(f.tobytes())
+    _, err = proc.communicate()
+    if proc.returncode != 0:
+        raise RuntimeError(f"ffmpeg failed ({proc.returncode}): {err.decode(errors='replace').strip()}")
+
+
+def render_episode(ep: Episode, out_dir: str | Path, name: str = "episode", video: str | None = "gif",
+                   fps: int = 25, stride: int = 4) -> dict[str, Path]:
+    """Write ``<name>.png`` (top and side view) and, unless ``video`` is None, the top-view
+    animation ``<name>.gif`` or ``<name>.mp4`` into ``out_dir`` (created if needed).
+
+    The animation shows every ``stride``-th recorded step (more if that would exceed MAX_FRAMES
+    frames) at ``fps`` frames per second. Returns the written paths keyed "png" and "gif"/"mp4".
+    """
+    num_states = check_episode(ep)
+    if video not in (None, "gif", "mp4"):
+        raise ValueError(f"video must be 'gif', 'mp4' or None, got {video!r}")
+    if fps < 1:
+        raise ValueError(f"fps must be >= 1, got {fps}")
+    steps = frame_steps(num_states, stride)
+    ffmpeg = find_ffmpeg() if video == "mp4" else None  # fail before any work is done
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {"png": out_dir / f"{name}.png"}
+    render_figure(ep, written["png"])
+    if video == "gif":
+        written["gif"] = out_dir / f"{name}.gif"
+        save_gif(animation_frames(ep, steps), written["gif"], fps)
+    elif video == "mp4":
+        written["mp4"] = out_dir / f"{name}.mp4"
+        save_mp4(animation_frames(ep, steps), written["mp4"], fps, ffmpeg)
+    return written
