@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -22,26 +23,26 @@ def cmd_render(args) -> int:
     from dualcl.env.scenarios import get_scenario
     from dualcl.eval.render import render_episode
     from dualcl.eval.rollout import record_episode
-    from dualcl.policies.scripted import make_policy
+    from dualcl.policies.registry import resolve_policy
 
     device = pick_device(args.device)
     sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
                            device=device)
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
-    policy = make_policy(args.policy)
+    policy = resolve_policy(args.policy, device=device)
     meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed}
     ep = record_episode(policy, tasks, EnvConfig(episode_length=args.steps), meta=meta)
     paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem}-{args.policy}",
                            video=None if args.video == "none" else args.video)
     metrics = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed,
-               "catch_radius": ep.catch_radius, "evader_speed": ep.evader_speed, "captured": ep.captured,
+               "catch_radius": round(ep.catch_radius, 6), "evader_speed": round(ep.evader_speed, 6), "captured": ep.captured,
                "capture_step": ep.capture_step, "capture_time_s": round(ep.capture_step * ep.dt, 3),
                "collisions": ep.collisions, "min_distance": round(ep.min_distance, 4),
                "files": {k: str(v) for k, v in paths.items()}}
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    print(f"{args.scenario} / {args.policy} (seed {args.seed}, d_c = {ep.catch_radius} m, "
-          f"v_e = {ep.evader_speed} m/s): " + (f"captured at step {ep.capture_step} "
+    print(f"{args.scenario} / {args.policy} (seed {args.seed}, d_c = {ep.catch_radius:.3g} m, "
+          f"v_e = {ep.evader_speed:.3g} m/s): " + (f"captured at step {ep.capture_step} "
                                                 f"({ep.capture_step * ep.dt:.2f} s)" if ep.captured else
                                                 f"not captured in {args.steps} steps"))
     print(f"  collisions (drone-steps): {ep.collisions}, closest approach {ep.min_distance:.3f} m")
@@ -57,13 +58,20 @@ def cmd_bench(args) -> int:
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
 
+# Each later part of the system registers its subcommands from its own module with a function
+# `register(subparsers)`; list the module here.
+SUBCOMMAND_MODULES: list[str] = []
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dualcl", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
+    for name in SUBCOMMAND_MODULES:
+        importlib.import_module(name).register(sub)
 
     r = sub.add_parser("render", help="play one episode and write a PNG (top + side view) and a GIF")
     r.add_argument("--scenario", default="3-central-tower", help="scenario name or YAML file")
-    r.add_argument("--policy", default="chase", help="built-in policy: hover, random, chase")
+    r.add_argument("--policy", default="chase", help="built-in policy name or a trained run folder / checkpoint")
     r.add_argument("--out", default="runs/render", help="output folder")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--catch-radius", type=float, default=0.12, help="d_c [m]")

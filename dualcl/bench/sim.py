@@ -9,7 +9,9 @@ on the device inside the timed loop, as an RL loop would produce them.
 Timing window: the env is reset from the training distribution (``TrainingTaskSampler``, with
 obstacles), stepped ``WARMUP`` steps, then timed. The timed window never contains an episode end
 (auto-reset on step 800): when it would reach one, the timer stops, the env is reset untimed and
-timing resumes, so ``--steps`` larger than 800 - WARMUP also works.
+timing resumes, so ``--steps`` larger than 800 - WARMUP also works. env-steps/s is over the whole
+window (the asked figure); the median single-step time is given too, since on a shared machine a
+few stalled steps (another process taking a core) can dominate the total.
 Compiled rows start from ``torch._dynamo.reset()`` so each compiles afresh with static shapes;
 their compile + warm-up seconds are reported apart and are not in env-steps/s.
 The baseline is ``--loop-envs`` separate ``PursuitEvasionEnv(1)`` stepped one after another in a
@@ -42,27 +44,32 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def time_steps(envs: list[PursuitEvasionEnv], sampler, steps: int, g: torch.Generator) -> float:
-    """Seconds for ``steps`` steps of every env in ``envs`` (stepped in a Python loop), random
-    actions included, episode ends excluded (see the module docstring). Envs must be freshly reset
-    and warmed up by WARMUP steps."""
+def time_steps(envs: list[PursuitEvasionEnv], sampler, steps: int, g: torch.Generator) -> list[float]:
+    """Seconds of each of ``steps`` steps of every env in ``envs`` (stepped in a Python loop),
+    random actions included, episode ends excluded (see the module docstring). Envs must be
+    freshly reset and warmed up by WARMUP steps."""
     device, limit = envs[0].device, envs[0].config.episode_length - 1
-    t, done, total = WARMUP, 0, 0.0
-    while done < steps:
+    t, times = WARMUP, []
+    while len(times) < steps:
         if t >= limit:  # an episode end is next: reset outside the timer
             for env in envs:
                 env.reset(sampler.sample(env.num_envs, g))
             t = 0
-        n = min(steps - done, limit - t)
         _sync(device)
         t0 = time.perf_counter()
-        for _ in range(n):
-            for env in envs:
-                env.step(torch.rand(env.num_envs, env.num_drones, 4, generator=g, device=device) * 2 - 1)
-        _sync(device)
-        total += time.perf_counter() - t0
-        t, done = t + n, done + n
-    return total
+        for env in envs:
+            env.step(torch.rand(env.num_envs, env.num_drones, 4, generator=g, device=device) * 2 - 1)
+        _sync(device)  # env.step syncs with the host anyway (done.any()), so this costs ~nothing
+        t1 = time.perf_counter()
+        times.append(t1 - t0)
+        t += 1
+    return times
+
+
+def _rates(num_envs: int, times: list[float]) -> dict:
+    return {"steps": len(times), "seconds": sum(times), "env_steps_per_s": num_envs * len(times) / sum(times),
+            "median_step_ms": 1e3 * statistics.median(times),
+            "env_steps_per_s_median_step": num_envs / statistics.median(times)}
 
 
 def warm_up(envs: list[PursuitEvasionEnv], sampler, g: torch.Generator) -> float:
@@ -86,9 +93,8 @@ def bench_batched(num_envs: int, steps: int, device, compile: bool, g) -> dict:
         torch._dynamo.reset()
         env.compile()
     warm_s = warm_up([env], sampler, g)
-    sec = time_steps([env], sampler, steps, g)
-    return {"envs": num_envs, "mode": "compiled" if compile else "eager", "steps": steps,
-            "seconds": sec, "env_steps_per_s": num_envs * steps / sec,
+    times = time_steps([env], sampler, steps, g)
+    return {"envs": num_envs, "mode": "compiled" if compile else "eager", **_rates(num_envs, times),
             "compile_warmup_s": warm_s if compile else None}
 
 
@@ -96,9 +102,9 @@ def bench_loop(loop_envs: int, steps: int, device, g) -> dict:
     sampler = TrainingTaskSampler(device=device)
     envs = [PursuitEvasionEnv(1, device=device) for _ in range(loop_envs)]
     warm_up(envs, sampler, g)
-    sec = time_steps(envs, sampler, steps, g)
-    return {"envs": loop_envs, "mode": "python loop of env(1)", "steps": steps, "seconds": sec,
-            "env_steps_per_s": loop_envs * steps / sec, "compile_warmup_s": None}
+    times = time_steps(envs, sampler, steps, g)
+    return {"envs": loop_envs, "mode": "python loop of env(1)", **_rates(loop_envs, times),
+            "compile_warmup_s": None}
 
 
 def bench_reset(num_envs: int, device, g, reps: int = RESET_REPS) -> dict:
@@ -150,6 +156,7 @@ def main(args) -> int:
             _log(f"[bench] {n} envs, {'compiled' if compile else 'eager'}, {args.steps} steps ...")
             row = bench_batched(n, args.steps, device, compile, g)
             row["x_loop"] = row["env_steps_per_s"] / loop["env_steps_per_s"]
+            row["x_loop_median_step"] = row["env_steps_per_s_median_step"] / loop["env_steps_per_s_median_step"]
             rows.append(row)
             _log(f"[bench]   {row['env_steps_per_s']:.0f} env-steps/s")
     n_reset = max(args.envs)
@@ -157,12 +164,13 @@ def main(args) -> int:
     reset = bench_reset(n_reset, device, g)
     info = machine_info(device)
 
-    print("| envs | mode | env-steps/s | x loop | compile + warm-up s |")
-    print("|---:|---|---:|---:|---:|")
-    print(f"| {loop['envs']} | python loop of env(1) | {loop['env_steps_per_s']:,.0f} | 1.0 | |")
-    for r in rows:
+    print("| envs | mode | env-steps/s | x loop | median step ms | env-steps/s at median step "
+          "| compile + warm-up s |")
+    print("|---:|---|---:|---:|---:|---:|---:|")
+    for r in [loop] + rows:
         c = "" if r["compile_warmup_s"] is None else f"{r['compile_warmup_s']:.1f}"
-        print(f"| {r['envs']} | {r['mode']} | {r['env_steps_per_s']:,.0f} | {r['x_loop']:.1f} | {c} |")
+        print(f"| {r['envs']} | {r['mode']} | {r['env_steps_per_s']:,.0f} | {r.get('x_loop', 1.0):.1f} "
+              f"| {r['median_step_ms']:.2f} | {r['env_steps_per_s_median_step']:,.0f} | {c} |")
     print(f"\nreset of {reset['envs']} envs (median of {reset['reps']}): sample + reset "
           f"{reset['sample_and_reset_ms_median']:.1f} ms, of which sampling {reset['sample_ms_median']:.1f} ms")
     print(f"machine: {info['cpu']}; torch {info['torch']}; {info['threads']} threads; device {info['device']}"

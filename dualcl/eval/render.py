@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 from PIL import Image
 
@@ -49,13 +50,9 @@ def check_episode(ep: Episode) -> int:
     return d[0]
 
 
-def is_tall(height: float, ep: Episode) -> bool:
-    """A tall obstacle reaches the ceiling and cannot be flown over."""
-    return height >= ep.arena_height - 1e-6
-
-
 def obstacle_colour(height: float, ep: Episode) -> str:
-    return TALL_COLOUR if is_tall(height, ep) else LOW_COLOUR
+    """Dark grey for a tall obstacle (it reaches the ceiling, so cannot be flown over), else light."""
+    return TALL_COLOUR if height >= ep.arena_height - 1e-6 else LOW_COLOUR
 
 
 def draw_arena_top(ax: Axes, ep: Episode) -> None:
@@ -68,8 +65,6 @@ def draw_arena_top(ax: Axes, ep: Episode) -> None:
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
 
 
 def draw_capture(ax: Axes, ep: Episode, axes: tuple[int, int]) -> None:
@@ -100,6 +95,8 @@ def draw_top_view(ax: Axes, ep: Episode) -> None:
     """Top view (x-y): arena, obstacles to scale, trajectories and the capture point."""
     draw_arena_top(ax, ep)
     draw_trajectories(ax, ep, (0, 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
     ax.set_title("top view (x-y)")
 
 
@@ -141,6 +138,8 @@ def render_figure(ep: Episode, path: Path) -> None:
     draw_top_view(top, ep)
     draw_side_view(side, ep)
     handles, labels = top.get_legend_handles_labels()
+    handles.append(Line2D([], [], marker="o", color="w", markerfacecolor="w", markeredgecolor="k", markersize=6))
+    labels.append("start (evader: square)")
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False, fontsize=9)
     fig.suptitle(episode_title(ep), fontsize=11)
     fig.subplots_adjust(left=0.06, right=0.99, bottom=0.16, top=0.86, wspace=0.18)
@@ -164,8 +163,6 @@ def animation_frames(ep: Episode, steps: np.ndarray):
     draw_arena_top(ax, ep)
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_xlabel("")
-    ax.set_ylabel("")
     n = ep.drone_pos.shape[1]
     colours = [DRONE_COLOURS[i % len(DRONE_COLOURS)] for i in range(n)] + [EVADER_COLOUR]
     paths = [ep.drone_pos[:, i, :2] for i in range(n)] + [ep.evader_pos[:, :2]]
@@ -197,7 +194,8 @@ def save_gif(frames, path: Path, fps: int) -> None:
     """GIF with one shared, undithered palette (from a sample of frames), which keeps it small."""
     frames = list(frames)
     sample = np.concatenate(frames[::max(1, len(frames) // GIF_PALETTE_SAMPLES)] + frames[-1:], axis=0)
-    palette = Image.fromarray(sample).quantize(GIF_COLOURS, dither=Image.Dither.NONE)
+    palette = Image.fromarray(sample).quantize(GIF_COLOURS, method=Image.Quantize.FASTOCTREE,
+                                                 dither=Image.Dither.NONE)
     images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps, loop=0, optimize=True)
 

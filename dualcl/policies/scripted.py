@@ -35,8 +35,9 @@ class RandomPolicy:
 class ChasePolicy:
     """Fly straight at the evader at full speed, sliding around obstacles and off the wall.
 
-    Desired velocity = v_max * unit(to evader) + a push away from any obstacle side within
-    ``avoid_distance`` that is taller than the drone, and from the wall; renormalised to v_max.
+    Desired velocity = v_max * unit(to evader) + a push away from (and along, towards the evader's
+    side) any obstacle side within ``avoid_distance`` that is taller than the drone, and from the
+    wall; renormalised to v_max.
     """
 
     def __init__(self, v_max: float = 1.0, avoid_distance: float = 0.15, controller: VelocityController | None = None):
@@ -53,7 +54,11 @@ class ChasePolicy:
         gap = dist - radius
         w = ((self.avoid - gap) / self.avoid).clamp(0, 1) * active * (pos[..., None, 2] < height + 0.05)
         away = -rel / dist[..., None].clamp(min=1e-6)
-        push = (w[..., None] * away).sum(-2)
+        # Slide round the obstacle: the tangent on the side the evader is on, so a drone does not
+        # stall behind a tower pressing straight at the evader.
+        tangent = torch.stack([-away[..., 1], away[..., 0]], -1)
+        side = torch.sign((tangent * to_e[..., None, :2]).sum(-1, keepdim=True) + 1e-9)
+        push = (w[..., None] * (away + side * tangent)).sum(-2)
         r = torch.linalg.vector_norm(pos[..., :2], dim=-1, keepdim=True)
         wall = ((self.avoid - (ARENA_RADIUS - r)) / self.avoid).clamp(0, 1) * -pos[..., :2] / r.clamp(min=1e-6)
         v = v + 2 * torch.cat([push + wall, torch.zeros_like(r)], -1)
@@ -65,9 +70,3 @@ class ChasePolicy:
 
 POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy}
 
-
-def make_policy(name: str, **kwargs):
-    """A built-in policy by name; an unknown name lists the valid ones."""
-    if name not in POLICIES:
-        raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(sorted(POLICIES))}")
-    return POLICIES[name](**kwargs)
