@@ -52,10 +52,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    if args.what == "sim":
-        from dualcl.bench.sim import main as bench_sim
-        return bench_sim(args)
-    raise SystemExit(f"unknown benchmark {args.what!r}")
+    # dualcl/bench/<what>.py holds each benchmark's main(args)
+    return importlib.import_module(f"dualcl.bench.{args.what}").main(args)
 
 
 # Each later part of the system registers its subcommands from its own module with a function
