@@ -18,6 +18,12 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def _policy_label(spec: str) -> str:
+    """A file-name-safe label: the name of a run folder, the stem of a checkpoint, or the built-in name."""
+    p = Path(spec)
+    return p.name if p.is_dir() else p.stem
+
+
 def cmd_render(args) -> int:
     from dualcl.env.pursuit import EnvConfig
     from dualcl.env.scenarios import get_scenario
@@ -32,7 +38,7 @@ def cmd_render(args) -> int:
     policy = resolve_policy(args.policy, device=device)
     meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed}
     ep = record_episode(policy, tasks, EnvConfig(episode_length=args.steps), meta=meta)
-    paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem}-{args.policy}",
+    paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem}-{_policy_label(args.policy)}",
                            video=None if args.video == "none" else args.video)
     metrics = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed,
                "catch_radius": round(ep.catch_radius, 6), "evader_speed": round(ep.evader_speed, 6), "captured": ep.captured,
@@ -58,7 +64,7 @@ def cmd_bench(args) -> int:
 
 # Each later part of the system registers its subcommands from its own module with a function
 # `register(subparsers)`; list the module here.
-SUBCOMMAND_MODULES: list[str] = []
+SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,13 +86,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_render)
 
     b = sub.add_parser("bench", help="print speed figures (env-steps/s)")
-    b.add_argument("what", choices=["sim"])
+    b.add_argument("what", choices=["sim", "train"])
     b.add_argument("--envs", type=int, nargs="+", default=[256, 1024, 4096])
     b.add_argument("--compile", action="store_true", help="also time torch.compile")
     b.add_argument("--steps", type=int, default=200, help="timed steps per setting")
     b.add_argument("--loop-envs", type=int, default=16, help="envs in the per-environment Python loop baseline")
     b.add_argument("--device", default="cpu")
     b.add_argument("--json", help="write the table here")
+    # bench train (dualcl.bench.train): end-to-end MAPPO iterations
+    b.add_argument("--train-envs", type=int, nargs="+", default=[1024], help="train: num_envs settings")
+    b.add_argument("--iters", type=int, default=4, help="train: timed iterations (rollout + update) per mode")
+    b.add_argument("--modes", nargs="+", default=None,
+                   help="train: eager, bf16, bf16-all, compile, compile-bf16, heads, heads-bf16-all (default: all)")
+    b.add_argument("--threads", type=int, help="train: torch CPU threads (default: torch's choice)")
     b.set_defaults(fn=cmd_bench)
     return p
 

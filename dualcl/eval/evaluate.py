@@ -70,13 +70,66 @@ def summarise(results: list[SeedResult]) -> dict:
 def evaluate(policy, sampler, episodes: int = 1000, seeds=(0, 1, 2), device: torch.device | str = "cpu",
              config: EnvConfig | None = None, progress: bool = True, label: str = "eval") -> dict:
     """Evaluate ``policy`` on tasks from ``sampler`` for each seed; returns per-seed results and
-    the summary. The progress bar counts episode-steps (episodes x T per seed)."""
+    the summary. The progress bar counts episodes (all of a seed's episodes run in parallel, so
+    it advances by episodes / T per step) and shows the seed being played."""
     steps = (config or EnvConfig()).episode_length
-    bar = tqdm(total=len(seeds) * episodes * steps, desc=label, unit=" ep-steps", unit_scale=True,
-               disable=not progress, leave=False)
+    total = len(seeds) * episodes
+    bar = tqdm(total=total, desc=label, unit=" ep", disable=not progress, leave=False,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total_fmt} episodes "
+                          "[{elapsed}<{remaining}{postfix}]")
     per_seed = []
     with bar:
-        for seed in seeds:
-            per_seed.append(run_seed(policy, sampler, episodes, seed, device, config, bar))
-            bar.set_postfix(episodes=f"{len(per_seed) * episodes}/{len(seeds) * episodes}")
+        for k, seed in enumerate(seeds):
+            bar.set_postfix_str(f"seed {seed} ({k + 1}/{len(seeds)})")
+            per_seed.append(run_seed(policy, sampler, episodes, seed, device, config,
+                                     _EpisodeCounter(bar, episodes / steps)))
+            bar.n = (k + 1) * episodes  # exact, whatever rounding the fractional updates made
+            bar.refresh()
     return {"per_seed": [asdict(r) for r in per_seed], "summary": summarise(per_seed)}
+
+
+class _EpisodeCounter:
+    """Adapts the per-step ``progress.update(episodes)`` of run_seed to a bar counting episodes."""
+
+    def __init__(self, bar: tqdm, per_step: float):
+        self.bar, self.per_step = bar, per_step
+
+    def update(self, _n) -> None:
+        self.bar.update(self.per_step)
+
+
+def run_metadata(device: torch.device | str = "cpu") -> dict:
+    """Where and with what a result was made: package version, git commit, torch, device, host."""
+    import os
+    import platform
+    import subprocess
+    from pathlib import Path
+
+    import dualcl
+
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+    commit = git("rev-parse", "HEAD") or None
+    dirty = bool(git("status", "--porcelain", "--untracked-files=no")) if commit else None
+    device = torch.device(device)
+    if device.type == "cuda":
+        name = torch.cuda.get_device_name(device)
+    else:
+        name = platform.processor() or platform.machine()
+        try:
+            for line in Path("/proc/cpuinfo").read_text().splitlines():
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+        except OSError:
+            pass
+    return {"version": dualcl.__version__, "git_commit": commit, "git_dirty": dirty,
+            "torch": torch.__version__, "device": str(device), "device_name": name,
+            "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "host": platform.node(), "python": platform.python_version()}

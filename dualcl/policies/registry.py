@@ -15,6 +15,7 @@ from dualcl.policies.scripted import POLICIES as SCRIPTED
 
 # name -> factory(**kwargs); heuristics add themselves to this table.
 BUILTIN_POLICIES = dict(SCRIPTED)
+from dualcl.policies.heuristics import HEURISTICS; BUILTIN_POLICIES.update(HEURISTICS)  # noqa: E402,E702
 
 
 def resolve_policy(spec: str, device: torch.device | str = "cpu", **kwargs):

@@ -1,0 +1,52 @@
+# MAPPO with the paper's / release's defaults (reference-notes "Learning"): 2048 envs x 64 steps,
+# 4 epochs x 16 minibatches, clip 0.1, entropy 0.001, GAE lambda 0.95, gamma 0.995, Adam 5e-4,
+# grad-norm clip 10, [256, 128, 128] MLPs with LayerNorm, Huber value loss (delta 10),
+# value normalisation (beta 0.995). Task: the training distribution at the target d_c / v_e.
+# Every key of dualcl.train.trainer.TrainConfig / dualcl.train.mappo.MAPPOConfig may appear here;
+# an unknown key is refused.
+seed: 0
+frames: 200000000          # env-steps
+device: cpu
+episode_length: 800        # T (episodes are truncated at T, never terminated)
+task:
+  scenario: train          # "train" = 0-3 obstacles training distribution, or a test scenario name
+  catch_radius: 0.12       # d_c [m]
+  evader_speed: 2.4        # v_e [m/s]
+rewards:                   # the paper's rewards; the release's extra terms are switches
+  capture: 10.0
+  collision: -1.0
+  speed_penalty: false
+  out_of_arena_penalty: false
+  distance_shaping: false
+  distance_weight: 1.0
+ppo:
+  num_envs: 2048
+  rollout_steps: 64
+  gamma: 0.995
+  gae_lambda: 0.95
+  clip: 0.1
+  entropy_coef: 0.001
+  value_coef: 1.0
+  huber_delta: 10.0
+  epochs: 4
+  minibatches: 16
+  lr: 0.0005
+  max_grad_norm: 10.0
+  normalize_advantages: true
+  actor_hidden: [256, 128, 128]
+  critic_hidden: [256, 128, 128]
+  layernorm: true
+  init_log_std: -0.5
+  hover_bias: true
+  value_norm: true
+  value_norm_beta: 0.995
+  obs_norm: false
+  bf16: false              # opt-in: bf16 autocast in the update (AMX CPUs / CUDA)
+  bf16_rollout: false
+  compile: false
+eval_every_frames: 5000000
+eval_episodes: 200
+eval_seeds: [1000]
+final_eval_episodes: 1000
+final_eval_seeds: [0, 1, 2]
+checkpoint_minutes: 5.0

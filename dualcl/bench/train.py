@@ -1,0 +1,113 @@
+"""End-to-end MAPPO training speed: env-steps/s of rollout + update, and the split between them.
+
+One timed iteration = one rollout of ``rollout_steps`` (64) x E env-steps with policy sampling and
+critic values (no_grad), then one PPO update with the paper's settings (4 epochs x 16
+minibatches over the E x 64 x 4 agent-samples, [256, 128, 128] LayerNorm MLPs, Adam, grad clip)
+= exactly what `dualcl train` does per iteration. Task: the training distribution (0-3 obstacles)
+at the target d_c / v_e. env-steps/s = E * 64 * iterations / seconds.
+
+Modes: ``eager`` (fp32), ``bf16`` (bf16 autocast in the update), ``bf16-all`` (also in rollout
+inference), ``compile`` (torch.compile of the env step and both MLPs, fp32), ``compile-bf16``
+(compile + bf16 everywhere); ``heads`` and ``heads-bf16-all``: the same with the "heads" critic
+(one MLP on the state with 4 value outputs instead of state + one-hot id per drone). A warm-up iteration (compilation included) is not timed; its
+seconds are reported. The median iteration is reported next to the total, because on a shared
+machine single iterations can stall when another process takes a core.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import torch
+
+from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv
+from dualcl.env.scenarios import TrainingTaskSampler
+from dualcl.sim.crazyflie import CrazyflieParams
+from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout
+
+MODES = {"eager": {}, "bf16": {"bf16": True}, "bf16-all": {"bf16": True, "bf16_rollout": True},
+         "compile": {"compile": True}, "compile-bf16": {"compile": True, "bf16": True, "bf16_rollout": True},
+         "heads": {"critic_input": "heads"}, "heads-bf16-all": {"critic_input": "heads", "bf16": True,
+                                                               "bf16_rollout": True}}
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def bench_mode(mode: str, num_envs: int, iters: int, device) -> dict:
+    torch._dynamo.reset()
+    cfg = MAPPOConfig(num_envs=num_envs, **MODES[mode])
+    env = PursuitEvasionEnv(num_envs, EnvConfig(), device, TrainingTaskSampler(device=device), seed=0)
+    if cfg.compile:
+        env.compile(dynamic=False)
+    learner = MAPPO(cfg, OBS_DIM, STATE_DIM, env.num_drones, device=device, seed=0,
+                    hover_thrust=CrazyflieParams().hover_thrust_action)
+    st = RolloutStorage(cfg.rollout_steps, num_envs, env.num_drones, OBS_DIM, STATE_DIM, 4, device)
+    obs, state = env.reset()
+
+    def iteration(obs, state):
+        t0 = time.perf_counter()
+        obs, state = collect_rollout(env, learner, st, obs, state)
+        t1 = time.perf_counter()
+        learner.update(learner.prepare(st))
+        t2 = time.perf_counter()
+        return obs, state, t1 - t0, t2 - t1
+
+    t = time.perf_counter()
+    obs, state, _, _ = iteration(obs, state)
+    warm = time.perf_counter() - t
+    roll, upd = [], []
+    for _ in range(iters):
+        obs, state, a, b = iteration(obs, state)
+        roll.append(a)
+        upd.append(b)
+    n = num_envs * cfg.rollout_steps
+    tot = [a + b for a, b in zip(roll, upd)]
+    return {"mode": mode, "num_envs": num_envs, "iters": iters, "warmup_s": round(warm, 2),
+            "env_steps_per_s": n * iters / sum(tot), "env_steps_per_s_median": n / statistics.median(tot),
+            "rollout_env_steps_per_s": n * iters / sum(roll), "update_env_steps_per_s": n * iters / sum(upd),
+            "rollout_share": sum(roll) / sum(tot), "seconds": sum(tot)}
+
+
+def main(args) -> int:
+    device = torch.device(args.device)
+    if getattr(args, "threads", None):
+        torch.set_num_threads(args.threads)
+    modes = args.modes or list(MODES)
+    for m in modes:
+        if m not in MODES:
+            raise ValueError(f"unknown mode {m!r}; modes: {', '.join(MODES)}")
+    amx = "amx_bf16" in open("/proc/cpuinfo").read() if os.path.exists("/proc/cpuinfo") else False
+    info = {"torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
+            "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(), "amx_bf16": amx,
+            "load_avg_before": os.getloadavg() if hasattr(os, "getloadavg") else None,
+            "network": "actor/critic MLP [256, 128, 128] + LayerNorm", "rollout_steps": 64,
+            "epochs": 4, "minibatches": 16}
+    rows = []
+    for E in args.train_envs:
+        for m in modes:
+            _log(f"bench train: {m}, {E} envs ...")
+            r = bench_mode(m, E, args.iters, device)
+            rows.append(r)
+            _log(f"  {r['env_steps_per_s']:,.0f} env-steps/s (rollout {r['rollout_env_steps_per_s']:,.0f}, "
+                 f"update {r['update_env_steps_per_s']:,.0f}, rollout share {100 * r['rollout_share']:.0f}%)")
+    info["load_avg_after"] = os.getloadavg() if hasattr(os, "getloadavg") else None
+    print("| mode | envs | end-to-end env-steps/s | median iteration | rollout env-steps/s | update env-steps/s "
+          "| time in rollout | warm-up s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['mode']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
+              f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | "
+              f"{100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
+    print(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs, AMX bf16: {amx}, "
+          f"load average before/after: {info['load_avg_before']} / {info['load_avg_after']}")
+    if args.json:
+        from pathlib import Path
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"info": info, "rows": rows}, indent=2) + "\n")
+    return 0

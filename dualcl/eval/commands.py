@@ -1,0 +1,284 @@
+"""Subcommands `dualcl eval`, `dualcl tune` and `dualcl experiment` (registered by dualcl.cli)."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from dualcl.env.pursuit import EnvConfig
+
+DEFAULT_RESULTS = "docs/results"
+MACHINE_NOTE = "2-core CPU, this dev box"
+
+
+def _device(name: str) -> torch.device:
+    from dualcl.cli import pick_device
+    return pick_device(name)
+
+
+def _common(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
+    p.add_argument("--episodes", type=int, default=episodes, help=f"episodes per seed, all in parallel (default {episodes})")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(seeds), help="seeds (default %(default)s)")
+    p.add_argument("--steps", type=int, default=800, help="episode length T (default 800)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _weights_arg(p) -> None:
+    p.add_argument("--weights", default="default",
+                   help="heuristic weights file (default: configs/heuristics.yaml when it exists; "
+                        "'none' = the dataclass defaults)")
+
+
+def _setup(args) -> tuple[torch.device, EnvConfig]:
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    return _device(args.device), EnvConfig(episode_length=args.steps)
+
+
+def _weights_file(text: str):
+    if text == "none":
+        return None
+    if text == "default":
+        return "default"
+    if not Path(text).exists():
+        raise FileNotFoundError(f"--weights {text}: no such file")
+    return text
+
+
+def _parse_params(items) -> dict:
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--param {item!r}: expected NAME=VALUE")
+        key, value = item.split("=", 1)
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--param {item!r}: {value!r} is not a number") from None
+    return out
+
+
+def _parse_grid(items) -> dict | None:
+    if not items:
+        return None
+    grid = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid {item!r}: expected NAME=V1,V2,...")
+        key, values = item.split("=", 1)
+        try:
+            grid[key.strip()] = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"--grid {item!r}: values must be numbers") from None
+    return grid
+
+
+def _write_json(data: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=str))
+    tmp.replace(path)
+    return path
+
+
+def _fmt_minutes(s: float) -> str:
+    return f"{s:.0f} s ({s / 60:.1f} min)"
+
+
+# ---------------------------------------------------------------------- eval
+def cmd_eval(args) -> int:
+    from dualcl.env.scenarios import SCENARIO_NAMES
+    from dualcl.eval.experiments import evaluate_spec
+
+    device, config = _setup(args)
+    if args.all_scenarios and args.scenario:
+        raise ValueError("give either --scenario or --all-scenarios, not both")
+    scenarios = list(SCENARIO_NAMES) if args.all_scenarios else (args.scenario or [])
+    if not scenarios:
+        raise ValueError("give --scenario NAME|FILE (one or more) or --all-scenarios; valid names: "
+                         f"{', '.join(SCENARIO_NAMES)}, training")
+    from dualcl.eval.experiments import make_sampler
+    for s in scenarios:  # fail on a bad name before any episode is played
+        make_sampler(s, args.catch_radius, args.evader_speed, device)
+    record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
+                           args.seeds, device, config, _weights_file(args.weights), _parse_params(args.param),
+                           progress=not args.no_progress)
+    info = record["policy"]
+    src = ""
+    if info["kind"] == "heuristic":
+        src = f" (weights: {info['weights_file'] or 'dataclass defaults'})"
+    print(f"policy {args.policy}{src}; d_c = {args.catch_radius:g} m, v_e = {args.evader_speed:g} m/s; "
+          f"{len(args.seeds)} seed(s) x {args.episodes} episodes x {args.steps} steps; "
+          "mean (std) over seeds")
+    w = max(16, *(len(s) for s in scenarios))
+    print(f"{'scenario':<{w}}  {'capture rate':>14}  {'capture timestep':>16}  {'collision rate':>14}  {'wall':>7}")
+    for s, r in record["results"].items():
+        m = r["summary"]
+        print(f"{s:<{w}}  {m['capture_rate']['text']:>14}  {m['capture_timestep']['text']:>16}  "
+              f"{m['collision_rate']['text']:>14}  {r['wall_s']:6.1f}s")
+    print(f"total {record['wall_s']:.1f} s on {record['device']} ({record['device_name']})")
+    if args.json:
+        print(f"wrote {_write_json(record, args.json)}")
+    return 0
+
+
+# ---------------------------------------------------------------------- tune
+def cmd_tune(args) -> int:
+    from dualcl.eval.experiments import tune, tuning_markdown, write_tuned_weights
+
+    device, config = _setup(args)
+    result = tune(args.policy, _parse_grid(args.grid), args.episodes, args.seeds, device, config,
+                  progress=not args.no_progress)
+    command = _command("tune", args, f"--policy {args.policy}",
+                       *(f"--grid {g}" for g in (args.grid or [])), f"--out {args.out}", f"--record {args.record}")
+    result["command"] = command
+    record_dir = Path(args.record)
+    json_path = _write_json(result, record_dir / f"tuning-{args.policy}.json")
+    best = result["best"]
+    md = [f"# Tuning `{args.policy}`", "",
+          f"Grid search on the training distribution (0-3 obstacles, grid spawns), d_c = "
+          f"{result['catch_radius']}, v_e = {result['evader_speed']}, {len(result['seeds'])} seed(s) "
+          f"{result['seeds']} x {result['episodes']} episodes per point; every point plays the same "
+          f"tasks. Objective: {result['objective']}. Weights not in the grid keep the dataclass "
+          "defaults (below).", "",
+          f"Command: `{command}`", "",
+          f"Wall-clock: {_fmt_minutes(result['wall_s'])} on {MACHINE_NOTE} ({result['device_name']}, "
+          f"torch {result['torch']}, {result['torch_threads']} threads), commit "
+          f"{(result['git_commit'] or '?')[:10]}{' + local changes' if result['git_dirty'] else ''}.", "",
+          "Grid: " + ", ".join(f"`{k}` in {v}" for k, v in result["grid"].items()), "",
+          "Best: " + ", ".join(f"`{k}` = {v:g}" for k, v in best["params"].items())
+          + f" -> capture rate {best['capture_rate']:.3f}, capture timestep {best['capture_timestep']:.1f}", "",
+          "Defaults: " + ", ".join(f"`{k}` = {v}" for k, v in result["defaults"].items()), "",
+          tuning_markdown(result)]
+    md_path = record_dir / f"tuning-{args.policy}.md"
+    md_path.write_text("\n".join(md))
+    out = write_tuned_weights(result, args.out, record=str(json_path))
+    print(f"best {args.policy}: " + ", ".join(f"{k}={v:g}" for k, v in best["params"].items())
+          + f" (capture rate {best['capture_rate']:.3f}, timestep {best['capture_timestep']:.1f}); "
+          f"{len(result['points'])} points in {result['wall_s']:.0f} s")
+    print(f"wrote {out}, {json_path}, {md_path}")
+    return 0
+
+
+# ---------------------------------------------------------------------- experiment
+def _command(sub: str, args, *parts) -> str:
+    extra = [f"--episodes {args.episodes}", "--seeds " + " ".join(map(str, args.seeds))]
+    if args.steps != 800:
+        extra.append(f"--steps {args.steps}")
+    if args.device != "cpu":
+        extra.append(f"--device {args.device}")
+    if args.threads:
+        extra.append(f"--threads {args.threads}")
+    if getattr(args, "weights", "default") != "default":
+        extra.append(f"--weights {args.weights}")
+    return " ".join(["dualcl", sub, *parts, *extra])
+
+
+def cmd_experiment(args) -> int:
+    from dualcl.eval.experiments import run_sweep, run_table, sweep_markdown, table_markdown
+    from dualcl.eval.plots import plot_sweep
+
+    device, config = _setup(args)
+    weights = _weights_file(args.weights)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = args.what
+    parts = [name, "--methods " + " ".join(args.methods)]
+    if args.what == "table":
+        if args.scenarios:
+            parts.append("--scenarios " + " ".join(args.scenarios))
+        if args.out != DEFAULT_RESULTS:
+            parts.append(f"--out {args.out}")
+        command = _command("experiment", args, *parts)
+        from dualcl.eval.experiments import TABLE_SCENARIOS
+        result = run_table(args.methods, args.scenarios or TABLE_SCENARIOS, args.episodes, args.seeds, device,
+                           config, weights, progress=not args.no_progress)
+        body = table_markdown(result)
+        title = "Table I (heuristic rows): d_c = 0.12, v_e = 2.4"
+        png = None
+    else:
+        kind = "radius" if args.what == "sweep-radius" else "speed"
+        if args.values:
+            parts.append("--values " + " ".join(f"{v:g}" for v in args.values))
+        if args.out != DEFAULT_RESULTS:
+            parts.append(f"--out {args.out}")
+        command = _command("experiment", args, *parts)
+        result = run_sweep(kind, args.methods, args.values, args.episodes, args.seeds, "empty", device, config,
+                           weights, progress=not args.no_progress)
+        png = plot_sweep(result, out / f"{name}.png")
+        body = sweep_markdown(result) + f"\n![{name}]({png.name})\n"
+        fixed = ", ".join(f"{k} = {v:g}" for k, v in result["fixed"].items())
+        title = f"Fig. 4 sweep in Empty: {'catch radius' if kind == 'radius' else 'evader speed'} ({fixed})"
+    result["command"] = command
+    json_path = _write_json(result, out / f"{name}.json")
+    weights_note = ("tuned weights of configs/heuristics.yaml" if weights == "default" else
+                    "dataclass default weights" if weights is None else f"weights of {weights}")
+    md = [f"# {title}", "",
+          f"Command: `{command}`", "",
+          f"Wall-clock: {_fmt_minutes(result['wall_s'])} on {MACHINE_NOTE} ({result['device_name']}, "
+          f"torch {result['torch']}, {result['torch_threads']} threads); "
+          f"{len(args.seeds)} seeds x {args.episodes} episodes x {args.steps} steps per cell, "
+          f"mean (std) over seeds; {weights_note}; commit {(result['git_commit'] or '?')[:10]}"
+          f"{' + local changes' if result['git_dirty'] else ''}; {time.strftime('%Y-%m-%d')}.", "",
+          body, f"Data: [{json_path.name}]({json_path.name})", ""]
+    md_path = out / f"{name}.md"
+    md_path.write_text("\n".join(md))
+    print(body)
+    print(f"{name}: {_fmt_minutes(result['wall_s'])}; wrote {md_path}, {json_path}" + (f", {png}" if png else ""))
+    return 0
+
+
+# ---------------------------------------------------------------------- registration
+def register(sub) -> None:
+    from dualcl.eval.experiments import DEFAULT_GRIDS, HEURISTIC_METHODS
+
+    e = sub.add_parser("eval", help="evaluate a policy: capture rate, capture timestep, collision rate",
+                       description="Play --episodes episodes per seed, all in parallel, and report capture "
+                                   "rate, capture timestep (first capture step, T for a failed episode) and "
+                                   "collision rate as mean (std) over seeds.")
+    e.add_argument("--policy", required=True, help="built-in name (angelani, janosov, apf, chase, hover, random) "
+                                                   "or a trained run folder / checkpoint")
+    e.add_argument("--scenario", nargs="+", help="scenario name(s), 'training', or .yaml scenario file(s)")
+    e.add_argument("--all-scenarios", action="store_true", help="the six test scenarios")
+    e.add_argument("--catch-radius", type=float, default=0.12, help="d_c [m] (default 0.12)")
+    e.add_argument("--evader-speed", type=float, default=2.4, help="v_e [m/s] (default 2.4)")
+    _common(e)
+    _weights_arg(e)
+    e.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="override one weight of a built-in policy (repeatable), e.g. --param c_inter=0.3")
+    e.add_argument("--json", help="write the full record (results, parameters, version, commit, device, time) here")
+    e.set_defaults(fn=cmd_eval)
+
+    t = sub.add_parser("tune", help="grid-search a heuristic's weights on the training distribution",
+                       description="Grid-search on the training distribution at d_c = 0.12, v_e = 2.4; the best "
+                                   "weights go to --out (read by `dualcl eval` by default), the grid and every "
+                                   "score to --record. Default grids: " + "; ".join(
+                                       f"{n}: " + ", ".join(f"{k}={v}" for k, v in g.items())
+                                       for n, g in DEFAULT_GRIDS.items()))
+    t.add_argument("--policy", required=True, choices=list(HEURISTIC_METHODS))
+    t.add_argument("--grid", action="append", metavar="NAME=V1,V2,...", help="replace the default grid (repeatable)")
+    t.add_argument("--out", default="configs/heuristics.yaml", help="weights file to update")
+    t.add_argument("--record", default=DEFAULT_RESULTS, help="folder for tuning-<policy>.json/.md")
+    _common(t, episodes=500, seeds=(100,))
+    t.set_defaults(fn=cmd_tune)
+
+    x = sub.add_parser("experiment", help="Table I rows or a Fig. 4 sweep; results, plots and the command "
+                                          "go to --out")
+    x.add_argument("what", choices=["table", "sweep-radius", "sweep-speed"])
+    x.add_argument("--methods", nargs="+", default=list(HEURISTIC_METHODS),
+                   help="policy specs, one row / line each (default: %(default)s)")
+    x.add_argument("--scenarios", nargs="+", help="table only: scenarios (default: the six test scenarios)")
+    x.add_argument("--values", type=float, nargs="+", help="sweeps only: the swept values (default: 10 values "
+                                                           "as in the paper's Fig. 4)")
+    x.add_argument("--out", default=DEFAULT_RESULTS, help="output folder (default %(default)s)")
+    _common(x)
+    _weights_arg(x)
+    x.set_defaults(fn=cmd_experiment)
+

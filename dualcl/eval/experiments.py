@@ -1,0 +1,361 @@
+"""Experiments of the paper's Sec. V for any policy spec: Table I, the Fig. 4 sweeps, and the
+grid search that tunes a heuristic's weights.
+
+A *policy spec* is what ``dualcl eval --policy`` takes: a built-in name (``angelani``, ``janosov``,
+``apf``, ``chase``, ...) or a trained run folder / checkpoint. Every function here returns plain
+dicts (JSON-ready: the results, every parameter, and :func:`run_metadata`); the markdown writers
+turn them into the files under ``docs/results/``.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+import yaml
+
+from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT, EnvConfig
+from dualcl.env.scenarios import SCENARIO_NAMES, TrainingTaskSampler, get_scenario
+from dualcl.eval.evaluate import evaluate, run_metadata
+from dualcl.policies.heuristics import (DEFAULT_WEIGHTS_FILE, HEURISTIC_CLASSES, HeuristicPolicy,
+                                        make_heuristic, read_weights_file)
+from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy
+from dualcl.sim.geometry import NUM_DRONES
+
+TRAINING = "training"  # the scenario name of the training distribution (0-3 obstacles, grid spawns)
+TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED = 0.12, 2.4
+TABLE_SCENARIOS = SCENARIO_NAMES  # Empty + the five obstacle scenarios of Table I
+HEURISTIC_METHODS = ("angelani", "janosov", "apf")
+#: Fig. 4 (a, b): d_c from R_a = 0.9 down to the target 0.12 in 10 values, v_e = 2.4.
+RADIUS_SWEEP = tuple(round(0.9 - k * (0.9 - 0.12) / 9, 4) for k in range(10))
+#: Fig. 4 (c, d): v_e in 10 equal steps up to the target 2.4, d_c = 0.2.
+SPEED_SWEEP = tuple(round(2.4 * (k + 1) / 10, 4) for k in range(10))
+SWEEP_FIXED = {"radius": ("evader_speed", 2.4), "speed": ("catch_radius", 0.2)}
+
+#: The paper's Table I (d_c = 0.12, v_e = 2.4, 3 seeds x 1000 episodes): scenario -> method ->
+#: ((capture rate mean, std), (capture timestep mean, std)). Empty is not in Table I; the paper's
+#: text says every baseline fails there at these settings (its Fig. 4 is not in the text we have).
+PAPER_TABLE_I = {
+    "1-central-tower": {"angelani": ((0.043, 0.019), (774.3, 6.6)), "janosov": ((0.013, 0.005), (790.0, 2.8)),
+                        "apf": ((0.013, 0.005), (790.0, 2.8)), "dacoop": ((0.063, 0.005), (760.7, 3.1)),
+                        "mappo+intrinsic": ((0.703, 0.082), (561.5, 32.37)), "dualcl": ((0.934, 0.019), (407.0, 15.3))},
+    "2-curve-search": {"angelani": ((0.370, 0.045), (672.7, 24.2)), "janosov": ((0.393, 0.034), (650.3, 20.1)),
+                       "apf": ((0.393, 0.034), (650.3, 20.1)), "dacoop": ((0.513, 0.043), (552.3, 18.6)),
+                       "mappo+intrinsic": ((0.167, 0.030), (744.7, 7.0)), "dualcl": ((0.935, 0.007), (398.1, 8.9))},
+    "3-central-tower": {"angelani": ((0.533, 0.037), (571.7, 17.8)), "janosov": ((0.559, 0.025), (559.3, 14.8)),
+                        "apf": ((0.460, 0.041), (583.7, 8.6)), "dacoop": ((0.631, 0.009), (525.3, 7.7)),
+                        "mappo+intrinsic": ((0.725, 0.029), (513.6, 15.87)), "dualcl": ((0.961, 0.024), (362.0, 41.40))},
+    "4-curve-search": {"angelani": ((0.507, 0.054), (610.7, 21.9)), "janosov": ((0.767, 0.041), (442.3, 17.3)),
+                       "apf": ((0.560, 0.043), (554.7, 24.5)), "dacoop": ((0.782, 0.034), (414.7, 16.5)),
+                       "mappo+intrinsic": ((0.563, 0.036), (598.4, 9.67)), "dualcl": ((0.931, 0.015), (383.5, 9.7))},
+    "5-central-tower": {"angelani": ((0.437, 0.063), (632.0, 32.8)), "janosov": ((0.723, 0.026), (499.3, 13.1)),
+                        "apf": ((0.773, 0.024), (512.0, 9.9)), "dacoop": ((0.843, 0.024), (492.7, 6.9)),
+                        "mappo+intrinsic": ((0.519, 0.128), (617.1, 69.15)), "dualcl": ((0.886, 0.030), (476.7, 26.1))},
+}
+
+#: Default grids of ``dualcl tune``: weight -> candidate values (the full product is searched).
+DEFAULT_GRIDS: dict[str, dict[str, list[float]]] = {
+    "janosov": {"c_inter": [0.25, 0.5, 0.75, 1.0], "r_inter": [0.3, 0.4, 0.6, 0.8],
+                "obstacle_weight": [0.5, 1.0, 2.0]},
+    "angelani": {"r_f": [0.2, 0.4, 0.6], "sigma": [0.1, 0.5], "repulsion_weight": [0.25, 0.5, 1.0],
+                 "obstacle_weight": [0.5, 1.0, 2.0]},
+    "apf": {"lam": [0.05, 0.1, 0.2, 0.3, 0.4, 0.5], "mu": [0.5, 1.0, 2.0, 4.0]},
+}
+
+# ---------------------------------------------------------------------- specs -> objects
+def make_sampler(name: str, catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,
+                 device: torch.device | str = "cpu"):
+    """A sampler for a named test scenario, ``training`` (the training distribution) or a YAML file."""
+    text = str(name)
+    if text == TRAINING:
+        return TrainingTaskSampler(catch_radius, evader_speed, device=device)
+    if not text.lower().endswith((".yaml", ".yml")) and text not in SCENARIO_NAMES:
+        raise ValueError(f"unknown scenario {text!r}; valid names: {', '.join(SCENARIO_NAMES)}, "
+                         f"{TRAINING} (the training distribution), or a path to a .yaml/.yml scenario file")
+    return get_scenario(text, catch_radius=catch_radius, evader_speed=evader_speed, device=device)
+
+
+def check_observation_layout(policy, spec: str, device: torch.device | str = "cpu") -> None:
+    """Refuse a trained policy that was built for another observation layout.
+
+    Uses the policy's ``obs_dim`` / ``obs_layout`` when it declares them, then feeds it one
+    observation of this environment's shape and checks the action shape.
+    """
+    dim = getattr(policy, "obs_dim", None)
+    if dim is not None and int(dim) != OBS_DIM:
+        raise ValueError(f"policy {spec!r} expects observations of size {dim}, this environment's "
+                         f"observation layout has {OBS_DIM} (see dualcl.env.pursuit.OBS_LAYOUT)")
+    layout = getattr(policy, "obs_layout", None)
+    if layout is not None:
+        theirs = {k: (v.start, v.stop) if isinstance(v, slice) else tuple(v) for k, v in dict(layout).items()}
+        ours = {k: (v.start, v.stop) for k, v in OBS_LAYOUT.items()}
+        if theirs != ours:
+            diff = sorted(set(theirs.items()) ^ set(ours.items()))
+            raise ValueError(f"policy {spec!r} was trained on another observation layout; entries that "
+                             f"differ from this environment's OBS_LAYOUT: {diff}")
+    obs = torch.zeros(1, NUM_DRONES, OBS_DIM, device=device)
+    try:
+        with torch.no_grad():
+            action = policy(obs)
+    except RuntimeError as e:
+        raise ValueError(f"policy {spec!r} does not accept this environment's observations "
+                         f"[num_envs, {NUM_DRONES}, {OBS_DIM}]: {e}") from None
+    if not isinstance(action, torch.Tensor) or tuple(action.shape) != (1, NUM_DRONES, 4):
+        shape = tuple(action.shape) if isinstance(action, torch.Tensor) else type(action).__name__
+        raise ValueError(f"policy {spec!r} returns actions {shape} for observations [1, {NUM_DRONES}, "
+                         f"{OBS_DIM}], expected [1, {NUM_DRONES}, 4] (CTBR)")
+
+
+def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file="default",
+                     params: dict | None = None):
+    """(policy, description) for a policy spec; ``weights_file`` and ``params`` apply to heuristics
+    (``params`` also to other built-ins as constructor arguments)."""
+    params = dict(params or {})
+    if spec in HEURISTIC_CLASSES:
+        policy = make_heuristic(spec, weights_file=weights_file, **params)
+        if weights_file == "default":
+            weights_file = DEFAULT_WEIGHTS_FILE if DEFAULT_WEIGHTS_FILE.exists() else None
+        return policy, {"spec": spec, "kind": "heuristic", "class": type(policy).__name__,
+                        "weights": _jsonable(policy.weights()),
+                        "weights_file": None if weights_file is None else str(weights_file),
+                        "overrides": _jsonable(params)}
+    if spec in BUILTIN_POLICIES:
+        try:
+            policy = resolve_policy(spec, device=device, **params)
+        except TypeError as e:
+            raise ValueError(f"policy {spec!r} does not take these parameters {params}: {e}") from None
+        return policy, {"spec": spec, "kind": "builtin", "class": type(policy).__name__,
+                        "params": _jsonable(params)}
+    if params:
+        raise ValueError(f"--param applies to built-in policies only, not to {spec!r}")
+    try:
+        policy = resolve_policy(spec, device=device)
+    except ImportError as e:
+        raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
+                         f"(dualcl.train.checkpoint) is not available: {e}") from None
+    check_observation_layout(policy, spec, device)
+    return policy, {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
+                    "path": str(Path(spec).resolve())}
+
+
+def _jsonable(obj):
+    """inf/nan -> strings, tuples -> lists (JSON has no infinity)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def env_config_dict(config: EnvConfig) -> dict:
+    return _jsonable(asdict(config))
+
+
+# ---------------------------------------------------------------------- evaluation of one spec
+def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIUS,
+                  evader_speed: float = TARGET_EVADER_SPEED, episodes: int = 1000, seeds=(0, 1, 2),
+                  device: torch.device | str = "cpu", config: EnvConfig | None = None,
+                  weights_file="default", params: dict | None = None, progress: bool = True,
+                  policy=None, policy_info: dict | None = None) -> dict:
+    """``dualcl eval``: one policy on one or more scenarios; the full JSON record."""
+    config = config or EnvConfig()
+    start = time.perf_counter()
+    if policy is None:
+        policy, policy_info = load_policy_spec(spec, device, weights_file, params)
+    results = {}
+    for name in scenarios:
+        sampler = make_sampler(name, catch_radius, evader_speed, device)
+        t0 = time.perf_counter()
+        r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
+                     label=f"{spec} / {name}")
+        r["wall_s"] = time.perf_counter() - t0
+        results[str(name)] = r
+    return {"policy": policy_info, "scenarios": [str(s) for s in scenarios],
+            "params": {"catch_radius": catch_radius, "evader_speed": evader_speed, "episodes": episodes,
+                       "seeds": list(seeds), "episode_length": config.episode_length,
+                       "env_config": env_config_dict(config)},
+            "results": results, "wall_s": time.perf_counter() - start, **run_metadata(device)}
+
+
+# ---------------------------------------------------------------------- Table I
+def run_table(methods=HEURISTIC_METHODS, scenarios=TABLE_SCENARIOS, episodes: int = 1000, seeds=(0, 1, 2),
+              device: torch.device | str = "cpu", config: EnvConfig | None = None, weights_file="default",
+              progress: bool = True) -> dict:
+    """Every method on every scenario at d_c = 0.12, v_e = 2.4."""
+    start = time.perf_counter()
+    runs = {m: evaluate_spec(m, scenarios, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, episodes, seeds, device,
+                             config, weights_file, None, progress) for m in methods}
+    return {"experiment": "table", "methods": list(methods), "scenarios": list(scenarios),
+            "params": next(iter(runs.values()))["params"],
+            "policies": {m: r["policy"] for m, r in runs.items()},
+            "results": {m: {s: r["results"][s]["summary"] for s in scenarios} for m, r in runs.items()},
+            "per_seed": {m: {s: r["results"][s]["per_seed"] for s in scenarios} for m, r in runs.items()},
+            "wall_s_per_method": {m: r["wall_s"] for m, r in runs.items()},
+            "paper": {s: {m: {"capture_rate": v[0], "capture_timestep": v[1]} for m, v in d.items()}
+                      for s, d in PAPER_TABLE_I.items()},
+            "wall_s": time.perf_counter() - start, **run_metadata(device)}
+
+
+def _paper_text(scenario: str, method: str, metric: str) -> str:
+    entry = PAPER_TABLE_I.get(scenario, {}).get(method)
+    if entry is None:
+        return "—"
+    (m, s) = entry[0] if metric == "capture_rate" else entry[1]
+    return f"{m:.3f} ({s:.3f})" if metric == "capture_rate" else f"{m:.1f} ({s:.1f})"
+
+
+def table_markdown(result: dict) -> str:
+    methods, scenarios = result["methods"], result["scenarios"]
+    head = "| scenario | metric | " + " | ".join(f"{m} (ours) | {m} (paper)" for m in methods) + " |"
+    lines = [head, "|" + " --- |" * (2 + 2 * len(methods))]
+    for s in scenarios:
+        for metric, label in (("capture_rate", "capture rate ↑"), ("capture_timestep", "capture timestep ↓"),
+                              ("collision_rate", "collision rate")):
+            cells = []
+            for m in methods:
+                ours = result["results"][m][s][metric]["text"]
+                paper = _paper_text(s, m, metric) if metric != "collision_rate" else "—"
+                cells += [ours, paper]
+            lines.append(f"| {s} | {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- Fig. 4 sweeps
+def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int = 1000, seeds=(0, 1, 2),
+              scenario: str = "empty", device: torch.device | str = "cpu", config: EnvConfig | None = None,
+              weights_file="default", progress: bool = True) -> dict:
+    """Capture rate and timestep against d_c (kind "radius", v_e = 2.4) or v_e (kind "speed",
+    d_c = 0.2), one line per method."""
+    if kind not in SWEEP_FIXED:
+        raise ValueError(f"unknown sweep {kind!r}; valid: {', '.join(SWEEP_FIXED)}")
+    values = list(values or (RADIUS_SWEEP if kind == "radius" else SPEED_SWEEP))
+    fixed_name, fixed_value = SWEEP_FIXED[kind]
+    start = time.perf_counter()
+    config = config or EnvConfig()
+    out, policies = {}, {}
+    for m in methods:
+        policy, policies[m] = load_policy_spec(m, device, weights_file)
+        points = []
+        for v in values:
+            d_c, v_e = (v, fixed_value) if kind == "radius" else (fixed_value, v)
+            sampler = make_sampler(scenario, d_c, v_e, device)
+            t0 = time.perf_counter()
+            r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
+                         label=f"{m} d_c={d_c:.3g} v_e={v_e:.3g}")
+            points.append({"value": v, "catch_radius": d_c, "evader_speed": v_e, "summary": r["summary"],
+                           "per_seed": r["per_seed"], "wall_s": time.perf_counter() - t0})
+        out[m] = points
+    return {"experiment": f"sweep-{kind}", "kind": kind, "scenario": scenario, "methods": list(methods),
+            "values": values, "fixed": {fixed_name: fixed_value}, "policies": policies,
+            "params": {"episodes": episodes, "seeds": list(seeds), "episode_length": config.episode_length,
+                       "env_config": env_config_dict(config)},
+            "results": out, "wall_s": time.perf_counter() - start, **run_metadata(device)}
+
+
+def sweep_markdown(result: dict) -> str:
+    sym = "d_c [m]" if result["kind"] == "radius" else "v_e [m/s]"
+    methods = result["methods"]
+    lines = []
+    for metric, label in (("capture_rate", "capture rate"), ("capture_timestep", "capture timestep")):
+        lines += [f"**{label}** (mean (std) over seeds)", "",
+                  f"| {sym} | " + " | ".join(methods) + " |", "|" + " --- |" * (1 + len(methods))]
+        for k, v in enumerate(result["values"]):
+            lines.append(f"| {v:g} | " + " | ".join(result["results"][m][k]["summary"][metric]["text"]
+                                                   for m in methods) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- tuning
+def grid_points(grid: dict[str, list[float]]) -> list[dict[str, float]]:
+    keys = list(grid)
+    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+
+
+def tune(name: str, grid: dict[str, list[float]] | None = None, episodes: int = 500, seeds=(100,),
+         device: torch.device | str = "cpu", config: EnvConfig | None = None, progress: bool = True,
+         catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED) -> dict:
+    """Grid-search a heuristic's weights on the training distribution.
+
+    Every grid point starts from the dataclass defaults (not from a tuned file), so a search is
+    reproducible; all points play the same tasks (same seeds: common random numbers). The best
+    point has the highest mean capture rate, ties broken by the lower capture timestep.
+    """
+    if name not in HEURISTIC_CLASSES:
+        raise ValueError(f"unknown heuristic {name!r}; tunable: {', '.join(HEURISTIC_CLASSES)}")
+    grid = {k: [float(v) for v in vals] for k, vals in (grid or DEFAULT_GRIDS[name]).items()}
+    valid = HEURISTIC_CLASSES[name].weight_names()
+    for k, vals in grid.items():
+        if k not in valid:
+            raise ValueError(f"{name} has no weight {k!r}; its weights: {', '.join(valid)}")
+        if not vals:
+            raise ValueError(f"grid for {k!r} is empty")
+    config = config or EnvConfig()
+    sampler = make_sampler(TRAINING, catch_radius, evader_speed, device)
+    start = time.perf_counter()
+    points = []
+    combos = grid_points(grid)
+    for k, combo in enumerate(combos):
+        policy: HeuristicPolicy = make_heuristic(name, weights_file=None, **combo)
+        t0 = time.perf_counter()
+        r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
+                     label=f"tune {name} {k + 1}/{len(combos)}")
+        s = r["summary"]
+        points.append({"params": combo, "capture_rate": s["capture_rate"]["mean"],
+                       "capture_timestep": s["capture_timestep"]["mean"],
+                       "collision_rate": s["collision_rate"]["mean"], "summary": s,
+                       "wall_s": time.perf_counter() - t0})
+    ranked = sorted(range(len(points)), key=lambda i: (-points[i]["capture_rate"], points[i]["capture_timestep"]))
+    for rank, i in enumerate(ranked):
+        points[i]["rank"] = rank + 1
+    best = points[ranked[0]]
+    best_weights = make_heuristic(name, weights_file=None, **best["params"]).weights()
+    return {"experiment": "tune", "policy": name, "sampler": TRAINING, "catch_radius": catch_radius,
+            "evader_speed": evader_speed, "episodes": episodes, "seeds": list(seeds),
+            "objective": "max capture rate, then min capture timestep",
+            "defaults": _jsonable(HEURISTIC_CLASSES[name]().weights()), "grid": grid,
+            "points": _jsonable(points), "best": _jsonable(best), "best_weights": _jsonable(best_weights),
+            "params": {"episode_length": config.episode_length, "env_config": env_config_dict(config)},
+            "wall_s": time.perf_counter() - start, **run_metadata(device)}
+
+
+def tuning_markdown(result: dict) -> str:
+    keys = list(result["grid"])
+    lines = [f"| rank | " + " | ".join(keys) + " | capture rate | capture timestep | collision rate |",
+             "|" + " --- |" * (4 + len(keys))]
+    for p in sorted(result["points"], key=lambda p: p["rank"]):
+        lines.append(f"| {p['rank']} | " + " | ".join(f"{p['params'][k]:g}" for k in keys)
+                     + f" | {p['capture_rate']:.3f} | {p['capture_timestep']:.1f} | {p['collision_rate']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_tuned_weights(result: dict, path: str | Path = DEFAULT_WEIGHTS_FILE, record: str | None = None) -> Path:
+    """Put the best weights of a tuning run into the weights file, keeping the other heuristics."""
+    path = Path(path)
+    data = {}
+    if path.exists():
+        read_weights_file(path)  # validate before rewriting
+        data = yaml.safe_load(path.read_text()) or {}
+    weights = {k: (math.inf if v == "inf" else v) for k, v in result["best_weights"].items()}
+    data[result["policy"]] = {
+        "weights": weights,
+        "tuning": {"sampler": result["sampler"], "catch_radius": result["catch_radius"],
+                   "evader_speed": result["evader_speed"], "episodes": result["episodes"],
+                   "seeds": result["seeds"], "objective": result["objective"],
+                   "grid": result["grid"], "capture_rate": round(result["best"]["capture_rate"], 4),
+                   "capture_timestep": round(result["best"]["capture_timestep"], 2),
+                   "git_commit": result.get("git_commit"), "record": record},
+    }
+    header = ("# Heuristic weights tuned by `dualcl tune` (grid search on the training distribution,\n"
+              "# d_c = 0.12, v_e = 2.4). `dualcl eval` and the experiments use these by default;\n"
+              "# --weights none gives the dataclass defaults of dualcl/policies/heuristics.py.\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+    tmp.replace(path)
+    return path

@@ -1,0 +1,106 @@
+"""`dualcl train`: start a MAPPO run from a config, or resume one from its run folder."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+
+EXAMPLES = """examples:
+  dualcl train --config configs/mappo-empty-easy.yaml --run-dir runs/empty-easy
+  dualcl train --config configs/mappo.yaml --task 3-central-tower --frames 50000000 --run-dir runs/t3
+  dualcl train --resume runs/empty-easy                 # after Ctrl-C / SIGTERM / a crash
+  dualcl train --resume runs/empty-easy --frames 30000000   # train on for longer
+"""
+
+
+def _overrides(args) -> dict:
+    out = {}
+    for item in args.set or []:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. ppo.lr=3e-4")
+        key, text = item.split("=", 1)
+        out[key.strip()] = yaml.safe_load(text)  # plain YAML scalars/lists only, never evaluated
+    for flag, key in (("frames", "frames"), ("task", "task.scenario"), ("catch_radius", "task.catch_radius"),
+                      ("evader_speed", "task.evader_speed"), ("seed", "seed"), ("num_envs", "ppo.num_envs"),
+                      ("device", "device")):
+        v = getattr(args, flag)
+        if v is not None:
+            out[key] = v
+    if args.bf16:
+        out["ppo.bf16"] = True
+    return out
+
+
+def cmd_train(args) -> int:
+    from dualcl.train import checkpoint as ckpt
+    from dualcl.train.trainer import Trainer, config_diff, load_config
+    from dualcl.train.mappo import to_dict
+
+    over = _overrides(args)
+    if args.resume:
+        run_dir = Path(args.resume)
+        _, meta = ckpt.load_checkpoint(run_dir)
+        saved = meta["config"]
+        allowed = {"frames", "device", "threads", "eval_every_frames", "eval_episodes", "final_eval_episodes",
+                   "checkpoint_minutes", "max_minutes"}
+        bad = [k for k in over if k not in allowed]
+        if bad:
+            raise ValueError(f"--resume continues the run as configured; cannot change {', '.join(bad)} "
+                             f"(start a new --run-dir instead)")
+        cfg = load_config(None, {**_flatten(saved), **over})
+        if args.config:
+            diff = config_diff(to_dict(load_config(args.config)), saved)
+            if diff:
+                raise ValueError(f"run directory {run_dir} belongs to another configuration than {args.config}: "
+                                 + "; ".join(diff))
+        trainer = Trainer(cfg, run_dir, resume=True, progress=not args.no_progress)
+        print(f"resuming {run_dir} at {trainer.counters['frames']:,} frames (update {trainer.counters['updates']})")
+    else:
+        if not args.run_dir:
+            raise ValueError("give --run-dir DIR for a new run (or --resume DIR to continue one)")
+        cfg = load_config(args.config, over)
+        run_dir = Path(args.run_dir)
+        if (run_dir / ckpt.CHECKPOINT_NAME).exists():
+            _, meta = ckpt.load_checkpoint(run_dir)
+            diff = config_diff(meta["config"], to_dict(cfg))
+            if diff:
+                raise ValueError(f"run directory {run_dir} belongs to another configuration ("
+                                 + "; ".join(diff) + "); pick a new --run-dir")
+            raise ValueError(f"run directory {run_dir} already holds this run at {meta['counters']['frames']:,} "
+                             f"frames; continue it with --resume {run_dir} or pick a new --run-dir")
+        trainer = Trainer(cfg, run_dir, progress=not args.no_progress)
+    result = trainer.run()
+    print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
+    return 0
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def register(subparsers) -> None:
+    import argparse
+    t = subparsers.add_parser("train", help="train a MAPPO policy (shared actor, centralised critic)",
+                              epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("--config", help="YAML config (configs/mappo.yaml = the paper's defaults)")
+    t.add_argument("--run-dir", help="run folder for a new run (config, metrics.csv, checkpoints)")
+    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
+    t.add_argument("--frames", type=int, help="total env-steps to train for")
+    t.add_argument("--task", help="'train' (training distribution) or a test scenario name / YAML file")
+    t.add_argument("--catch-radius", type=float, help="d_c [m]")
+    t.add_argument("--evader-speed", type=float, help="v_e [m/s]")
+    t.add_argument("--seed", type=int)
+    t.add_argument("--num-envs", type=int, help="parallel environments (ppo.num_envs)")
+    t.add_argument("--bf16", action="store_true", help="bf16 autocast in the PPO update (ppo.bf16)")
+    t.add_argument("--device", help="cpu or cuda")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override any config key, e.g. --set ppo.lr=3e-4 --set rewards.distance_shaping=true")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar (log files)")
+    t.set_defaults(fn=cmd_train)

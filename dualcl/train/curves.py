@@ -1,0 +1,97 @@
+"""Learning curves of training runs: capture rate against frames and against wall-clock.
+
+    python -m dualcl.train.curves --run "paper rewards=runs/a" --run "shaped=runs/b" \
+        --out docs/results/mappo-learning-curve.png
+
+Solid lines with markers: the periodic evaluations (eval.csv, deterministic policy, fresh
+episodes); thin lines: the training episodes' capture rate (metrics.csv, stochastic policy).
+A star marks final_eval.json (mean over its seeds) when the run has one. Bottom row: the
+training episodes' return (per drone; with distance shaping it is dominated by -distance) and
+the policy's standard deviation, against frames.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+
+def _read(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [{k: float(v) if v not in ("", "nan") else float("nan") for k, v in r.items()}
+            for r in csv.DictReader(path.open())]
+
+
+def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
+    fig = Figure(figsize=(11, 7.6))
+    FigureCanvasAgg(fig)
+    ax_f, ax_t = fig.add_subplot(2, 2, 1), fig.add_subplot(2, 2, 2)
+    ax_df, ax_dt = fig.add_subplot(2, 2, 3), fig.add_subplot(2, 2, 4)
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
+    for (label, run), col in zip(runs.items(), colours):
+        run = Path(run)
+        ev, tr = _read(run / "eval.csv"), _read(run / "metrics.csv")
+        tr = [r for r in tr if r["train_capture_rate"] == r["train_capture_rate"]]
+        for ax, key, scale in ((ax_f, "frames", 1e-6), (ax_t, "wall_s", 1 / 60)):
+            if tr:
+                ax.plot([r[key] * scale for r in tr], [r["train_capture_rate"] for r in tr], color=col,
+                        lw=0.8, alpha=0.45)
+            if ev:
+                ax.plot([r[key] * scale for r in ev], [r["capture_rate"] for r in ev], color=col, lw=1.8,
+                        marker="o", ms=3, label=label)
+            fin = run / "final_eval.json"
+            if fin.exists():
+                d = json.loads(fin.read_text())
+                x = d["frames"] * scale if key == "frames" else d["wall_s"] * scale
+                ax.plot([x], [d["summary"]["capture_rate"]["mean"]], marker="*", ms=12, color=col, mec="k")
+        if tr:
+            ax_df.plot([r["frames"] * 1e-6 for r in tr], [r["train_return"] for r in tr], color=col, lw=1.2,
+                       label=label)
+        allrows = _read(run / "metrics.csv")
+        if allrows:
+            ax_dt.plot([r["frames"] * 1e-6 for r in allrows], [r["std"] for r in allrows], color=col, lw=1.2,
+                       label=label)
+    ax_f.set_xlabel("frames (env-steps) [millions]")
+    ax_t.set_xlabel("training wall-clock [min] (evaluations included)")
+    for ax in (ax_f, ax_t):
+        ax.set_ylabel("capture rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.axhline(0.95, color="0.6", ls=":", lw=1)
+        ax.grid(alpha=0.3)
+    ax_df.set_yscale("symlog", linthresh=10)
+    ax_df.set_ylabel("training episode return (per drone)")
+    ax_dt.set_ylabel("policy std (mean over the 4 action channels)")
+    for ax in (ax_df, ax_dt):
+        ax.set_xlabel(ax_f.get_xlabel())
+        ax.grid(alpha=0.3)
+    ax_f.legend(loc="upper left", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--run", action="append", required=True, metavar="LABEL=DIR")
+    p.add_argument("--out", required=True)
+    p.add_argument("--title", default="")
+    a = p.parse_args(argv)
+    runs = {}
+    for item in a.run:
+        label, _, d = item.rpartition("=")
+        runs[label or d] = Path(d)
+    print(plot_runs(runs, Path(a.out), a.title))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

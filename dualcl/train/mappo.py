@@ -1,0 +1,350 @@
+"""MAPPO on one page: config, rollout storage, GAE with truncation, value normalisation, PPO update.
+
+Shared actor (one policy for the 4 drones, decentralised: drone i sees only obs_i), centralised
+critic (global state + one-hot drone id -> that drone's value; see dualcl.policies.networks).
+Every agent-step is one PPO sample: a rollout of ``rollout_steps`` x ``num_envs`` env-steps gives
+rollout_steps x num_envs x 4 samples; each of ``epochs`` passes splits the env-steps (with all
+their drones) into ``minibatches`` random minibatches.
+
+Episodes end only by the time limit T (no termination): on the last step of an episode the
+advantage recursion is cut, and the value of the final state is bootstrapped,
+    delta_t = r_t + gamma * V(s_final) - V(s_t)   when done_t (truncation),
+    delta_t = r_t + gamma * V(s_{t+1}) - V(s_t)   otherwise,
+    A_t = delta_t + gamma * lambda * (1 - done_t) * A_{t+1},   returns R_t = A_t + V(s_t).
+
+Value normalisation (MAPPO's ValueNorm): the critic predicts normalised values; the statistics
+are updated with each rollout's returns just before the update, and the Huber loss compares the
+prediction with the normalised return. Observation normalisation (optional) updates its running
+statistics after each update, so the rollout and the update of one iteration see the same
+normalisation (and the PPO ratio is exactly 1 before the first optimiser step).
+
+Speed paths (opt-in): ``bf16`` runs the update's forward passes under CPU/CUDA bf16 autocast
+(LayerNorm, log-probs and losses stay fp32); ``bf16_rollout`` does the same for rollout
+inference; ``compile`` wraps both MLPs in torch.compile.
+"""
+from __future__ import annotations
+
+import dataclasses
+import typing
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+
+from dualcl.policies.networks import Actor, Critic, ValueNorm
+
+
+# ---------------------------------------------------------------------- config
+@dataclass
+class MAPPOConfig:
+    """The paper's / release's MAPPO defaults; every field can be set from YAML."""
+
+    num_envs: int = 2048
+    rollout_steps: int = 64  # env-steps per env per update
+    gamma: float = 0.995
+    gae_lambda: float = 0.95
+    clip: float = 0.1  # PPO ratio clip
+    entropy_coef: float = 0.001
+    value_coef: float = 1.0
+    huber_delta: float = 10.0
+    epochs: int = 4
+    minibatches: int = 16
+    lr: float = 5e-4  # Adam, actor and critic
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 10.0  # clipped per network
+    normalize_advantages: bool = True
+    actor_hidden: list[int] = field(default_factory=lambda: [256, 128, 128])
+    critic_hidden: list[int] = field(default_factory=lambda: [256, 128, 128])
+    layernorm: bool = True
+    critic_input: str = "state+id"  # or "heads" (see dualcl.policies.networks)
+    init_log_std: float = -0.5
+    hover_bias: bool = True  # the thrust mean starts at the hover thrust
+    value_norm: bool = True
+    value_norm_beta: float = 0.995
+    obs_norm: bool = False
+    bf16: bool = False  # bf16 autocast in the update (AMX CPUs, CUDA)
+    bf16_rollout: bool = False  # bf16 autocast for rollout inference
+    compile: bool = False  # torch.compile the actor and critic MLPs
+
+    def __post_init__(self):
+        for k in ("num_envs", "rollout_steps", "epochs", "minibatches"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"ppo.{k} must be >= 1, got {getattr(self, k)}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1], got "
+                             f"{self.gamma}, {self.gae_lambda}")
+        if not 0.5 < self.value_norm_beta < 1:
+            raise ValueError(f"ppo.value_norm_beta must be in (0.5, 1), got {self.value_norm_beta}")
+        if self.critic_input not in ("state+id", "heads"):
+            raise ValueError(f"ppo.critic_input must be 'state+id' or 'heads', got {self.critic_input!r}")
+        if self.lr <= 0 or self.clip <= 0:
+            raise ValueError(f"ppo.lr and ppo.clip must be > 0, got {self.lr}, {self.clip}")
+
+
+def _check_type(value, tp, key: str):
+    """Plain YAML values only (no strings are evaluated); ints are accepted for floats."""
+    origin = typing.get_origin(tp)
+    if origin is list:
+        (inner,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ValueError(f"config key {key!r}: expected a list, got {value!r}")
+        return [_check_type(v, inner, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _check_type(value, args[0], key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"config key {key!r}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"config key {key!r}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config key {key!r}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"config key {key!r}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls, data: dict | None, prefix: str = ""):
+    """Build dataclass ``cls`` from a plain dict; unknown keys are refused, naming the key."""
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ValueError(f"config section {prefix.rstrip('.') or '<top>'!r} must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            raise ValueError(f"unknown config key {prefix + str(k)!r}; valid keys"
+                             f"{' in ' + prefix.rstrip('.') if prefix else ''}: {', '.join(sorted(names))}")
+    kwargs = {}
+    for k, v in data.items():
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            kwargs[k] = from_dict(tp, v, f"{prefix}{k}.")
+        else:
+            kwargs[k] = _check_type(v, tp, prefix + k)
+    return cls(**kwargs)
+
+
+def to_dict(obj) -> dict:
+    return dataclasses.asdict(obj)
+
+
+# ---------------------------------------------------------------------- storage and GAE
+class RolloutStorage:
+    """One rollout: S steps x E envs x N drones (env-major tensors, batch first after time)."""
+
+    def __init__(self, S: int, E: int, N: int, obs_dim: int, state_dim: int, act_dim: int, device):
+        z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=device)  # noqa: E731
+        self.obs, self.state = z(S, E, N, obs_dim), z(S, E, state_dim)
+        self.actions, self.logp = z(S, E, N, act_dim), z(S, E, N)
+        self.values, self.rewards = z(S, E, N), z(S, E, N)  # values: denormalised
+        self.dones = z(S, E, dtype=torch.bool)
+        self.final_values = z(S, E, N)  # V(final state) where done (truncation bootstrap)
+        self.last_values = z(E, N)  # V(s_S), bootstrap after the last step
+        self.S, self.E, self.N = S, E, N
+
+
+def compute_gae(rewards, values, dones, final_values, last_values, gamma: float, lam: float):
+    """Advantages and returns [S, E, N] for time-limit-only episodes (see the module docstring).
+
+    rewards, values, final_values [S, E, N]; dones [S, E] (True = the episode was truncated at
+    this step; the next state belongs to a new episode); last_values [E, N].
+    """
+    S = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    running = torch.zeros_like(last_values)
+    for t in reversed(range(S)):
+        done = dones[t].unsqueeze(-1)
+        next_v = last_values if t == S - 1 else values[t + 1]
+        next_v = torch.where(done, final_values[t], next_v)
+        delta = rewards[t] + gamma * next_v - values[t]
+        running = delta + gamma * lam * (~done).float() * running
+        adv[t] = running
+    return adv, adv + values
+
+
+# ---------------------------------------------------------------------- learner
+class MAPPO:
+    """Actor, critic, value normaliser, optimiser and the sampling generator."""
+
+    def __init__(self, cfg: MAPPOConfig, obs_dim: int, state_dim: int, num_agents: int, act_dim: int = 4,
+                 device="cpu", seed: int = 0, hover_thrust: float = 0.0):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.num_agents, self.act_dim = num_agents, act_dim
+        torch.manual_seed(seed)  # initial weights
+        bias = [0.0, 0.0, 0.0, hover_thrust if cfg.hover_bias else 0.0][:act_dim]
+        self.actor = Actor(obs_dim, act_dim, cfg.actor_hidden, cfg.layernorm, cfg.init_log_std, bias,
+                           cfg.obs_norm).to(self.device)
+        self.critic = Critic(state_dim, num_agents, cfg.critic_hidden, cfg.layernorm, cfg.obs_norm,
+                             cfg.critic_input).to(self.device)
+        self.value_norm = ValueNorm(cfg.value_norm_beta).to(self.device) if cfg.value_norm else None
+        self.optimizer = torch.optim.Adam([{"params": self.actor.parameters()},
+                                           {"params": self.critic.parameters()}], lr=cfg.lr, eps=cfg.adam_eps)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)  # actions, minibatches
+        self._actor_net, self._critic_net = self.actor.net, self.critic.net
+        if cfg.compile:
+            self._actor_net = torch.compile(self.actor.net, dynamic=False)
+            self._critic_net = torch.compile(self.critic.net, dynamic=False)
+
+    # -- helpers
+    def _autocast(self, on: bool):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16) if on else nullcontext()
+
+    def _mean(self, obs):
+        if self.actor.obs_norm is not None:
+            obs = self.actor.obs_norm.normalize(obs)
+        return self._actor_net(obs).float() + self.actor.action_bias
+
+    def _values_of_inputs(self, x):
+        out = self._critic_net(x)
+        return (out if self.critic.heads else out.squeeze(-1)).float()
+
+    def denorm(self, v):
+        return self.value_norm.denormalize(v) if self.value_norm is not None else v
+
+    # -- rollout
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, state: torch.Tensor):
+        """obs [E, N, O], state [E, S] -> (sampled actions [E, N, A] unclipped, log-probs [E, N],
+        denormalised values [E, N])."""
+        with self._autocast(self.cfg.bf16_rollout):
+            mean = self._mean(obs)
+            value = self._values_of_inputs(self.critic.inputs(state))
+        std = self.actor.log_std.exp()
+        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
+        action = mean + std * noise
+        logp = torch.distributions.Normal(mean, std).log_prob(action).sum(-1)
+        return action, logp, self.denorm(value)
+
+    @torch.no_grad()
+    def value(self, state: torch.Tensor) -> torch.Tensor:
+        with self._autocast(self.cfg.bf16_rollout):
+            v = self._values_of_inputs(self.critic.inputs(state))
+        return self.denorm(v)
+
+    # -- update
+    def prepare(self, st: RolloutStorage) -> dict:
+        """Flatten a finished rollout into PPO samples; updates the value normaliser.
+
+        Rows are env-steps (S x E of them), each holding its N drones' samples: a minibatch is a
+        set of env-steps with all their drones, so the "heads" critic runs once per row."""
+        cfg = self.cfg
+        adv, ret = compute_gae(st.rewards, st.values, st.dones, st.final_values, st.last_values,
+                               cfg.gamma, cfg.gae_lambda)
+        if self.value_norm is not None:
+            self.value_norm.update(ret)
+            target = self.value_norm.normalize(ret)
+        else:
+            target = ret
+        if cfg.normalize_advantages:
+            adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+        else:
+            adv_n = adv
+        R, N = st.S * st.E, st.N
+        with torch.no_grad():
+            cin = self.critic.inputs(st.state)  # [S, E, N, state + N], or [S, E, state] with heads
+        return {"obs": st.obs.reshape(R, N, -1), "critic_in": cin.reshape(R, *cin.shape[2:]),
+                "actions": st.actions.reshape(R, N, -1), "logp": st.logp.reshape(R, N),
+                "adv": adv_n.reshape(R, N), "target": target.reshape(R, N), "returns": ret.reshape(R, N),
+                "raw_adv": adv.reshape(R, N)}
+
+    def losses(self, batch: dict, idx: torch.Tensor | None = None) -> dict:
+        """The PPO losses on the rows ``idx`` (env-steps) of a prepared batch (all when None)."""
+        cfg = self.cfg
+        take = (lambda x: x) if idx is None else (lambda x: x[idx])  # noqa: E731
+        with self._autocast(cfg.bf16):
+            mean = self._mean(take(batch["obs"]))
+            v = self._values_of_inputs(take(batch["critic_in"]))
+        std = self.actor.log_std.exp().expand_as(mean)
+        dist = torch.distributions.Normal(mean, std)
+        logp = dist.log_prob(take(batch["actions"])).sum(-1)
+        log_ratio = logp - take(batch["logp"])
+        ratio = log_ratio.exp()
+        adv = take(batch["adv"])
+        pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+        vloss = F.huber_loss(v, take(batch["target"]), delta=cfg.huber_delta)
+        entropy = dist.entropy().sum(-1).mean()
+        loss = pg + cfg.value_coef * vloss - cfg.entropy_coef * entropy
+        with torch.no_grad():
+            kl = ((ratio - 1) - log_ratio).mean()
+            clipfrac = ((ratio - 1).abs() > cfg.clip).float().mean()
+        return {"loss": loss, "policy_loss": pg, "value_loss": vloss, "entropy": entropy, "ratio": ratio,
+                "approx_kl": kl, "clipfrac": clipfrac}
+
+    def update(self, batch: dict) -> dict:
+        """epochs x minibatches Adam steps; returns mean statistics."""
+        cfg = self.cfg
+        B = batch["obs"].shape[0]  # env-steps; each carries all its drones' samples
+        mb = B // cfg.minibatches
+        if mb < 1:
+            raise ValueError(f"{B} env-steps cannot make {cfg.minibatches} minibatches")
+        keys = ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")
+        sums = dict.fromkeys(keys, 0.0)
+        n = 0
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(B, generator=self.generator, device=self.device)
+            for i in range(cfg.minibatches):
+                out = self.losses(batch, perm[i * mb:(i + 1) * mb])
+                self.optimizer.zero_grad(set_to_none=True)
+                out["loss"].backward()
+                torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                for k in keys:
+                    sums[k] += float(out[k].detach())
+                n += 1
+        stats = {k: v / n for k, v in sums.items()}
+        stats["std"] = float(self.actor.log_std.detach().exp().mean())
+        return stats
+
+    def update_obs_norm(self, st: RolloutStorage) -> None:
+        if self.actor.obs_norm is not None:
+            self.actor.obs_norm.update(st.obs)
+            self.critic.obs_norm.update(st.state)
+
+    # -- state
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "value_norm": self.value_norm.state_dict() if self.value_norm is not None else {},
+                "optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state()}
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.actor.load_state_dict(sd["actor"])
+        self.critic.load_state_dict(sd["critic"])
+        if self.value_norm is not None:
+            self.value_norm.load_state_dict(sd["value_norm"])
+        self.optimizer.load_state_dict(sd["optimizer"])
+        self.generator.set_state(sd["generator"])
+
+
+def collect_rollout(env, learner: MAPPO, st: RolloutStorage, obs, state, on_episode=None):
+    """Fill ``st`` with ``st.S`` steps from ``env`` starting at (obs, state); returns the next
+    (obs, state). ``on_episode(info_episode)`` is called for every step on which episodes ended."""
+    for t in range(st.S):
+        action, logp, value = learner.act(obs, state)
+        st.obs[t], st.state[t], st.actions[t], st.logp[t], st.values[t] = obs, state, action, logp, value
+        out = env.step(action.clamp(-1.0, 1.0))
+        st.rewards[t], st.dones[t] = out.reward, out.done
+        if "final_state" in out.info:
+            fv = learner.value(out.info["final_state"])
+            st.final_values[t] = torch.where(out.done[:, None], fv, torch.zeros_like(fv))
+            if on_episode is not None:
+                on_episode(out.info["episode"])
+        else:
+            st.final_values[t].zero_()
+        obs, state = out.obs, out.state
+    st.last_values.copy_(learner.value(state))
+    return obs, state
+
+
+__all__ = ["MAPPOConfig", "RolloutStorage", "compute_gae", "MAPPO", "collect_rollout", "from_dict", "to_dict"]

@@ -1,0 +1,192 @@
+"""Evaluation harness: metrics on cases with a known answer, the CLI, JSON records, bad input."""
+import json
+import sys
+import types
+
+import torch
+import yaml
+
+from dualcl.cli import main
+from dualcl.env.pursuit import EnvConfig
+from dualcl.env.scenarios import SCENARIO_NAMES
+from dualcl.env.task import TaskBatch
+from dualcl.eval.evaluate import evaluate
+from dualcl.eval.experiments import check_observation_layout
+from dualcl.policies.heuristics import make_heuristic
+from dualcl.policies.scripted import HoverPolicy
+
+DRONES_FAR = [[-0.6, -0.4, 0.3], [-0.6, 0.4, 0.3], [0.0, -0.7, 0.9]]
+
+
+class FixedSampler:
+    """Always the same hand-made task."""
+
+    def __init__(self, drones, evader, catch_radius=0.12, evader_speed=0.0):
+        self.args = (drones, evader, catch_radius, evader_speed)
+
+    def sample(self, num_envs, generator=None):
+        d, e, c, v = self.args
+        return TaskBatch.single(d, e, catch_radius=c, evader_speed=v, num_envs=num_envs)
+
+
+def test_drones_spawned_within_catch_radius_capture_at_step_1():
+    sampler = FixedSampler([[0.05, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.0, 0.6])
+    r = evaluate(HoverPolicy(), sampler, episodes=3, seeds=(0, 1), config=EnvConfig(episode_length=20),
+                 progress=False)
+    s = r["summary"]
+    assert s["capture_rate"]["mean"] == 1.0 and s["capture_rate"]["std"] == 0.0
+    assert s["capture_timestep"]["mean"] == 1.0 and s["capture_timestep"]["text"] == "1.0 (0.0)"
+    assert s["collision_rate"]["mean"] == 0.0
+    assert [p["seed"] for p in r["per_seed"]] == [0, 1]
+
+
+def test_hover_against_a_far_evader_captures_nothing_in_800_steps():
+    sampler = FixedSampler([[0.5, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.5, 0.6], evader_speed=2.4)
+    r = evaluate(HoverPolicy(), sampler, episodes=2, seeds=(0,), progress=False)
+    s = r["summary"]
+    assert s["capture_rate"]["text"] == "0.000 (0.000)"
+    assert s["capture_timestep"]["mean"] == 800.0
+
+
+def test_progress_bar_counts_episodes(capsys):
+    sampler = FixedSampler([[0.5, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.5, 0.6])
+    evaluate(HoverPolicy(), sampler, episodes=5, seeds=(0, 1), config=EnvConfig(episode_length=4), progress=True)
+    err = capsys.readouterr().err
+    assert "10/10 episodes" in err and "seed 1 (2/2)" in err
+
+
+def run_cli(capsys, *argv):
+    rc = main(list(argv))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+FAST = ["--episodes", "3", "--steps", "10", "--no-progress"]
+
+
+def test_eval_json_record(tmp_path, capsys):
+    path = tmp_path / "r.json"
+    rc, out, _ = run_cli(capsys, "eval", "--policy", "janosov", "--weights", "none", "--param", "c_inter=0.3",
+                         "--scenario", "3-central-tower", "--catch-radius", "0.2", "--evader-speed", "1.5",
+                         "--seeds", "0", "1", "--json", str(path), *FAST)
+    assert rc == 0 and "3-central-tower" in out and "capture rate" in out
+    rec = json.loads(path.read_text())
+    for key in ("policy", "scenarios", "params", "results", "version", "git_commit", "git_dirty", "device",
+                "device_name", "torch", "wall_s"):
+        assert key in rec, key
+    assert rec["policy"]["spec"] == "janosov" and rec["policy"]["weights"]["c_inter"] == 0.3
+    assert rec["policy"]["weights_file"] is None
+    p = rec["params"]
+    assert (p["catch_radius"], p["evader_speed"], p["episodes"], p["seeds"], p["episode_length"]) == \
+        (0.2, 1.5, 3, [0, 1], 10)
+    assert p["env_config"]["max_speed"] == 1.0
+    res = rec["results"]["3-central-tower"]
+    assert len(res["per_seed"]) == 2
+    for metric in ("capture_rate", "capture_timestep", "collision_rate"):
+        assert set(res["summary"][metric]) == {"mean", "std", "text"}
+    assert rec["device"] == "cpu" and rec["wall_s"] > 0
+
+
+def test_eval_all_scenarios(tmp_path, capsys):
+    path = tmp_path / "all.json"
+    rc, out, _ = run_cli(capsys, "eval", "--policy", "apf", "--all-scenarios", "--seeds", "0",
+                         "--json", str(path), "--episodes", "2", "--steps", "3", "--no-progress")
+    assert rc == 0
+    rec = json.loads(path.read_text())
+    assert rec["scenarios"] == list(SCENARIO_NAMES) and set(rec["results"]) == set(SCENARIO_NAMES)
+    assert all(name in out for name in SCENARIO_NAMES)
+
+
+def test_unknown_policy_and_scenario_list_the_valid_ones(capsys):
+    rc, _, err = run_cli(capsys, "eval", "--policy", "nope", "--scenario", "empty", *FAST)
+    assert rc == 2 and "unknown policy 'nope'" in err
+    assert all(n in err for n in ("angelani", "janosov", "apf", "chase", "hover"))
+    rc, _, err = run_cli(capsys, "eval", "--policy", "apf", "--scenario", "nowhere", *FAST)
+    assert rc == 2 and "unknown scenario 'nowhere'" in err
+    assert all(n in err for n in SCENARIO_NAMES) and "training" in err
+    rc, _, err = run_cli(capsys, "eval", "--policy", "apf", *FAST)
+    assert rc == 2 and "--all-scenarios" in err
+    rc, _, err = run_cli(capsys, "eval", "--policy", "apf", "--scenario", "empty", "--param", "zzz=1", *FAST)
+    assert rc == 2 and "no weight 'zzz'" in err and "lam" in err
+
+
+def test_checkpoint_with_another_observation_layout_is_refused(tmp_path, capsys, monkeypatch):
+    # The trainer's loader raises ValueError on a layout mismatch; eval surfaces its message.
+    fake = types.ModuleType("dualcl.train.checkpoint")
+
+    def load_policy(path, device="cpu"):
+        raise ValueError(f"{path}: checkpoint observation layout (obs_dim 64) does not match the "
+                         "environment's OBS_LAYOUT (obs_dim 70)")
+    fake.load_policy = load_policy
+    monkeypatch.setitem(sys.modules, "dualcl.train.checkpoint", fake)
+    ckpt = tmp_path / "old.pt"
+    ckpt.write_bytes(b"x")
+    rc, _, err = run_cli(capsys, "eval", "--policy", str(ckpt), "--scenario", "empty", *FAST)
+    assert rc == 2 and "does not match" in err and "OBS_LAYOUT" in err
+
+    # A loader that returns a policy declaring another layout, or one that cannot take our obs.
+    class Declares:
+        obs_dim = 64
+
+        def __call__(self, obs):
+            return torch.zeros(*obs.shape[:2], 4)
+    fake.load_policy = lambda path, device="cpu": Declares()
+    rc, _, err = run_cli(capsys, "eval", "--policy", str(ckpt), "--scenario", "empty", *FAST)
+    assert rc == 2 and "observations of size 64" in err
+
+    net = torch.nn.Linear(64, 4)
+    fake.load_policy = lambda path, device="cpu": net
+    rc, _, err = run_cli(capsys, "eval", "--policy", str(ckpt), "--scenario", "empty", *FAST)
+    assert rc == 2 and "does not accept this environment's observations" in err
+
+
+def test_check_observation_layout_accepts_a_matching_policy():
+    check_observation_layout(HoverPolicy(), "hover")
+
+
+def test_tune_writes_weights_and_record(tmp_path, capsys):
+    weights = tmp_path / "heuristics.yaml"
+    rc, out, _ = run_cli(capsys, "tune", "--policy", "janosov", "--grid", "c_inter=0.25,1.0",
+                         "--grid", "r_inter=0.4", "--out", str(weights), "--record", str(tmp_path),
+                         "--episodes", "4", "--seeds", "0", "--steps", "20", "--no-progress")
+    assert rc == 0 and "best janosov" in out
+    data = yaml.safe_load(weights.read_text())
+    assert set(data["janosov"]["weights"]) >= {"c_inter", "r_inter", "obstacle_weight"}
+    assert data["janosov"]["tuning"]["grid"] == {"c_inter": [0.25, 1.0], "r_inter": [0.4]}
+    rec = json.loads((tmp_path / "tuning-janosov.json").read_text())
+    assert len(rec["points"]) == 2 and sorted(p["rank"] for p in rec["points"]) == [1, 2]
+    assert rec["best"]["params"]["c_inter"] in (0.25, 1.0)
+    assert "| rank |" in (tmp_path / "tuning-janosov.md").read_text()
+    assert make_heuristic("janosov", weights_file=weights).c_inter == rec["best"]["params"]["c_inter"]
+    # a second heuristic keeps the first one's entry
+    rc, _, _ = run_cli(capsys, "tune", "--policy", "apf", "--grid", "lam=0.2", "--out", str(weights),
+                       "--record", str(tmp_path), "--episodes", "2", "--seeds", "0", "--steps", "5", "--no-progress")
+    assert rc == 0 and set(yaml.safe_load(weights.read_text())) == {"janosov", "apf"}
+
+
+def test_experiments_write_tables_plots_and_commands(tmp_path, capsys):
+    rc, _, _ = run_cli(capsys, "experiment", "table", "--methods", "apf", "hover", "--scenarios", "empty",
+                       "1-central-tower", "--out", str(tmp_path), "--seeds", "0", "1", "--weights", "none", *FAST)
+    assert rc == 0
+    md = (tmp_path / "table.md").read_text()
+    assert "dualcl experiment table --methods apf hover" in md and "0.013 (0.005)" in md  # paper's APF, 1-CT
+    rec = json.loads((tmp_path / "table.json").read_text())
+    assert set(rec["results"]) == {"apf", "hover"} and "git_commit" in rec and rec["command"].startswith("dualcl")
+    rc, _, _ = run_cli(capsys, "experiment", "sweep-speed", "--methods", "janosov", "--values", "0.5", "2.4",
+                       "--out", str(tmp_path), "--seeds", "0", *FAST)
+    assert rc == 0
+    assert (tmp_path / "sweep-speed.png").stat().st_size > 1000
+    rec = json.loads((tmp_path / "sweep-speed.json").read_text())
+    assert rec["values"] == [0.5, 2.4] and rec["fixed"] == {"catch_radius": 0.2}
+    assert [p["evader_speed"] for p in rec["results"]["janosov"]] == [0.5, 2.4]
+    assert "sweep-speed.png" in (tmp_path / "sweep-speed.md").read_text()
+
+
+def test_eval_takes_a_scenario_file(tmp_path, capsys):
+    scenario = tmp_path / "my-tower.yaml"
+    scenario.write_text("obstacles:\n  - {x: 0.0, y: 0.0, height: 1.2}\nevader_speed: 1.0\n")
+    path = tmp_path / "f.json"
+    rc, out, _ = run_cli(capsys, "eval", "--policy", "chase", "--scenario", str(scenario), "--seeds", "0",
+                         "--json", str(path), *FAST)
+    assert rc == 0 and "my-tower.yaml" in out
+    assert json.loads(path.read_text())["scenarios"] == [str(scenario)]

@@ -1,0 +1,128 @@
+"""MAPPO pieces: GAE with truncation, value normalisation, one update, the first ratio, configs."""
+import pytest
+import torch
+
+from dualcl.env.pursuit import OBS_DIM, STATE_DIM, STATE_LAYOUT, EnvConfig, PursuitEvasionEnv
+from dualcl.env.scenarios import get_scenario
+from dualcl.policies.networks import Actor, Critic, RunningMeanStd, ValueNorm
+from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout, compute_gae, from_dict
+
+SMALL = dict(num_envs=4, rollout_steps=8, minibatches=4, epochs=2, actor_hidden=[32, 32], critic_hidden=[32, 32])
+
+
+def test_gae_hand_computed_with_truncation():
+    # one env, one agent, 4 steps; the episode is truncated at t = 1 (time limit), bootstrapped
+    # with V(final state) = 10; a new episode starts at t = 2 and runs past the rollout (V = 3).
+    g, lam = 0.9, 0.8
+    r = torch.tensor([1.0, 2.0, 3.0, 4.0]).view(4, 1, 1)
+    v = torch.tensor([0.5, 1.0, 1.5, 2.0]).view(4, 1, 1)
+    done = torch.tensor([False, True, False, False]).view(4, 1)
+    final = torch.tensor([0.0, 10.0, 0.0, 0.0]).view(4, 1, 1)
+    last = torch.tensor([[3.0]])
+    adv, ret = compute_gae(r, v, done, final, last, g, lam)
+    # by hand: d3 = 4 + .9*3 - 2 = 4.7;  A3 = 4.7
+    #          d2 = 3 + .9*2 - 1.5 = 3.3;  A2 = 3.3 + .72*4.7 = 6.684
+    #          d1 = 2 + .9*10 - 1 = 10 (truncation: bootstrap V(final), cut the recursion); A1 = 10
+    #          d0 = 1 + .9*1 - .5 = 1.4;  A0 = 1.4 + .72*10 = 8.6
+    expected = torch.tensor([8.6, 10.0, 6.684, 4.7])
+    assert torch.allclose(adv.view(-1), expected, atol=1e-5)
+    assert torch.allclose(ret.view(-1), expected + v.view(-1), atol=1e-5)
+
+
+def test_rollout_bootstraps_final_state_at_time_limit():
+    torch.manual_seed(0)
+    cfg = MAPPOConfig(**SMALL)
+    env = PursuitEvasionEnv(4, EnvConfig(episode_length=3), task_sampler=get_scenario("empty", 0.3, 1.0), seed=0)
+    learner = MAPPO(cfg, OBS_DIM, STATE_DIM, 4, seed=0)
+    st = RolloutStorage(5, 4, 4, OBS_DIM, STATE_DIM, 4, "cpu")
+    obs, state = env.reset()
+    collect_rollout(env, learner, st, obs, state)
+    assert st.dones[:, 0].tolist() == [False, False, True, False, False]  # t = T = 3 on step index 2
+    assert st.final_values[2].abs().sum() > 0 and st.final_values[[0, 1, 3, 4]].abs().sum() == 0
+    # the state stored after the done step is the fresh episode's (time fraction 0)
+    frac = STATE_LAYOUT["time_fraction"].start
+    assert torch.allclose(st.state[2, :, frac], torch.full((4,), 2 / 3))
+    assert torch.allclose(st.state[3, :, frac], torch.zeros(4))
+
+
+def test_value_norm_round_trip_and_statistics():
+    vn = ValueNorm(beta=0.995)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(3000):
+        vn.update(torch.randn(256, generator=g, dtype=torch.float64) * 7 + 40)
+    mean, std = vn.stats()
+    assert abs(mean.item() - 40) < 1.0 and abs(std.item() - 7) < 0.5
+    y = torch.randn(100, dtype=torch.float64) * 5 + 3
+    assert torch.allclose(vn.denormalize(vn.normalize(y)), y, atol=1e-10)
+    z = vn.normalize(torch.randn(10000, generator=g, dtype=torch.float64) * 7 + 40)
+    assert abs(z.mean().item()) < 0.15 and abs(z.std().item() - 1) < 0.1
+    rms = RunningMeanStd(3)
+    x = torch.randn(1000, 3, generator=g) * torch.tensor([1.0, 2.0, 3.0]) + 5
+    rms.update(x[:400]), rms.update(x[400:])
+    assert torch.allclose(rms.mean.float(), x.mean(0), atol=1e-4)
+    assert torch.allclose(rms.var.float(), x.var(0, unbiased=False), atol=1e-3)
+
+
+def _batch(cfg, seed=0, episode_length=20):
+    env = PursuitEvasionEnv(cfg.num_envs, EnvConfig(episode_length=episode_length),
+                            task_sampler=get_scenario("empty", 0.3, 1.0), seed=seed)
+    learner = MAPPO(cfg, OBS_DIM, STATE_DIM, 4, seed=seed)
+    st = RolloutStorage(cfg.rollout_steps, cfg.num_envs, 4, OBS_DIM, STATE_DIM, 4, "cpu")
+    obs, state = env.reset()
+    collect_rollout(env, learner, st, obs, state)
+    return learner, st
+
+
+def test_ratio_is_exactly_one_before_the_first_step():
+    learner, st = _batch(MAPPOConfig(**SMALL))
+    batch = learner.prepare(st)
+    ratio = learner.losses(batch)["ratio"]
+    assert ratio.shape == (8 * 4, 4)  # env-steps x drones
+    assert torch.equal(ratio, torch.ones_like(ratio))
+    perm = torch.randperm(ratio.shape[0])[:17]
+    assert torch.equal(learner.losses(batch, perm)["ratio"], torch.ones(17, 4))
+
+
+@pytest.mark.parametrize("critic_input", ["state+id", "heads"])
+def test_one_update_lowers_the_loss_on_a_fixed_batch(critic_input):
+    learner, st = _batch(MAPPOConfig(**SMALL, critic_input=critic_input))
+    batch = learner.prepare(st)
+    before = learner.losses(batch)
+    stats = learner.update(batch)
+    after = learner.losses(batch)
+    assert after["loss"].item() < before["loss"].item()
+    assert after["value_loss"].item() < before["value_loss"].item()
+    assert set(stats) >= {"policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "std"}
+
+
+def test_actions_clipped_for_the_env_but_stored_unclipped():
+    cfg = MAPPOConfig(**SMALL, init_log_std=1.0)  # wide: many samples fall outside [-1, 1]
+    learner, st = _batch(cfg)
+    assert st.actions.abs().max() > 1.0
+    dist = torch.distributions.Normal(learner._mean(st.obs), learner.actor.log_std.exp())
+    assert torch.allclose(dist.log_prob(st.actions).sum(-1), st.logp, atol=1e-5)
+
+
+def test_networks_shapes_and_init():
+    actor = Actor(OBS_DIM, 4, [256, 128, 128], action_bias=[0, 0, 0, -0.11])
+    critic = Critic(STATE_DIM, 4)
+    obs, state = torch.randn(5, 4, OBS_DIM), torch.randn(5, STATE_DIM)
+    a = actor(obs)
+    assert a.shape == (5, 4, 4) and a.abs().max() <= 1
+    assert torch.allclose(actor.mean(obs)[..., 3], torch.full((5, 4), -0.11), atol=0.05)  # near hover
+    assert critic(state).shape == (5, 4)
+    assert Critic(STATE_DIM, 4, input_mode="heads")(state).shape == (5, 4)
+    w = actor.net[0].weight  # orthogonal rows scaled by sqrt(2)
+    assert torch.allclose(w @ w.T / 2, torch.eye(w.shape[0]), atol=1e-4) or \
+        torch.allclose(w.T @ w / 2, torch.eye(w.shape[1]), atol=1e-4)
+
+
+def test_config_refuses_unknown_and_mistyped_keys():
+    with pytest.raises(ValueError, match="ppo.learning_rate"):
+        from_dict(MAPPOConfig, {"learning_rate": 1e-3}, "ppo.")
+    with pytest.raises(ValueError, match="ppo.epochs"):
+        from_dict(MAPPOConfig, {"epochs": "4"}, "ppo.")
+    with pytest.raises(ValueError, match="ppo.num_envs"):
+        from_dict(MAPPOConfig, {"num_envs": 0}, "ppo.")
+    cfg = from_dict(MAPPOConfig, {"lr": 1, "actor_hidden": [64, 64]}, "ppo.")
+    assert cfg.lr == 1.0 and isinstance(cfg.lr, float) and cfg.actor_hidden == [64, 64]

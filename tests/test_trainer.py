@@ -1,0 +1,154 @@
+"""Trainer: resume == uninterrupted (in-process and after a real SIGTERM), refused bad input,
+trained policies through the registry."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from dualcl.policies.registry import resolve_policy
+from dualcl.train.checkpoint import load_checkpoint
+from dualcl.train.trainer import Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {
+    "seed": 3, "threads": 1, "episode_length": 24,
+    "task": {"scenario": "empty", "catch_radius": 0.3, "evader_speed": 1.0},
+    "ppo": {"num_envs": 6, "rollout_steps": 10, "minibatches": 3, "epochs": 2, "actor_hidden": [32, 32],
+            "critic_hidden": [32, 32], "obs_norm": True},
+    "eval_every_frames": 0, "final_eval_episodes": 0, "checkpoint_minutes": 0.0,
+}
+PER_ITER = 60  # frames per iteration
+
+
+def _cfg(**over):
+    return _from({**json.loads(json.dumps(TINY)), **over})
+
+
+def _from(data):
+    from dualcl.train.mappo import from_dict
+    from dualcl.train.trainer import TrainConfig
+    return from_dict(TrainConfig, data)
+
+
+def _weights(run_dir):
+    tensors, meta = load_checkpoint(run_dir)
+    return tensors["learner"], meta
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a, b)
+    return a == b
+
+
+def _rows(run_dir):
+    lines = (Path(run_dir) / "metrics.csv").read_text().splitlines()
+    return [line.split(",")[:2] + line.split(",")[9:] for line in lines]  # drop timing columns
+
+
+def test_resumed_next_update_equals_uninterrupted(tmp_path):
+    full = _cfg(frames=4 * PER_ITER)
+    Trainer(full, tmp_path / "a", progress=False).run()
+    Trainer(_cfg(frames=2 * PER_ITER), tmp_path / "b", progress=False).run()
+    t = Trainer(full, tmp_path / "b", resume=True, progress=False)
+    assert t.counters["frames"] == 2 * PER_ITER
+    t.run()
+    (wa, ma), (wb, mb) = _weights(tmp_path / "a"), _weights(tmp_path / "b")
+    assert _same(wa, wb)  # weights, Adam moments, normalisers, generator: bitwise
+    assert ma["counters"]["updates"] == mb["counters"]["updates"] == 4
+    assert _rows(tmp_path / "a") == _rows(tmp_path / "b")  # losses of updates 3 and 4 included
+
+
+def _cli(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "dualcl.cli", "train", *args, "--no-progress"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, OMP_NUM_THREADS="1"), **kw)
+
+
+def test_sigterm_saves_and_resume_reaches_the_same_result(tmp_path):
+    cfg = json.loads(json.dumps(TINY))
+    cfg["frames"] = 40 * PER_ITER
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    proc = _cli("--config", str(path), "--run-dir", str(tmp_path / "killed"))
+    metrics = tmp_path / "killed" / "metrics.csv"
+    deadline = time.time() + 60
+    while time.time() < deadline and (not metrics.exists() or len(metrics.read_text().splitlines()) < 4):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    assert "SIGTERM: checkpoint saved" in out
+    _, meta = load_checkpoint(tmp_path / "killed")
+    stopped = meta["counters"]["frames"]
+    assert 0 < stopped < cfg["frames"], out
+    proc = _cli("--resume", str(tmp_path / "killed"))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    assert f"resuming {tmp_path / 'killed'} at {stopped:,} frames" in out
+    Trainer(_from(cfg), tmp_path / "straight", progress=False).run()
+    (wa, ma), (wb, mb) = _weights(tmp_path / "straight"), _weights(tmp_path / "killed")
+    assert ma["counters"]["frames"] == mb["counters"]["frames"] == cfg["frames"]
+    assert _same(wa, wb)
+    assert _rows(tmp_path / "straight") == _rows(tmp_path / "killed")
+
+
+def test_bad_input_is_refused_naming_the_problem(tmp_path, capsys):
+    from dualcl.cli import main
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({**TINY, "ppo": {**TINY["ppo"], "lerning_rate": 1e-3}}))
+    assert main(["train", "--config", str(cfg), "--run-dir", str(tmp_path / "x"), "--no-progress"]) == 2
+    assert "unknown config key 'ppo.lerning_rate'" in capsys.readouterr().err
+
+    assert main(["train", "--resume", str(tmp_path / "nothing"), "--no-progress"]) == 2
+    assert "nothing does not exist" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError, match="has no checkpoint.pt"):
+        (tmp_path / "empty").mkdir()
+        load_checkpoint(tmp_path / "empty")
+
+    good = _cfg(frames=PER_ITER)
+    Trainer(good, tmp_path / "run", progress=False).run()
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump({**TINY, "frames": PER_ITER, "ppo": {**TINY["ppo"], "num_envs": 8}}))
+    assert main(["train", "--config", str(other), "--run-dir", str(tmp_path / "run"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "belongs to another configuration" in err and "ppo.num_envs: 6 there, 8 here" in err
+    with pytest.raises(ValueError, match="belongs to another configuration"):
+        Trainer(_from({**TINY, "seed": 4}), tmp_path / "run", resume=True, progress=False)
+
+    ck = tmp_path / "run" / "checkpoint.pt"
+    data = ck.read_bytes()
+    ck.write_bytes(data[: len(data) // 2])  # a torn file
+    with pytest.raises(ValueError, match="corrupt"):
+        load_checkpoint(tmp_path / "run")
+    assert main(["train", "--resume", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="corrupt"):
+        resolve_policy(str(tmp_path / "run"))
+
+
+def test_trained_run_is_a_policy_for_eval_and_render(tmp_path):
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    cfg = _cfg(frames=PER_ITER)
+    Trainer(cfg, tmp_path / "run", progress=False).run()
+    policy = resolve_policy(str(tmp_path / "run"))
+    obs = torch.randn(5, 4, 70)
+    a = policy(obs)
+    assert a.shape == (5, 4, 4) and a.abs().max() <= 1
+    assert torch.equal(resolve_policy(str(tmp_path / "run" / "checkpoint.pt"))(obs), a)
+    from dualcl.env.pursuit import EnvConfig
+    res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=4, seeds=(0,), config=EnvConfig(episode_length=24),
+                   progress=False)
+    assert 0 <= res["summary"]["capture_rate"]["mean"] <= 1
