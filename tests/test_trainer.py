@@ -147,7 +147,10 @@ def test_trained_run_is_a_policy_for_eval_and_render(tmp_path):
     obs = torch.randn(5, 4, 70)
     a = policy(obs)
     assert a.shape == (5, 4, 4) and a.abs().max() <= 1
-    assert torch.equal(resolve_policy(str(tmp_path / "run" / "checkpoint.pt"))(obs), a)
+    assert torch.equal(resolve_policy(str(tmp_path / "run" / "checkpoint.pt"))(obs), a)  # same seed, same draw
+    from dualcl.train.checkpoint import load_policy
+    det = load_policy(tmp_path / "run", deterministic=True)
+    assert torch.equal(det(obs), det.actor.mean(obs).clamp(-1, 1)) and not torch.equal(det(obs), a)
     from dualcl.env.pursuit import EnvConfig
     res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=4, seeds=(0,), config=EnvConfig(episode_length=24),
                    progress=False)

@@ -4,7 +4,8 @@ Actor: obs [.., OBS_DIM] -> MLP (default [256, 128, 128], each Linear -> LayerNo
 mean [.., 4]; the log standard deviation is a state-independent parameter. Actions are sampled
 from N(mean, std) and **clipped** to [-1, 1] for the environment; the unclipped sample is what
 the learner stores and scores (log-probabilities are those of the Gaussian, so the PPO ratio is
-exact). The deterministic action (evaluation, deployment) is clip(mean). The thrust channel's
+exact). ``TrainedPolicy`` (evaluation, rendering) samples the same way by default; clip(mean) is
+its deterministic mode. The thrust channel's
 mean starts at the hover thrust (``action_bias``): an untrained actor hovers on average instead
 of climbing at half throttle.
 
@@ -165,13 +166,26 @@ class Critic(nn.Module):
 
 
 class TrainedPolicy:
-    """Callable obs [E, N, OBS_DIM] -> deterministic CTBR actions [E, N, 4] (clip of the mean)."""
+    """Callable obs [E, N, OBS_DIM] -> CTBR actions [E, N, 4] in [-1, 1].
 
-    def __init__(self, actor: Actor, meta: dict | None = None):
+    ``deterministic=False`` (default): the policy as trained, actions sampled from N(mean, std)
+    and clipped, from its own generator seeded with ``seed`` (so an evaluation is reproducible);
+    ``deterministic=True``: clip(mean). Policies trained here can depend on their noise: the
+    Empty d_c = 0.3 run captured in 100% of episodes sampled and 29% with the mean
+    (docs/results/mappo.md), so sampled is the default."""
+
+    def __init__(self, actor: Actor, meta: dict | None = None, deterministic: bool = False, seed: int = 0):
         self.actor = actor.eval()
         self.meta = meta or {}
         self.device = next(actor.parameters()).device
+        self.deterministic, self.seed = deterministic, seed
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(obs.to(self.device)).to(obs.device)
+        x = obs.to(self.device)
+        if self.deterministic:
+            return self.actor(x).to(obs.device)
+        mean = self.actor.mean(x).float()
+        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
+        return (mean + self.actor.log_std.exp() * noise).clamp(-1, 1).to(obs.device)

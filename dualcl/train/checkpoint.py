@@ -102,8 +102,9 @@ def load_checkpoint(path: Path, device="cpu") -> tuple[dict, dict]:
     return blob["state"], meta
 
 
-def load_policy(path, device="cpu"):
-    """The deterministic policy (clip of the actor's mean) of a run folder or checkpoint file."""
+def load_policy(path, device="cpu", deterministic: bool = False, seed: int = 0):
+    """The trained policy of a run folder or checkpoint file: sampled actions from a generator
+    seeded with ``seed`` (default), or clip(mean) with ``deterministic=True``."""
     from dualcl.policies.networks import Actor, TrainedPolicy
     from dualcl.train.mappo import MAPPOConfig, from_dict
 
@@ -114,4 +115,4 @@ def load_policy(path, device="cpu"):
         actor.load_state_dict(tensors["learner"]["actor"])
     except (KeyError, RuntimeError) as e:
         raise ValueError(f"checkpoint {path}: actor weights do not match its config: {e}") from None
-    return TrainedPolicy(actor.to(device), meta)
+    return TrainedPolicy(actor.to(device), meta, deterministic=deterministic, seed=seed)

@@ -43,7 +43,7 @@ def cmd_train(args) -> int:
         _, meta = ckpt.load_checkpoint(run_dir)
         saved = meta["config"]
         allowed = {"frames", "device", "threads", "eval_every_frames", "eval_episodes", "final_eval_episodes",
-                   "checkpoint_minutes", "max_minutes"}
+                   "checkpoint_minutes", "max_minutes", "eval_deterministic"}
         bad = [k for k in over if k not in allowed]
         if bad:
             raise ValueError(f"--resume continues the run as configured; cannot change {', '.join(bad)} "

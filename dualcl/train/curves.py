@@ -3,9 +3,11 @@
     python -m dualcl.train.curves --run "paper rewards=runs/a" --run "shaped=runs/b" \
         --out docs/results/mappo-learning-curve.png
 
-Solid lines with markers: the periodic evaluations (eval.csv, deterministic policy, fresh
-episodes); thin lines: the training episodes' capture rate (metrics.csv, stochastic policy).
-A star marks final_eval.json (mean over its seeds) when the run has one. Bottom row: the
+Solid lines with markers: the periodic evaluations (eval.csv: fresh episodes; in the runs of
+docs/results/mappo.md, deterministic clip(mean) actions); thin lines: the training episodes'
+capture rate (metrics.csv, sampled actions). X: final_eval.json (the trainer's final evaluation,
+mean over its seeds); star: final_eval_sampled.json (`dualcl eval --policy RUN --json ...`,
+sampled actions, of the run's last checkpoint) when present. Bottom row: the
 training episodes' return (per drone; with distance shaping it is dominated by -distance) and
 the policy's standard deviation, against frames.
 """
@@ -48,7 +50,13 @@ def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
             if fin.exists():
                 d = json.loads(fin.read_text())
                 x = d["frames"] * scale if key == "frames" else d["wall_s"] * scale
-                ax.plot([x], [d["summary"]["capture_rate"]["mean"]], marker="*", ms=12, color=col, mec="k")
+                ax.plot([x], [d["summary"]["capture_rate"]["mean"]], marker="X", ms=9, color=col, mec="k")
+            samp = run / "final_eval_sampled.json"  # `dualcl eval --policy RUN --json` of the last checkpoint
+            if samp.exists() and (run / "checkpoint.json").exists():
+                c = json.loads((run / "checkpoint.json").read_text())["counters"]
+                res = json.loads(samp.read_text())["results"]
+                y = next(iter(res.values()))["summary"]["capture_rate"]["mean"]
+                ax.plot([c[key] * scale], [y], marker="*", ms=15, color=col, mec="k")
         if tr:
             ax_df.plot([r["frames"] * 1e-6 for r in tr], [r["train_return"] for r in tr], color=col, lw=1.2,
                        label=label)
@@ -60,7 +68,7 @@ def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
     ax_t.set_xlabel("training wall-clock [min] (evaluations included)")
     for ax in (ax_f, ax_t):
         ax.set_ylabel("capture rate")
-        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylim(-0.02, 1.06)
         ax.axhline(0.95, color="0.6", ls=":", lw=1)
         ax.grid(alpha=0.3)
     ax_df.set_yscale("symlog", linthresh=10)
@@ -69,7 +77,7 @@ def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
     for ax in (ax_df, ax_dt):
         ax.set_xlabel(ax_f.get_xlabel())
         ax.grid(alpha=0.3)
-    ax_f.legend(loc="upper left", fontsize=8)
+    ax_dt.legend(loc="upper right", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -14,6 +14,10 @@ normalisers, the learner's generator (action noise, minibatch order), the enviro
 state and generator (the sampler draws from it), the torch global RNG, counters and the config.
 So a resumed run's next update is the uninterrupted run's next update, bit for bit.
 SIGINT / SIGTERM: the current iteration finishes, a checkpoint is written, the run exits 0.
+
+Evaluations (periodic and final) play the policy as trained, actions sampled from its Gaussian
+with a seeded generator of their own (``eval_deterministic: true`` plays clip(mean) instead); they
+never touch the training generators, so they do not change the training run.
 """
 from __future__ import annotations
 
@@ -61,13 +65,14 @@ class TrainConfig:
     eval_seeds: list[int] = field(default_factory=lambda: [1000])
     final_eval_episodes: int = 1000  # after the last update (0 = off)
     final_eval_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    eval_deterministic: bool = False  # evaluate clip(mean) instead of the sampled policy as trained
     checkpoint_minutes: float = 5.0
     max_minutes: float = 0.0  # stop after this much training wall-clock (0 = only ``frames`` stops)
 
 
 # Keys that may change between a run and its resumption without making it another run.
 RUN_LOCAL_KEYS = ("frames", "device", "threads", "eval_every_frames", "eval_episodes", "eval_seeds",
-                  "final_eval_episodes", "final_eval_seeds", "checkpoint_minutes", "max_minutes")
+                  "final_eval_episodes", "final_eval_seeds", "checkpoint_minutes", "max_minutes", "eval_deterministic")
 
 
 def load_config(path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
@@ -229,13 +234,12 @@ class Trainer:
 
     def evaluate(self, episodes: int, seeds, label: str = "eval") -> dict:
         from dualcl.eval.evaluate import evaluate
-        actor = self.learner.actor
-
-        def policy(obs):
-            with torch.no_grad():
-                return actor(obs)
-        return evaluate(policy, make_sampler(self.cfg.task, self.device), episodes, tuple(seeds), self.device,
+        from dualcl.policies.networks import TrainedPolicy
+        policy = TrainedPolicy(self.learner.actor, deterministic=self.cfg.eval_deterministic)
+        result = evaluate(policy, make_sampler(self.cfg.task, self.device), episodes, tuple(seeds), self.device,
                         env_config(self.cfg), progress=False, label=label)
+        self.learner.actor.train()
+        return result
 
     def _handle(self, signum, frame):
         if self.stop_signal is not None:  # second signal: give up on the clean exit
