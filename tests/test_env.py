@@ -279,3 +279,19 @@ def test_partial_reset_keeps_running_envs():
     assert env.t.tolist() == [0, 5]
     assert torch.allclose(env.drones.pos[0], tasks.drone_pos[0])  # restarted
     assert torch.allclose(env.drones.pos[1], before, atol=1e-4)  # kept flying (hovering)
+
+
+def test_state_dict_round_trip_continues_exactly():
+    from dualcl.env.scenarios import TrainingTaskSampler
+    env = PursuitEvasionEnv(4, EnvConfig(episode_length=30), task_sampler=TrainingTaskSampler(), seed=2)
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    acts = [torch.rand(4, 4, 4, generator=g) * 2 - 1 for _ in range(40)]
+    for a in acts[:10]:
+        env.step(a)
+    saved = env.state_dict()
+    ref = [env.step(a).obs for a in acts[10:]]  # crosses an automatic reset at step 30
+    other = PursuitEvasionEnv(4, EnvConfig(episode_length=30), task_sampler=TrainingTaskSampler(), seed=99)
+    other.load_state_dict(saved)
+    got = [other.step(a).obs for a in acts[10:]]
+    assert all(torch.equal(x, y) for x, y in zip(ref, got))

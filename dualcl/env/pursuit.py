@@ -14,7 +14,7 @@ angular velocity in the body frame. Observation layouts: :data:`OBS_LAYOUT`, :da
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import torch
 
@@ -196,6 +196,27 @@ class PursuitEvasionEnv:
             info["final_obs"], info["final_state"] = obs, state
             obs, state = self._auto_reset(done)
         return StepOutput(obs, state, reward, done, info)
+
+    _STATE_FIELDS = ("_drones", "_evader", "_evader_vel", "t", "ep_captured", "ep_capture_step",
+                     "ep_collisions", "ep_return", "ep_min_distance")
+
+    def state_dict(self) -> dict:
+        """Everything a later step depends on (tasks, physical state, episode counters, the
+        sampler generator), as tensors and nested lists: for checkpoints."""
+        plain = lambda x: [plain(v) for v in x] if isinstance(x, tuple) else x  # noqa: E731
+        d = {k: plain(getattr(self, k)) for k in self._STATE_FIELDS}
+        d["tasks"] = {f.name: getattr(self.tasks, f.name) for f in fields(TaskBatch)}
+        d["generator"] = self.generator.get_state()
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore what :meth:`state_dict` returned; the next step continues exactly."""
+        self.reset(TaskBatch(**d["tasks"]))  # sets the tasks and the derived obstacle slots
+        self._drones = DroneComponents(*[tuple(c) for c in d["_drones"]])
+        self._evader, self._evader_vel = tuple(d["_evader"]), tuple(d["_evader_vel"])
+        for k in self._STATE_FIELDS[3:]:
+            setattr(self, k, d[k])
+        self.generator.set_state(d["generator"])
 
     # ------------------------------------------------------------------ internals
     def _check_actions(self, actions) -> None:

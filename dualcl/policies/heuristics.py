@@ -47,12 +47,12 @@ from pathlib import Path
 from typing import ClassVar
 
 import torch
-import yaml
 
 from dualcl.env.pursuit import OBS_LAYOUT
 from dualcl.policies.control import VelocityController
 from dualcl.sim.dynamics import DT
 from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES, NUM_DRONES
+from dualcl.yamlio import read_yaml_mapping
 
 #: Tuned weights, written by ``dualcl tune`` and read by the factories in :data:`HEURISTICS`.
 DEFAULT_WEIGHTS_FILE = Path(__file__).resolve().parents[2] / "configs" / "heuristics.yaml"
@@ -360,12 +360,7 @@ def read_weights_file(path: str | os.PathLike | None = None) -> dict[str, dict]:
     ``tuning`` record that is ignored here). Unknown heuristics or weights are an error.
     """
     path = Path(path or DEFAULT_WEIGHTS_FILE)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping of heuristic names, got {type(data).__name__}")
+    data = read_yaml_mapping(path, "weights file")
     out = {}
     for name, entry in data.items():
         if name not in HEURISTIC_CLASSES:

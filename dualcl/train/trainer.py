@@ -35,11 +35,10 @@ import yaml
 from tqdm import tqdm
 
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv, RewardConfig
-from dualcl.env.task import TaskBatch
 from dualcl.sim.crazyflie import CrazyflieParams
-from dualcl.sim.dynamics import DroneComponents
 from dualcl.train import checkpoint as ckpt
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout, from_dict, to_dict
+from dualcl.yamlio import read_yaml_mapping
 
 
 @dataclass
@@ -79,15 +78,7 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Train
     """TrainConfig from a YAML file (unknown keys refused, naming the key) plus overrides."""
     data = {}
     if path is not None:
-        p = Path(path)
-        if not p.exists():
-            raise FileNotFoundError(f"config file {p} does not exist")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ValueError(f"config file {p} is not valid YAML: {e}") from None
-        if not isinstance(data, dict):
-            raise ValueError(f"config file {p} must hold a mapping of keys, got {type(data).__name__}")
+        data = read_yaml_mapping(path, "config file")
     for key, value in (overrides or {}).items():
         *parents, leaf = key.split(".")
         node = data
@@ -124,32 +115,6 @@ def env_config(cfg: TrainConfig) -> EnvConfig:
     return EnvConfig(episode_length=cfg.episode_length, rewards=dataclasses.replace(cfg.rewards))
 
 
-# ---------------------------------------------------------------------- environment state
-ENV_FIELDS = ("_drones", "_evader", "_evader_vel", "t", "ep_captured", "ep_capture_step", "ep_collisions",
-              "ep_return", "ep_min_distance")
-
-
-def _plain(x):
-    return [_plain(v) for v in x] if isinstance(x, tuple) else x
-
-
-def env_state(env: PursuitEvasionEnv) -> dict:
-    """Everything of the environment a later step depends on, as tensors and lists."""
-    d = {k: _plain(getattr(env, k)) for k in ENV_FIELDS}
-    d["tasks"] = {f.name: getattr(env.tasks, f.name) for f in dataclasses.fields(TaskBatch)}
-    d["generator"] = env.generator.get_state()
-    return d
-
-
-def load_env_state(env: PursuitEvasionEnv, d: dict) -> None:
-    env.reset(TaskBatch(**d["tasks"]))  # sets the tasks and the derived obstacle slots
-    env._drones = DroneComponents(*[tuple(c) for c in d["_drones"]])
-    env._evader, env._evader_vel = tuple(d["_evader"]), tuple(d["_evader_vel"])
-    for k in ENV_FIELDS[3:]:
-        setattr(env, k, d[k])
-    env.generator.set_state(d["generator"])
-
-
 # ---------------------------------------------------------------------- trainer
 class Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True):
@@ -180,7 +145,7 @@ class Trainer:
 
     # -- checkpoints
     def save(self) -> Path:
-        tensors = {"learner": self.learner.state_dict(), "env": env_state(self.env), "obs": self.obs,
+        tensors = {"learner": self.learner.state_dict(), "env": self.env.state_dict(), "obs": self.obs,
                    "state": self.state, "torch_rng": torch.get_rng_state()}
         meta = {"config": to_dict(self.cfg), "counters": dict(self.counters), "last_train": self.last_train,
                 "torch_version": torch.__version__, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -193,7 +158,7 @@ class Trainer:
             raise ValueError(f"run directory {self.run_dir} belongs to another configuration: " + "; ".join(diff))
         try:
             self.learner.load_state_dict(tensors["learner"])
-            load_env_state(self.env, tensors["env"])
+            self.env.load_state_dict(tensors["env"])
         except (KeyError, RuntimeError, TypeError) as e:
             raise ValueError(f"checkpoint in {self.run_dir} does not fit its config: {type(e).__name__}: {e}") from None
         self.obs, self.state = tensors["obs"], tensors["state"]
