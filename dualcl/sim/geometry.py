@@ -12,7 +12,6 @@ from typing import NamedTuple
 
 import torch
 
-from dualcl.sim.vec import pack, unpack
 
 # Numbers of the paper / the authors' release (see shared/reference-notes.md).
 ARENA_RADIUS = 0.9  # R_a [m]
@@ -36,11 +35,6 @@ class Arena:
         if not (self.radius > 0 and self.height > 0):
             raise ValueError(f"arena radius and height must be positive, got radius={self.radius}, "
                              f"height={self.height}")
-
-
-def horizontal_norm(v: torch.Tensor) -> torch.Tensor:
-    """|(x, y)| of the last axis (size >= 2)."""
-    return torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
 
 
 def cylinder_surface_distance(points: torch.Tensor, centres: torch.Tensor, radius: torch.Tensor,
@@ -129,11 +123,3 @@ def surface_gap_components(pos: tuple, slots: tuple[ObstacleSlot, ...]) -> torch
         gap = torch.where(o.active, torch.minimum(gap, d), gap)
     return gap
 
-
-def confine(pos: torch.Tensor, vel: torch.Tensor, arena: Arena, obstacle_xy: torch.Tensor,
-            obstacle_radius: torch.Tensor, obstacle_height: torch.Tensor,
-            obstacle_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Batch-first :func:`confine_components`: points and velocities [E, P, 3]."""
-    slots = obstacle_slots(obstacle_xy, obstacle_radius, obstacle_height, obstacle_active, pos.shape[1])
-    p, v, hit = confine_components(unpack(pos), unpack(vel), arena, slots)
-    return pack(p), pack(v), hit
