@@ -32,7 +32,8 @@ from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollo
 MODES = {"eager": {}, "bf16": {"bf16": True}, "bf16-all": {"bf16": True, "bf16_rollout": True},
          "compile": {"compile": True}, "compile-bf16": {"compile": True, "bf16": True, "bf16_rollout": True},
          "heads": {"critic_input": "heads"}, "heads-bf16-all": {"critic_input": "heads", "bf16": True,
-                                                               "bf16_rollout": True}}
+                                                               "bf16_rollout": True},
+         "heads-compile-bf16": {"critic_input": "heads", "compile": True, "bf16": True, "bf16_rollout": True}}
 
 
 def _log(msg: str) -> None:

@@ -20,11 +20,13 @@ normalisation (and the PPO ratio is exactly 1 before the first optimiser step).
 
 Speed paths (opt-in): ``bf16`` runs the update's forward passes under CPU/CUDA bf16 autocast
 (LayerNorm, log-probs and losses stay fp32); ``bf16_rollout`` does the same for rollout
-inference; ``compile`` wraps both MLPs in torch.compile.
+inference; ``compile`` wraps both MLPs (rollout inference) and the whole minibatch loss (forward and
+backward of the update) in torch.compile.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -139,6 +141,21 @@ def to_dict(obj) -> dict:
     return dataclasses.asdict(obj)
 
 
+# ---------------------------------------------------------------------- Gaussian policy maths
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def gaussian_log_prob(actions, mean, log_std):
+    """log N(actions; mean, exp(log_std)) summed over the action dims; the rollout and the update
+    both use this one function, so the first PPO ratio is exactly 1 in fp32."""
+    z = (actions - mean) * torch.exp(-log_std)
+    return (-0.5 * z * z - log_std - HALF_LOG_2PI).sum(-1)
+
+
+def gaussian_entropy(log_std):
+    return (0.5 + HALF_LOG_2PI + log_std).sum(-1)
+
+
 # ---------------------------------------------------------------------- storage and GAE
 class RolloutStorage:
     """One rollout: S steps x E envs x N drones (env-major tensors, batch first after time)."""
@@ -188,13 +205,16 @@ class MAPPO:
         self.critic = Critic(state_dim, num_agents, cfg.critic_hidden, cfg.layernorm, cfg.obs_norm,
                              cfg.critic_input).to(self.device)
         self.value_norm = ValueNorm(cfg.value_norm_beta).to(self.device) if cfg.value_norm else None
-        self.optimizer = torch.optim.Adam([{"params": self.actor.parameters()},
-                                           {"params": self.critic.parameters()}], lr=cfg.lr, eps=cfg.adam_eps)
+        self._actor_params, self._critic_params = list(self.actor.parameters()), list(self.critic.parameters())
+        # fused Adam: one kernel for all parameters instead of ~10 small ops per tensor
+        self.optimizer = torch.optim.Adam([{"params": self._actor_params}, {"params": self._critic_params}],
+                                          lr=cfg.lr, eps=cfg.adam_eps, fused=True)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)  # actions, minibatches
-        self._actor_net, self._critic_net = self.actor.net, self.critic.net
-        if cfg.compile:
+        self._actor_net, self._critic_net, self._loss_fn = self.actor.net, self.critic.net, self._loss_terms
+        if cfg.compile:  # rollout inference: the two MLPs; update: the whole loss, forward and backward
             self._actor_net = torch.compile(self.actor.net, dynamic=False)
             self._critic_net = torch.compile(self.critic.net, dynamic=False)
+            self._loss_fn = torch.compile(self._loss_terms, dynamic=False)
 
     # -- helpers
     def _autocast(self, on: bool):
@@ -220,11 +240,10 @@ class MAPPO:
         with self._autocast(self.cfg.bf16_rollout):
             mean = self._mean(obs)
             value = self._values_of_inputs(self.critic.inputs(state))
-        std = self.actor.log_std.exp()
+        log_std = self.actor.log_std
         noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
-        action = mean + std * noise
-        logp = torch.distributions.Normal(mean, std).log_prob(action).sum(-1)
-        return action, logp, self.denorm(value)
+        action = mean + log_std.exp() * noise
+        return action, gaussian_log_prob(action, mean, log_std), self.denorm(value)
 
     @torch.no_grad()
     def value(self, state: torch.Tensor) -> torch.Tensor:
@@ -237,7 +256,10 @@ class MAPPO:
         """Flatten a finished rollout into PPO samples; updates the value normaliser.
 
         Rows are env-steps (S x E of them), each holding its N drones' samples: a minibatch is a
-        set of env-steps with all their drones, so the "heads" critic runs once per row."""
+        set of env-steps with all their drones, so the "heads" critic runs once per row.
+        The network inputs are normalised here (the normalisers only change after the update)
+        and, with ``bf16``, cast to bf16 once: exactly the cast autocast would do at the first
+        Linear of every minibatch, done once instead of epochs x minibatches times."""
         cfg = self.cfg
         adv, ret = compute_gae(st.rewards, st.values, st.dones, st.final_values, st.last_values,
                                cfg.gamma, cfg.gae_lambda)
@@ -252,58 +274,62 @@ class MAPPO:
             adv_n = adv
         R, N = st.S * st.E, st.N
         with torch.no_grad():
+            obs = st.obs if self.actor.obs_norm is None else self.actor.obs_norm.normalize(st.obs)
             cin = self.critic.inputs(st.state)  # [S, E, N, state + N], or [S, E, state] with heads
-        return {"obs": st.obs.reshape(R, N, -1), "critic_in": cin.reshape(R, *cin.shape[2:]),
+            if cfg.bf16:
+                obs, cin = obs.to(torch.bfloat16), cin.to(torch.bfloat16)
+        return {"actor_in": obs.reshape(R, N, -1), "critic_in": cin.reshape(R, *cin.shape[2:]),
                 "actions": st.actions.reshape(R, N, -1), "logp": st.logp.reshape(R, N),
                 "adv": adv_n.reshape(R, N), "target": target.reshape(R, N), "returns": ret.reshape(R, N),
                 "raw_adv": adv.reshape(R, N)}
 
-    def losses(self, batch: dict, idx: torch.Tensor | None = None) -> dict:
-        """The PPO losses on the rows ``idx`` (env-steps) of a prepared batch (all when None)."""
+    def _loss_terms(self, actor_in, critic_in, actions, old_logp, adv, target):
+        """The PPO losses of one minibatch (one graph: torch.compile takes it whole)."""
         cfg = self.cfg
-        take = (lambda x: x) if idx is None else (lambda x: x[idx])  # noqa: E731
         with self._autocast(cfg.bf16):
-            mean = self._mean(take(batch["obs"]))
-            v = self._values_of_inputs(take(batch["critic_in"]))
-        std = self.actor.log_std.exp().expand_as(mean)
-        dist = torch.distributions.Normal(mean, std)
-        logp = dist.log_prob(take(batch["actions"])).sum(-1)
-        log_ratio = logp - take(batch["logp"])
+            mean = self.actor.net(actor_in).float() + self.actor.action_bias
+            out = self.critic.net(critic_in)
+        v = (out if self.critic.heads else out.squeeze(-1)).float()
+        log_std = self.actor.log_std
+        log_ratio = gaussian_log_prob(actions, mean, log_std) - old_logp
         ratio = log_ratio.exp()
-        adv = take(batch["adv"])
         pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
-        vloss = F.huber_loss(v, take(batch["target"]), delta=cfg.huber_delta)
-        entropy = dist.entropy().sum(-1).mean()
+        vloss = F.huber_loss(v, target, delta=cfg.huber_delta)
+        entropy = gaussian_entropy(log_std)  # state-independent std: the same for every sample
         loss = pg + cfg.value_coef * vloss - cfg.entropy_coef * entropy
         with torch.no_grad():
             kl = ((ratio - 1) - log_ratio).mean()
             clipfrac = ((ratio - 1).abs() > cfg.clip).float().mean()
+        return loss, pg, vloss, entropy, ratio, kl, clipfrac
+
+    def losses(self, batch: dict, idx: torch.Tensor | None = None) -> dict:
+        """The PPO losses on the rows ``idx`` (env-steps) of a prepared batch (all when None)."""
+        keys = ("actor_in", "critic_in", "actions", "logp", "adv", "target")
+        args = [batch[k] if idx is None else batch[k].index_select(0, idx) for k in keys]
+        loss, pg, vloss, entropy, ratio, kl, clipfrac = self._loss_fn(*args)
         return {"loss": loss, "policy_loss": pg, "value_loss": vloss, "entropy": entropy, "ratio": ratio,
                 "approx_kl": kl, "clipfrac": clipfrac}
 
     def update(self, batch: dict) -> dict:
         """epochs x minibatches Adam steps; returns mean statistics."""
         cfg = self.cfg
-        B = batch["obs"].shape[0]  # env-steps; each carries all its drones' samples
+        B = batch["actor_in"].shape[0]  # env-steps; each carries all its drones' samples
         mb = B // cfg.minibatches
         if mb < 1:
             raise ValueError(f"{B} env-steps cannot make {cfg.minibatches} minibatches")
         keys = ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")
-        sums = dict.fromkeys(keys, 0.0)
-        n = 0
+        sums = torch.zeros(len(keys), dtype=torch.float64, device=self.device)
         for _ in range(cfg.epochs):
             perm = torch.randperm(B, generator=self.generator, device=self.device)
             for i in range(cfg.minibatches):
                 out = self.losses(batch, perm[i * mb:(i + 1) * mb])
                 self.optimizer.zero_grad(set_to_none=True)
                 out["loss"].backward()
-                torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
-                torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.max_grad_norm, foreach=True)
+                torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.max_grad_norm, foreach=True)
                 self.optimizer.step()
-                for k in keys:
-                    sums[k] += float(out[k].detach())
-                n += 1
-        stats = {k: v / n for k, v in sums.items()}
+                sums += torch.stack([out[k].detach() for k in keys]).double()
+        stats = dict(zip(keys, (sums / (cfg.epochs * cfg.minibatches)).tolist()))
         stats["std"] = float(self.actor.log_std.detach().exp().mean())
         return stats
 
