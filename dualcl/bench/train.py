@@ -28,6 +28,7 @@ from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
 from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout
+from dualcl.train.parallel import launch
 
 MODES = {"eager": {}, "bf16": {"bf16": True}, "bf16-all": {"bf16": True, "bf16_rollout": True},
          "compile": {"compile": True}, "compile-bf16": {"compile": True, "bf16": True, "bf16_rollout": True},
@@ -40,15 +41,28 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def bench_mode(mode: str, num_envs: int, iters: int, device) -> dict:
+def bench_mode(mode: str, num_envs: int, iters: int, device, workers: int = 1, threads: int = 0) -> dict:
+    """``workers`` > 1: data-parallel processes (dualcl.train.parallel), num_envs / workers envs each."""
+    if num_envs % workers:
+        raise ValueError(f"--train-envs {num_envs} is not divisible by --workers {workers}")
+    capacity = MAPPO(MAPPOConfig(**MODES[mode]), OBS_DIM, STATE_DIM, 4).num_parameters() + 64
+    row = launch(_bench_worker, workers, (mode, num_envs, iters, str(device), threads), capacity=capacity)
+    return {**row, "workers": workers}
+
+
+def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, threads: int) -> dict:
+    if threads or world.size > 1:
+        torch.set_num_threads(threads or 1)
+    device = torch.device(device)
     torch._dynamo.reset()
     cfg = MAPPOConfig(num_envs=num_envs, **MODES[mode])
-    env = PursuitEvasionEnv(num_envs, EnvConfig(), device, TrainingTaskSampler(device=device), seed=0)
+    local = num_envs // world.size
+    env = PursuitEvasionEnv(local, EnvConfig(), device, TrainingTaskSampler(device=device), seed=world.rank)
     if cfg.compile:
         env.compile(dynamic=False)
     learner = MAPPO(cfg, OBS_DIM, STATE_DIM, env.num_drones, device=device, seed=0,
-                    hover_thrust=CrazyflieParams().hover_thrust_action)
-    st = RolloutStorage(cfg.rollout_steps, num_envs, env.num_drones, OBS_DIM, STATE_DIM, 4, device)
+                    hover_thrust=CrazyflieParams().hover_thrust_action, world=world)
+    st = RolloutStorage(cfg.rollout_steps, local, env.num_drones, OBS_DIM, STATE_DIM, 4, device)
     obs, state = env.reset()
 
     def iteration(obs, state):
@@ -69,7 +83,7 @@ def bench_mode(mode: str, num_envs: int, iters: int, device) -> dict:
         upd.append(b)
     n = num_envs * cfg.rollout_steps
     tot = [a + b for a, b in zip(roll, upd)]
-    return {"mode": mode, "num_envs": num_envs, "iters": iters, "warmup_s": round(warm, 2),
+    return {"mode": mode, "num_envs": num_envs, "threads": torch.get_num_threads(), "iters": iters, "warmup_s": round(warm, 2),
             "env_steps_per_s": n * iters / sum(tot), "env_steps_per_s_median": n / statistics.median(tot),
             "rollout_env_steps_per_s": n * iters / sum(roll), "update_env_steps_per_s": n * iters / sum(upd),
             "rollout_share": sum(roll) / sum(tot), "seconds": sum(tot)}
@@ -93,16 +107,16 @@ def main(args) -> int:
     for E in args.train_envs:
         for m in modes:
             _log(f"bench train: {m}, {E} envs ...")
-            r = bench_mode(m, E, args.iters, device)
+            r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0)
             rows.append(r)
             _log(f"  {r['env_steps_per_s']:,.0f} env-steps/s (rollout {r['rollout_env_steps_per_s']:,.0f}, "
                  f"update {r['update_env_steps_per_s']:,.0f}, rollout share {100 * r['rollout_share']:.0f}%)")
     info["load_avg_after"] = os.getloadavg() if hasattr(os, "getloadavg") else None
-    print("| mode | envs | end-to-end env-steps/s | median iteration | rollout env-steps/s | update env-steps/s "
-          "| time in rollout | warm-up s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| mode | envs | workers x threads | end-to-end env-steps/s | median iteration | rollout env-steps/s "
+          "| update env-steps/s | time in rollout | warm-up s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['mode']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
+        print(f"| {r['mode']} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
               f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | "
               f"{100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
     print(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs, AMX bf16: {amx}, "

@@ -56,8 +56,12 @@ class RunningMeanStd(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         x = x.reshape(-1, self.mean.shape[0]).double()
-        n = x.shape[0]
-        m, v = x.mean(0), x.var(0, unbiased=False)
+        self.update_moments(x.mean(0), x.var(0, unbiased=False), x.shape[0])
+
+    @torch.no_grad()
+    def update_moments(self, m: torch.Tensor, v: torch.Tensor, n) -> None:
+        """Merge a batch of ``n`` samples with mean ``m`` and (biased) variance ``v``."""
+        m, v = m.double(), v.double()
         delta, tot = m - self.mean, self.count + n
         self.mean += delta * n / tot
         self.var.copy_((self.var * self.count + v * n + delta ** 2 * self.count * n / tot) / tot)
@@ -82,9 +86,13 @@ class ValueNorm(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         x = x.double()
+        self.update_moments(x.mean(), (x ** 2).mean())
+
+    @torch.no_grad()
+    def update_moments(self, mean: torch.Tensor, mean_sq: torch.Tensor) -> None:
         b = self.beta
-        self.running_mean.mul_(b).add_(x.mean() * (1 - b))
-        self.running_mean_sq.mul_(b).add_((x ** 2).mean() * (1 - b))
+        self.running_mean.mul_(b).add_(mean * (1 - b))
+        self.running_mean_sq.mul_(b).add_(mean_sq * (1 - b))
         self.debias.mul_(b).add_(1 - b)
 
     def stats(self) -> tuple[torch.Tensor, torch.Tensor]:

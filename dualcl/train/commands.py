@@ -23,7 +23,7 @@ def _overrides(args) -> dict:
         out[key.strip()] = yaml.safe_load(text)  # plain YAML scalars/lists only, never evaluated
     for flag, key in (("frames", "frames"), ("task", "task.scenario"), ("catch_radius", "task.catch_radius"),
                       ("evader_speed", "task.evader_speed"), ("seed", "seed"), ("num_envs", "ppo.num_envs"),
-                      ("device", "device")):
+                      ("device", "device"), ("workers", "workers")):
         v = getattr(args, flag)
         if v is not None:
             out[key] = v
@@ -34,7 +34,7 @@ def _overrides(args) -> dict:
 
 def cmd_train(args) -> int:
     from dualcl.train import checkpoint as ckpt
-    from dualcl.train.trainer import Trainer, config_diff, load_config
+    from dualcl.train.trainer import config_diff, load_config, train
     from dualcl.train.mappo import to_dict
 
     over = _overrides(args)
@@ -54,8 +54,7 @@ def cmd_train(args) -> int:
             if diff:
                 raise ValueError(f"run directory {run_dir} belongs to another configuration than {args.config}: "
                                  + "; ".join(diff))
-        trainer = Trainer(cfg, run_dir, resume=True, progress=not args.no_progress)
-        print(f"resuming {run_dir} at {trainer.counters['frames']:,} frames (update {trainer.counters['updates']})")
+        resume = True
     else:
         if not args.run_dir:
             raise ValueError("give --run-dir DIR for a new run (or --resume DIR to continue one)")
@@ -69,8 +68,8 @@ def cmd_train(args) -> int:
                                  + "; ".join(diff) + "); pick a new --run-dir")
             raise ValueError(f"run directory {run_dir} already holds this run at {meta['counters']['frames']:,} "
                              f"frames; continue it with --resume {run_dir} or pick a new --run-dir")
-        trainer = Trainer(cfg, run_dir, progress=not args.no_progress)
-    result = trainer.run()
+        resume = False
+    result = train(cfg, run_dir, resume=resume, progress=not args.no_progress)
     print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
     return 0
 
@@ -99,6 +98,7 @@ def register(subparsers) -> None:
     t.add_argument("--seed", type=int)
     t.add_argument("--num-envs", type=int, help="parallel environments (ppo.num_envs)")
     t.add_argument("--bf16", action="store_true", help="bf16 autocast in the PPO update (ppo.bf16)")
+    t.add_argument("--workers", type=int, help="data-parallel training processes, one per core (workers)")
     t.add_argument("--device", help="cpu or cuda")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override any config key, e.g. --set ppo.lr=3e-4 --set rewards.distance_shaping=true")

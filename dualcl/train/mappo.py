@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from dualcl.policies.networks import Actor, Critic, ValueNorm
+from dualcl.train.parallel import SOLO, World
 
 
 # ---------------------------------------------------------------------- config
@@ -195,8 +196,10 @@ class MAPPO:
     """Actor, critic, value normaliser, optimiser and the sampling generator."""
 
     def __init__(self, cfg: MAPPOConfig, obs_dim: int, state_dim: int, num_agents: int, act_dim: int = 4,
-                 device="cpu", seed: int = 0, hover_thrust: float = 0.0):
-        self.cfg, self.device = cfg, torch.device(device)
+                 device="cpu", seed: int = 0, hover_thrust: float = 0.0, world: World = SOLO):
+        """``world``: the data-parallel group (dualcl.train.parallel); every rank builds identical
+        networks from ``seed`` and keeps them identical by averaging gradients."""
+        self.cfg, self.device, self.world = cfg, torch.device(device), world
         self.num_agents, self.act_dim = num_agents, act_dim
         torch.manual_seed(seed)  # initial weights
         bias = [0.0, 0.0, 0.0, hover_thrust if cfg.hover_bias else 0.0][:act_dim]
@@ -209,7 +212,8 @@ class MAPPO:
         # fused Adam: one kernel for all parameters instead of ~10 small ops per tensor
         self.optimizer = torch.optim.Adam([{"params": self._actor_params}, {"params": self._critic_params}],
                                           lr=cfg.lr, eps=cfg.adam_eps, fused=True)
-        self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)  # actions, minibatches
+        # actions and minibatches; rank r > 0 draws its own stream (rank 0 = the single-process run)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed + 1 + 7919 * world.rank)
         self._actor_net, self._critic_net, self._loss_fn = self.actor.net, self.critic.net, self._loss_terms
         if cfg.compile:  # rollout inference: the two MLPs; update: the whole loss, forward and backward
             self._actor_net = torch.compile(self.actor.net, dynamic=False)
@@ -263,13 +267,27 @@ class MAPPO:
         cfg = self.cfg
         adv, ret = compute_gae(st.rewards, st.values, st.dones, st.final_values, st.last_values,
                                cfg.gamma, cfg.gae_lambda)
+        w = self.world
         if self.value_norm is not None:
-            self.value_norm.update(ret)
+            if w.size == 1:
+                self.value_norm.update(ret)
+            else:  # every rank holds the same number of returns: the global moments are means of means
+                r = ret.double()
+                m = w.all_reduce_sum(torch.stack([r.mean(), (r * r).mean()])) / w.size
+                self.value_norm.update_moments(m[0], m[1])
             target = self.value_norm.normalize(ret)
         else:
             target = ret
         if cfg.normalize_advantages:
-            adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+            if w.size == 1:
+                mean, std = adv.mean(), adv.std()
+            else:
+                a = adv.double()
+                n, s1, s2 = w.all_reduce_sum(torch.stack([a.new_tensor(a.numel()), a.sum(), (a * a).sum()]))
+                mean = s1 / n
+                std = ((s2 - n * mean * mean) / (n - 1)).clamp(min=0).sqrt()
+                mean, std = mean.float(), std.float()
+            adv_n = (adv - mean) / (std + 1e-8)
         else:
             adv_n = adv
         R, N = st.S * st.E, st.N
@@ -325,18 +343,44 @@ class MAPPO:
                 out = self.losses(batch, perm[i * mb:(i + 1) * mb])
                 self.optimizer.zero_grad(set_to_none=True)
                 out["loss"].backward()
+                if self.world.size > 1:
+                    self._average_gradients()
                 torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.max_grad_norm, foreach=True)
                 torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.max_grad_norm, foreach=True)
                 self.optimizer.step()
                 sums += torch.stack([out[k].detach() for k in keys]).double()
+        sums = self.world.all_reduce_sum(sums) / self.world.size
         stats = dict(zip(keys, (sums / (cfg.epochs * cfg.minibatches)).tolist()))
         stats["std"] = float(self.actor.log_std.detach().exp().mean())
         return stats
 
+    def _average_gradients(self) -> None:
+        """Mean of every rank's gradient (each rank's loss is the mean over its share)."""
+        params = self._actor_params + self._critic_params
+        flat = torch.cat([p.grad.reshape(-1) for p in params])
+        flat = self.world.all_reduce_sum(flat) / self.world.size
+        offset = 0
+        for p in params:
+            n = p.numel()
+            p.grad.copy_(flat[offset:offset + n].view_as(p.grad))
+            offset += n
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self._actor_params + self._critic_params)
+
     def update_obs_norm(self, st: RolloutStorage) -> None:
         if self.actor.obs_norm is not None:
-            self.actor.obs_norm.update(st.obs)
-            self.critic.obs_norm.update(st.state)
+            for rms, x in ((self.actor.obs_norm, st.obs), (self.critic.obs_norm, st.state)):
+                if self.world.size == 1:
+                    rms.update(x)
+                else:
+                    x = x.reshape(-1, x.shape[-1]).double()
+                    # sum over ranks of count, count * mean, count * (var + mean^2)
+                    n = x.new_tensor([x.shape[0]])
+                    tot = self.world.all_reduce_sum(torch.cat([n, x.sum(0), (x * x).sum(0)]))
+                    d = x.shape[1]
+                    count, mean = tot[0], tot[1:1 + d] / tot[0]
+                    rms.update_moments(mean, (tot[1 + d:] / count - mean * mean).clamp(min=0), count)
 
     # -- state
     def state_dict(self) -> dict:

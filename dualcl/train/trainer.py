@@ -38,6 +38,7 @@ from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv,
 from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.train import checkpoint as ckpt
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout, from_dict, to_dict
+from dualcl.train.parallel import SOLO, World
 from dualcl.yamlio import read_yaml_mapping
 
 
@@ -53,7 +54,8 @@ class TrainConfig:
     seed: int = 0
     frames: int = 200_000_000  # env-steps to train for
     device: str = "cpu"
-    threads: int = 0  # torch intra-op threads; 0 = torch's default
+    threads: int = 0  # torch intra-op threads per process; 0 = torch's default (1 when workers > 1)
+    workers: int = 1  # data-parallel processes, each with num_envs / workers envs (dualcl.train.parallel)
     episode_length: int = 800  # T
     task: TaskConfig = field(default_factory=TaskConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
@@ -116,37 +118,69 @@ def env_config(cfg: TrainConfig) -> EnvConfig:
 
 
 # ---------------------------------------------------------------------- trainer
+def check_workers(cfg: TrainConfig) -> None:
+    if cfg.workers < 1 or cfg.ppo.num_envs % cfg.workers:
+        raise ValueError(f"workers = {cfg.workers}: must be >= 1 and divide ppo.num_envs = {cfg.ppo.num_envs}")
+    local = cfg.ppo.num_envs // cfg.workers * cfg.ppo.rollout_steps
+    if local < cfg.ppo.minibatches:
+        raise ValueError(f"{cfg.workers} workers x {cfg.ppo.minibatches} minibatches: each worker's "
+                         f"{local} env-steps per rollout cannot make {cfg.ppo.minibatches} minibatches")
+
+
 class Trainer:
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True):
-        self.cfg, self.run_dir, self.progress = cfg, Path(run_dir), progress
-        if cfg.threads > 0:
-            torch.set_num_threads(cfg.threads)
+    """One training process. With ``workers > 1`` every worker builds one (``world`` = its place in
+    the group, see dualcl.train.parallel); rank 0 alone writes the run folder, evaluates and
+    answers signals, and tells the others when to checkpoint and stop."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
+                 world: World = SOLO):
+        check_workers(cfg)
+        self.cfg, self.run_dir, self.world = cfg, Path(run_dir), world
+        self.progress = progress and world.is_main
+        if cfg.threads > 0 or cfg.workers > 1:
+            torch.set_num_threads(cfg.threads if cfg.threads > 0 else 1)
         self.device = torch.device(cfg.device)
         p = cfg.ppo
+        self.num_envs = p.num_envs // world.size  # this worker's envs
         self.sampler = make_sampler(cfg.task, self.device)
-        self.env = PursuitEvasionEnv(p.num_envs, env_config(cfg), self.device, self.sampler, seed=cfg.seed)
+        self.env = PursuitEvasionEnv(self.num_envs, env_config(cfg), self.device, self.sampler,
+                                     seed=cfg.seed + 104729 * world.rank)
         if cfg.compile_env:
             self.env.compile()
         self.learner = MAPPO(p, OBS_DIM, STATE_DIM, self.env.num_drones, device=self.device, seed=cfg.seed,
-                             hover_thrust=CrazyflieParams().hover_thrust_action)
-        self.storage = RolloutStorage(p.rollout_steps, p.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM, 4,
+                             hover_thrust=CrazyflieParams().hover_thrust_action, world=world)
+        self.storage = RolloutStorage(p.rollout_steps, self.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM, 4,
                                       self.device)
         self.counters = {"frames": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
                          "next_eval_frames": cfg.eval_every_frames}
         self.last_train = {"capture_rate": float("nan"), "return": float("nan")}
+        self._episode_sums = torch.zeros(3, dtype=torch.float64)  # ended, captured, return sum (this iteration)
         self.stop_signal = None
         if resume:
             self._restore()
         else:
             self.obs, self.state = self.env.reset()
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+            if world.is_main:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
         self.tb = None
 
     # -- checkpoints
-    def save(self) -> Path:
-        tensors = {"learner": self.learner.state_dict(), "env": self.env.state_dict(), "obs": self.obs,
-                   "state": self.state, "torch_rng": torch.get_rng_state()}
+    def _shard(self) -> dict:
+        """What differs between workers: environments, observations, generators."""
+        return {"env": self.env.state_dict(), "obs": self.obs, "state": self.state,
+                "generator": self.learner.generator.get_state(), "torch_rng": torch.get_rng_state()}
+
+    def save(self) -> Path | None:
+        """Collective with workers > 1: rank 0 gathers every worker's shard and writes one file."""
+        shards = self.world.gather(self._shard())
+        if not self.world.is_main:
+            return None
+        if self.world.size == 1:
+            tensors = {"learner": self.learner.state_dict(), **{k: shards[0][k] for k in ("env", "obs", "state",
+                                                                                          "torch_rng")}}
+        else:
+            tensors = {"learner": self.learner.state_dict(), "workers": shards}
         meta = {"config": to_dict(self.cfg), "counters": dict(self.counters), "last_train": self.last_train,
                 "torch_version": torch.__version__, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         return ckpt.save_checkpoint(self.run_dir, tensors, meta)
@@ -158,13 +192,18 @@ class Trainer:
             raise ValueError(f"run directory {self.run_dir} belongs to another configuration: " + "; ".join(diff))
         try:
             self.learner.load_state_dict(tensors["learner"])
-            self.env.load_state_dict(tensors["env"])
-        except (KeyError, RuntimeError, TypeError) as e:
+            shard = tensors["workers"][self.world.rank] if self.world.size > 1 else tensors
+            self.env.load_state_dict(shard["env"])
+            if self.world.size > 1:
+                self.learner.generator.set_state(shard["generator"])
+        except (KeyError, RuntimeError, TypeError, IndexError) as e:
             raise ValueError(f"checkpoint in {self.run_dir} does not fit its config: {type(e).__name__}: {e}") from None
-        self.obs, self.state = tensors["obs"], tensors["state"]
-        torch.set_rng_state(tensors["torch_rng"])
+        self.obs, self.state = shard["obs"], shard["state"]
+        torch.set_rng_state(shard["torch_rng"])
         self.counters.update(meta["counters"])
         self.last_train = meta.get("last_train", self.last_train)
+        if not self.world.is_main:
+            return
         # metrics rows written after the checkpoint belong to the lost iterations: drop them
         for name in ("metrics.csv", "eval.csv"):
             path = self.run_dir / name
@@ -193,9 +232,20 @@ class Trainer:
 
     def _on_episode(self, ep: dict) -> None:
         done = ep["done"]
-        self.counters["episodes"] += int(done.sum())
-        self.last_train = {"capture_rate": float(ep["captured"][done].float().mean()),
-                           "return": float(ep["return"][done].mean())}
+        self._episode_sums += torch.stack([done.sum(), ep["captured"][done].sum(), ep["return"][done].sum()]
+                                          ).double().cpu()
+
+    def _collect_episode_stats(self, mean_reward: float) -> float:
+        """Episodes ended this iteration, summed over workers -> counters and last_train;
+        returns the mean reward over all workers."""
+        tot = self.world.all_reduce_sum(torch.cat([self._episode_sums, torch.tensor([mean_reward],
+                                                                                    dtype=torch.float64)]))
+        self._episode_sums.zero_()
+        n = int(tot[0])
+        if n > 0:
+            self.counters["episodes"] += n
+            self.last_train = {"capture_rate": float(tot[1] / n), "return": float(tot[2] / n)}
+        return float(tot[3] / self.world.size)
 
     def evaluate(self, episodes: int, seeds, label: str = "eval") -> dict:
         from dualcl.eval.evaluate import evaluate
@@ -213,24 +263,41 @@ class Trainer:
         tqdm.write(f"{signal.Signals(signum).name}: finishing this iteration, then saving a checkpoint")
 
     # -- loop
-    def run(self) -> dict:
+    def _flags(self, last_ckpt: float) -> tuple[bool, bool]:
+        """(go on, checkpoint now): rank 0 decides, every worker gets its answer."""
         cfg, c = self.cfg, self.counters
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-            self.tb = SummaryWriter(str(self.run_dir / "tb"))
-        except ImportError:
-            self.tb = None
-            print("note: torch.utils.tensorboard does not import here (no tensorboard package); "
-                  "no TensorBoard events, metrics.csv only", file=sys.stderr)
-        old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
-        frames_per_iter = cfg.ppo.rollout_steps * cfg.ppo.num_envs
+        flags = torch.zeros(2, dtype=torch.float64)
+        if self.world.is_main:
+            go = c["frames"] < cfg.frames and self.stop_signal is None and not (
+                cfg.max_minutes > 0 and c["wall_s"] >= cfg.max_minutes * 60)
+            flags[0], flags[1] = float(go), float(time.monotonic() - last_ckpt > cfg.checkpoint_minutes * 60)
+        flags = self.world.all_reduce_sum(flags)
+        return bool(flags[0] > 0), bool(flags[1] > 0)
+
+    def run(self) -> dict:
+        cfg, c, main = self.cfg, self.counters, self.world.is_main
+        if main:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+                self.tb = SummaryWriter(str(self.run_dir / "tb"))
+            except ImportError:
+                self.tb = None
+                print("note: torch.utils.tensorboard does not import here (no tensorboard package); "
+                      "no TensorBoard events, metrics.csv only", file=sys.stderr)
+        old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+        frames_per_iter = cfg.ppo.rollout_steps * cfg.ppo.num_envs  # all workers together
         bar = tqdm(total=cfg.frames, initial=min(c["frames"], cfg.frames), unit=" frames", unit_scale=True,
                    disable=not self.progress, dynamic_ncols=True, smoothing=0.3)
         last_ckpt = time.monotonic()
         wall0, start = c["wall_s"], time.monotonic()
         try:
-            while c["frames"] < cfg.frames and self.stop_signal is None and not (
-                    cfg.max_minutes > 0 and c["wall_s"] >= cfg.max_minutes * 60):
+            while True:
+                go, save_now = self._flags(last_ckpt)
+                if save_now and go:  # (a stop saves below anyway)
+                    self.save()
+                    last_ckpt = time.monotonic()
+                if not go:
+                    break
                 t0 = time.perf_counter()
                 self.obs, self.state = collect_rollout(self.env, self.learner, self.storage, self.obs, self.state,
                                                        self._on_episode)
@@ -239,16 +306,18 @@ class Trainer:
                 stats = self.learner.update(batch)
                 self.learner.update_obs_norm(self.storage)
                 t2 = time.perf_counter()
+                mean_reward = self._collect_episode_stats(float(self.storage.rewards.mean()))
                 c["frames"] += frames_per_iter
                 c["updates"] += 1
                 c["wall_s"] = wall0 + time.monotonic() - start
+                if not main:
+                    continue
                 row = {"update": c["updates"], "frames": c["frames"], "wall_s": round(c["wall_s"], 2),
                        "sps": round(frames_per_iter / (t2 - t0), 1),
                        "rollout_sps": round(frames_per_iter / (t1 - t0), 1),
                        "update_sps": round(frames_per_iter / (t2 - t1), 1),
                        "episodes": c["episodes"], "train_capture_rate": self.last_train["capture_rate"],
-                       "train_return": self.last_train["return"],
-                       "mean_reward": float(self.storage.rewards.mean()),
+                       "train_return": self.last_train["return"], "mean_reward": mean_reward,
                        **{k: round(v, 6) for k, v in stats.items()}}
                 self._append("metrics.csv", row)
                 bar.update(frames_per_iter)
@@ -263,9 +332,6 @@ class Trainer:
                     self._append("eval.csv", erow)
                     tqdm.write(f"eval @ {c['frames']:,} frames ({c['wall_s'] / 60:.1f} min): capture rate "
                                f"{res['capture_rate']['mean']:.3f}, capture step {res['capture_timestep']['mean']:.0f}")
-                if time.monotonic() - last_ckpt > cfg.checkpoint_minutes * 60:
-                    self.save()
-                    last_ckpt = time.monotonic()
             c["wall_s"] = wall0 + time.monotonic() - start
             path = self.save()
         finally:
@@ -274,6 +340,8 @@ class Trainer:
                 signal.signal(s, h)
             if self.tb is not None:
                 self.tb.close()
+        if not main:
+            return {}
         result = {"frames": c["frames"], "updates": c["updates"], "wall_s": c["wall_s"], "checkpoint": str(path),
                   "interrupted": self.stop_signal is not None}
         if self.stop_signal is not None:
@@ -290,3 +358,18 @@ class Trainer:
             print("final eval (" + f"{len(cfg.final_eval_seeds)} seeds x {cfg.final_eval_episodes} episodes): "
                   + ", ".join(f"{k} {v['text']}" for k, v in res["summary"].items()), file=sys.stderr)
         return result
+
+
+def _train_worker(world: World, cfg: TrainConfig, run_dir: str, resume: bool, progress: bool) -> dict:
+    trainer = Trainer(cfg, run_dir, resume=resume, progress=progress, world=world)
+    if world.is_main and resume:
+        print(f"resuming {run_dir} at {trainer.counters['frames']:,} frames (update {trainer.counters['updates']})")
+    return trainer.run()
+
+
+def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
+    """Run (or resume) a training run in ``cfg.workers`` processes; returns rank 0's result."""
+    from dualcl.train.parallel import launch
+    check_workers(cfg)
+    capacity = MAPPO(cfg.ppo, OBS_DIM, STATE_DIM, 4).num_parameters() + 2 * max(OBS_DIM, STATE_DIM) + 64
+    return launch(_train_worker, cfg.workers, (cfg, str(run_dir), resume, progress), capacity=capacity)
