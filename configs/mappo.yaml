@@ -7,6 +7,9 @@
 seed: 0
 frames: 200000000          # env-steps
 device: cpu
+workers: 1                 # data-parallel processes (one per core; 2 on a 2-core CPU is ~1.5x, train-bench.md)
+threads: 0                 # torch threads per process (0 = torch's default; 1 when workers > 1)
+compile_env: false         # torch.compile the environment step
 episode_length: 800        # T (episodes are truncated at T, never terminated)
 task:
   scenario: train          # "train" = 0-3 obstacles training distribution, or a test scenario name
@@ -43,7 +46,8 @@ ppo:
   obs_norm: false
   bf16: false              # opt-in: bf16 autocast in the update (AMX CPUs / CUDA)
   bf16_rollout: false
-  compile: false
+  compile: false           # torch.compile the MLPs and the whole PPO loss (compiles for ~20-30 s)
+  micro_batch: 0           # env-steps per forward/backward pass (gradients accumulated); 0 = whole minibatch
 eval_every_frames: 5000000
 eval_episodes: 200
 eval_seeds: [1000]

@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=int, help="train: torch CPU threads per process (default: torch's choice; "
                    "1 with --workers > 1)")
     b.add_argument("--workers", type=int, default=1, help="train: data-parallel processes (one per core)")
+    b.add_argument("--micro-batch", type=int, default=0,
+                   help="train: env-steps per forward/backward pass (ppo.micro_batch; 0 = whole minibatch)")
     b.set_defaults(fn=cmd_bench)
     return p
 

@@ -126,3 +126,30 @@ def test_config_refuses_unknown_and_mistyped_keys():
         from_dict(MAPPOConfig, {"num_envs": 0}, "ppo.")
     cfg = from_dict(MAPPOConfig, {"lr": 1, "actor_hidden": [64, 64]}, "ppo.")
     assert cfg.lr == 1.0 and isinstance(cfg.lr, float) and cfg.actor_hidden == [64, 64]
+
+
+def test_micro_batches_accumulate_the_minibatch_gradient():
+    """micro_batch splits each minibatch into passes; the summed, weighted gradients must be the
+    whole minibatch's gradient, so one update gives the same weights (up to fp32 rounding)."""
+    whole, st = _batch(MAPPOConfig(**SMALL))
+    pieces = MAPPO(MAPPOConfig(**SMALL, micro_batch=3), OBS_DIM, STATE_DIM, 4, seed=0)  # same seed, same init
+    before = [p.detach().clone() for p in pieces.actor.parameters()]
+    batch = whole.prepare(st)
+    pieces.value_norm.load_state_dict(whole.value_norm.state_dict())
+    pieces.generator.set_state(whole.generator.get_state())  # same minibatches
+    assert batch["actor_in"].shape[0] // whole.cfg.minibatches > 3  # several pieces per minibatch
+    grads = {}
+    for name, learner in (("whole", whole), ("pieces", pieces)):  # record the gradient of every step
+        def step(learner=learner, name=name, original=learner.optimizer.step):
+            grads.setdefault(name, []).append(torch.cat([p.grad.reshape(-1) for p in learner._actor_params]))
+            return original()
+        learner.optimizer.step = step
+    s1, s2 = whole.update(batch), pieces.update(batch)
+    assert len(grads["whole"]) == len(grads["pieces"]) == SMALL["epochs"] * SMALL["minibatches"]
+    for g, h in zip(grads["whole"], grads["pieces"]):  # Adam would hide a wrong scale; the gradients do not
+        assert torch.allclose(g, h, rtol=1e-4, atol=1e-6)
+    for p, q, b in zip(whole.actor.parameters(), pieces.actor.parameters(), before):
+        assert torch.allclose(p, q, rtol=1e-4, atol=1e-6)
+        assert not torch.equal(q, b)  # the update moved every tensor
+    for k in ("policy_loss", "value_loss", "approx_kl"):
+        assert s1[k] == pytest.approx(s2[k], rel=1e-3, abs=1e-6)

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from run_compare import metric_rows, same_tree
 
 from dualcl.policies.registry import resolve_policy
 from dualcl.train.checkpoint import load_checkpoint
@@ -42,21 +43,6 @@ def _weights(run_dir):
     return tensors["learner"], meta
 
 
-def _same(a, b):
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, torch.Tensor):
-        return torch.equal(a, b)
-    return a == b
-
-
-def _rows(run_dir):
-    lines = (Path(run_dir) / "metrics.csv").read_text().splitlines()
-    return [line.split(",")[:2] + line.split(",")[9:] for line in lines]  # drop timing columns
-
-
 def test_resumed_next_update_equals_uninterrupted(tmp_path):
     full = _cfg(frames=4 * PER_ITER)
     Trainer(full, tmp_path / "a", progress=False).run()
@@ -65,9 +51,9 @@ def test_resumed_next_update_equals_uninterrupted(tmp_path):
     assert t.counters["frames"] == 2 * PER_ITER
     t.run()
     (wa, ma), (wb, mb) = _weights(tmp_path / "a"), _weights(tmp_path / "b")
-    assert _same(wa, wb)  # weights, Adam moments, normalisers, generator: bitwise
+    assert same_tree(wa, wb)  # weights, Adam moments, normalisers, generator: bitwise
     assert ma["counters"]["updates"] == mb["counters"]["updates"] == 4
-    assert _rows(tmp_path / "a") == _rows(tmp_path / "b")  # losses of updates 3 and 4 included
+    assert metric_rows(tmp_path / "a") == metric_rows(tmp_path / "b")  # losses of updates 3 and 4 included
 
 
 def _cli(*args, **kw):
@@ -100,8 +86,8 @@ def test_sigterm_saves_and_resume_reaches_the_same_result(tmp_path):
     Trainer(_from(cfg), tmp_path / "straight", progress=False).run()
     (wa, ma), (wb, mb) = _weights(tmp_path / "straight"), _weights(tmp_path / "killed")
     assert ma["counters"]["frames"] == mb["counters"]["frames"] == cfg["frames"]
-    assert _same(wa, wb)
-    assert _rows(tmp_path / "straight") == _rows(tmp_path / "killed")
+    assert same_tree(wa, wb)
+    assert metric_rows(tmp_path / "straight") == metric_rows(tmp_path / "killed")
 
 
 def test_bad_input_is_refused_naming_the_problem(tmp_path, capsys):

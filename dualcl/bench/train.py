@@ -34,6 +34,7 @@ MODES = {"eager": {}, "bf16": {"bf16": True}, "bf16-all": {"bf16": True, "bf16_r
          "compile": {"compile": True}, "compile-bf16": {"compile": True, "bf16": True, "bf16_rollout": True},
          "heads": {"critic_input": "heads"}, "heads-bf16-all": {"critic_input": "heads", "bf16": True,
                                                                "bf16_rollout": True},
+         "heads-compile": {"critic_input": "heads", "compile": True},
          "heads-compile-bf16": {"critic_input": "heads", "compile": True, "bf16": True, "bf16_rollout": True}}
 
 
@@ -41,21 +42,23 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def bench_mode(mode: str, num_envs: int, iters: int, device, workers: int = 1, threads: int = 0) -> dict:
+def bench_mode(mode: str, num_envs: int, iters: int, device, workers: int = 1, threads: int = 0,
+               micro_batch: int = 0) -> dict:
     """``workers`` > 1: data-parallel processes (dualcl.train.parallel), num_envs / workers envs each."""
     if num_envs % workers:
         raise ValueError(f"--train-envs {num_envs} is not divisible by --workers {workers}")
     capacity = MAPPO(MAPPOConfig(**MODES[mode]), OBS_DIM, STATE_DIM, 4).num_parameters() + 64
-    row = launch(_bench_worker, workers, (mode, num_envs, iters, str(device), threads), capacity=capacity)
-    return {**row, "workers": workers}
+    row = launch(_bench_worker, workers, (mode, num_envs, iters, str(device), threads, micro_batch),
+                 capacity=capacity)
+    return {**row, "workers": workers, "micro_batch": micro_batch}
 
 
-def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, threads: int) -> dict:
+def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, threads: int, micro_batch: int) -> dict:
     if threads or world.size > 1:
         torch.set_num_threads(threads or 1)
     device = torch.device(device)
     torch._dynamo.reset()
-    cfg = MAPPOConfig(num_envs=num_envs, **MODES[mode])
+    cfg = MAPPOConfig(num_envs=num_envs, micro_batch=micro_batch, **MODES[mode])
     local = num_envs // world.size
     env = PursuitEvasionEnv(local, EnvConfig(), device, TrainingTaskSampler(device=device), seed=world.rank)
     if cfg.compile:
@@ -107,16 +110,17 @@ def main(args) -> int:
     for E in args.train_envs:
         for m in modes:
             _log(f"bench train: {m}, {E} envs ...")
-            r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0)
+            r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0,
+                           args.micro_batch)
             rows.append(r)
             _log(f"  {r['env_steps_per_s']:,.0f} env-steps/s (rollout {r['rollout_env_steps_per_s']:,.0f}, "
                  f"update {r['update_env_steps_per_s']:,.0f}, rollout share {100 * r['rollout_share']:.0f}%)")
     info["load_avg_after"] = os.getloadavg() if hasattr(os, "getloadavg") else None
-    print("| mode | envs | workers x threads | end-to-end env-steps/s | median iteration | rollout env-steps/s "
+    print("| mode | envs | workers x threads | micro-batch | end-to-end env-steps/s | median iteration | rollout env-steps/s "
           "| update env-steps/s | time in rollout | warm-up s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['mode']} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
+        print(f"| {r['mode']} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['micro_batch'] or 'whole'} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
               f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | "
               f"{100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
     print(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs, AMX bf16: {amx}, "

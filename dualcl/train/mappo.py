@@ -69,11 +69,14 @@ class MAPPOConfig:
     bf16: bool = False  # bf16 autocast in the update (AMX CPUs, CUDA)
     bf16_rollout: bool = False  # bf16 autocast for rollout inference
     compile: bool = False  # torch.compile the actor and critic MLPs
+    micro_batch: int = 0  # env-steps per forward/backward pass, gradients accumulated; 0 = whole minibatch
 
     def __post_init__(self):
         for k in ("num_envs", "rollout_steps", "epochs", "minibatches"):
             if getattr(self, k) < 1:
                 raise ValueError(f"ppo.{k} must be >= 1, got {getattr(self, k)}")
+        if self.micro_batch < 0:
+            raise ValueError(f"ppo.micro_batch must be >= 0 (0 = whole minibatch), got {self.micro_batch}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(f"ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1], got "
                              f"{self.gamma}, {self.gae_lambda}")
@@ -337,18 +340,25 @@ class MAPPO:
             raise ValueError(f"{B} env-steps cannot make {cfg.minibatches} minibatches")
         keys = ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")
         sums = torch.zeros(len(keys), dtype=torch.float64, device=self.device)
+        # micro-batches: the minibatch's mean loss as a weighted sum of equal-sized pieces, so the
+        # accumulated gradient is the minibatch gradient; a pass over ~1k env-steps keeps its
+        # activations in the CPU's cache (measured: docs/results/train-bench.md)
+        micro = mb if cfg.micro_batch <= 0 else min(cfg.micro_batch, mb)
+        pieces = [(a, min(a + micro, mb)) for a in range(0, mb, micro)]
         for _ in range(cfg.epochs):
             perm = torch.randperm(B, generator=self.generator, device=self.device)
             for i in range(cfg.minibatches):
-                out = self.losses(batch, perm[i * mb:(i + 1) * mb])
+                idx = perm[i * mb:(i + 1) * mb]
                 self.optimizer.zero_grad(set_to_none=True)
-                out["loss"].backward()
+                for a, b in pieces:
+                    out = self.losses(batch, idx if len(pieces) == 1 else idx[a:b])
+                    (out["loss"] * ((b - a) / mb) if len(pieces) > 1 else out["loss"]).backward()
+                    sums += torch.stack([out[k].detach() for k in keys]).double() * ((b - a) / mb)
                 if self.world.size > 1:
                     self._average_gradients()
                 torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.max_grad_norm, foreach=True)
                 torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.max_grad_norm, foreach=True)
                 self.optimizer.step()
-                sums += torch.stack([out[k].detach() for k in keys]).double()
         sums = self.world.all_reduce_sum(sums) / self.world.size
         stats = dict(zip(keys, (sums / (cfg.epochs * cfg.minibatches)).tolist()))
         stats["std"] = float(self.actor.log_std.detach().exp().mean())

@@ -15,6 +15,12 @@ state and generator (the sampler draws from it), the torch global RNG, counters 
 So a resumed run's next update is the uninterrupted run's next update, bit for bit.
 SIGINT / SIGTERM: the current iteration finishes, a checkpoint is written, the run exits 0.
 
+Data parallelism (``workers: N``, dualcl.train.parallel): N processes, each with num_envs / N envs
+and one torch thread; gradients averaged before every optimiser step. Rank 0 (the process you
+started) writes the run folder, evaluates, takes the signals and tells the others, through one
+small reduction per iteration, when to checkpoint and stop; a checkpoint then holds every worker's
+environments and generators ("workers" list), so resuming is bitwise too.
+
 Evaluations (periodic and final) play the policy as trained, actions sampled from its Gaussian
 with a seeded generator of their own (``eval_deterministic: true`` plays clip(mean) instead); they
 never touch the training generators, so they do not change the training run.
@@ -24,6 +30,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import os
 import signal
 import sys
 import time
@@ -251,8 +258,14 @@ class Trainer:
         from dualcl.eval.evaluate import evaluate
         from dualcl.policies.networks import TrainedPolicy
         policy = TrainedPolicy(self.learner.actor, deterministic=self.cfg.eval_deterministic)
-        result = evaluate(policy, make_sampler(self.cfg.task, self.device), episodes, tuple(seeds), self.device,
-                        env_config(self.cfg), progress=False, label=label)
+        threads = torch.get_num_threads()
+        if self.world.size > 1:  # the other workers wait (blocked, not spinning): use their cores
+            torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
+        try:
+            result = evaluate(policy, make_sampler(self.cfg.task, self.device), episodes, tuple(seeds), self.device,
+                              env_config(self.cfg), progress=False, label=label)
+        finally:
+            torch.set_num_threads(threads)
         self.learner.actor.train()
         return result
 
