@@ -7,7 +7,7 @@
 seed: 0
 frames: 200000000          # env-steps
 device: cpu
-workers: 1                 # data-parallel processes (one per core; 2 on a 2-core CPU is ~1.5x, train-bench.md)
+workers: 1                 # data-parallel processes, one per core (configs/mappo-cpu-fast.yaml)
 threads: 0                 # torch threads per process (0 = torch's default; 1 when workers > 1)
 compile_env: false         # torch.compile the environment step
 episode_length: 800        # T (episodes are truncated at T, never terminated)
