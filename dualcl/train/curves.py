@@ -71,7 +71,11 @@ def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
         ax.set_ylim(-0.02, 1.06)
         ax.axhline(0.95, color="0.6", ls=":", lw=1)
         ax.grid(alpha=0.3)
-    ax_df.set_yscale("symlog", linthresh=10)
+    # symlog only when the returns span decades (paper rewards ~+10 next to shaped ~-900); inside one
+    # decade symlog shows no tick labels at all
+    ys = [y for line in ax_df.get_lines() for y in line.get_ydata() if y == y]
+    if ys and (min(ys) < 0 < max(ys) or max(abs(y) for y in ys) > 10 * max(min(abs(y) for y in ys), 1.0)):
+        ax_df.set_yscale("symlog", linthresh=10)
     ax_df.set_ylabel("training episode return (per drone)")
     ax_dt.set_ylabel("policy std (mean over the 4 action channels)")
     for ax in (ax_df, ax_dt):
