@@ -68,7 +68,7 @@ class SharedMemoryWorld(World):
         try:
             self._barrier.wait()
         except threading.BrokenBarrierError:
-            raise WorkerFailed("another training process failed (its traceback is printed above)") from None
+            raise WorkerFailed("another training process failed or was killed (a traceback above, if it raised)") from None
 
     def all_reduce_sum(self, t: torch.Tensor) -> torch.Tensor:
         buf = self._buffers[self._turn]
