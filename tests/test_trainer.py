@@ -141,3 +141,15 @@ def test_trained_run_is_a_policy_for_eval_and_render(tmp_path):
     res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=4, seeds=(0,), config=EnvConfig(episode_length=24),
                    progress=False)
     assert 0 <= res["summary"]["capture_rate"]["mean"] <= 1
+
+
+def test_shipped_checkpoint_still_captures():
+    """The shipped point-5 policy (docs/results/mappo-runs/fast-paper-bf16-s0: 1.000 over 3 x 1000
+    episodes when trained) must keep capturing in the current simulator; a changed observation,
+    dynamics or reward path shows up here."""
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    policy = resolve_policy(str(ROOT / "docs/results/mappo-runs/fast-paper-bf16-s0"))
+    res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=64, seeds=(11,), progress=False)
+    assert res["summary"]["capture_rate"]["mean"] >= 0.95
+    assert res["summary"]["capture_timestep"]["mean"] < 200  # trained: 105.4; hover: 716
