@@ -9,8 +9,11 @@ at the target d_c / v_e. env-steps/s = E * 64 * iterations / seconds.
 Modes: ``eager`` (fp32), ``bf16`` (bf16 autocast in the update), ``bf16-all`` (also in rollout
 inference), ``compile`` (torch.compile of the env step and both MLPs, fp32), ``compile-bf16``
 (compile + bf16 everywhere); ``heads`` and ``heads-bf16-all``: the same with the "heads" critic
-(one MLP on the state with 4 value outputs instead of state + one-hot id per drone). A warm-up iteration (compilation included) is not timed; its
-seconds are reported. The median iteration is reported next to the total, because on a shared
+(one MLP on the state with 4 value outputs instead of state + one-hot id per drone);
+``heads-compile`` / ``heads-compile-bf16``: heads critic + compile (of the env step, the MLPs and
+the whole PPO loss), fp32 / bf16 everywhere. ``--workers N`` runs N data-parallel processes
+(dualcl.train.parallel), ``--micro-batch`` sets ppo.micro_batch. A warm-up iteration (compilation
+included) is not timed; its seconds are reported. The median iteration is reported next to the total, because on a shared
 machine single iterations can stall when another process takes a core.
 """
 from __future__ import annotations

@@ -308,9 +308,8 @@ class MAPPO:
         """The PPO losses of one minibatch (one graph: torch.compile takes it whole)."""
         cfg = self.cfg
         with self._autocast(cfg.bf16):
-            mean = self.actor.net(actor_in).float() + self.actor.action_bias
-            out = self.critic.net(critic_in)
-        v = (out if self.critic.heads else out.squeeze(-1)).float()
+            mean = self.actor.net(actor_in).float() + self.actor.action_bias  # inputs normalised in prepare()
+            v = self.critic.value_of_inputs(critic_in)
         log_std = self.actor.log_std
         log_ratio = gaussian_log_prob(actions, mean, log_std) - old_logp
         ratio = log_ratio.exp()

@@ -97,9 +97,6 @@ class SharedMemoryWorld(World):
     def barrier(self) -> None:
         self._wait()
 
-    def abort(self) -> None:
-        self._barrier.abort()
-
 
 def _watch_parent(parent: int) -> None:
     while True:
