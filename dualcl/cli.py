@@ -25,22 +25,24 @@ def _policy_label(spec: str) -> str:
 
 
 def cmd_render(args) -> int:
+    from dualcl.env.profiles import WorldConfig
     from dualcl.env.pursuit import EnvConfig
     from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.experiments import load_policy_spec
     from dualcl.eval.render import render_episode
     from dualcl.eval.rollout import record_episode
-    from dualcl.policies.registry import resolve_policy
 
     device = pick_device(args.device)
+    config = EnvConfig(episode_length=args.steps, world=WorldConfig(args.profile))
     sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
                            device=device)
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
-    policy = resolve_policy(args.policy, device=device)
-    meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed}
-    ep = record_episode(policy, tasks, EnvConfig(episode_length=args.steps), meta=meta)
+    policy, _ = load_policy_spec(args.policy, device, config=config, allow_profile_mismatch=args.allow_profile_mismatch)
+    meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed, "profile": args.profile}
+    ep = record_episode(policy, tasks, config, meta=meta)
     paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem}-{_policy_label(args.policy)}",
                            video=None if args.video == "none" else args.video)
-    metrics = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed,
+    metrics = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed, "profile": args.profile,
                "catch_radius": round(ep.catch_radius, 6), "evader_speed": round(ep.evader_speed, 6), "captured": ep.captured,
                "capture_step": ep.capture_step, "capture_time_s": round(ep.capture_step * ep.dt, 3),
                "collisions": ep.collisions, "min_distance": round(ep.min_distance, 4),
@@ -83,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=int, default=800, help="episode length T")
     r.add_argument("--video", choices=["gif", "mp4", "none"], default="gif")
     r.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    from dualcl.eval.commands import _profile_args
+    _profile_args(r)
     r.set_defaults(fn=cmd_render)
 
     b = sub.add_parser("bench", help="print speed figures (env-steps/s)")
@@ -93,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--loop-envs", type=int, default=16, help="envs in the per-environment Python loop baseline")
     b.add_argument("--device", default="cpu")
     b.add_argument("--json", help="write the table here")
+    b.add_argument("--profiles", nargs="+", default=["release", "paper"],
+                   help="sim: world profiles timed side by side (default: release paper)")
     # bench train (dualcl.bench.train): end-to-end MAPPO iterations
     b.add_argument("--train-envs", type=int, nargs="+", default=[1024], help="train: num_envs settings")
     b.add_argument("--iters", type=int, default=4, help="train: timed iterations (rollout + update) per mode")

@@ -1,19 +1,22 @@
-"""The batched pursuit-evasion environment: flags, rewards, confinement, layout, determinism."""
+"""The batched pursuit-evasion environment: flags, rewards, confinement, layout, determinism.
+
+Tests of a behaviour that only one world profile has say which (PAPER: point drones, solid arena;
+the release profile's contacts and open arena have their own tests below)."""
 import pytest
 import torch
 
+from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT, STATE_DIM, STATE_LAYOUT, EnvConfig, PursuitEvasionEnv
 from dualcl.env.task import TaskBatch
-from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.sim.geometry import cylinder_surface_distance
 
-HOVER = CrazyflieParams().hover_thrust_action
 FAR = [[-0.6, -0.4, 0.3], [-0.6, 0.4, 0.3], [0.0, -0.7, 0.9]]  # three drones out of the way
+PAPER = EnvConfig(world=WorldConfig("paper"))
 
 
 def hover(env):
     a = torch.zeros(env.num_envs, 4, 4)
-    a[..., 3] = HOVER
+    a[..., 3] = env.dynamics.hover_thrust_action  # the weight of the body this world integrates
     return a
 
 
@@ -45,7 +48,7 @@ def test_collision_flag_at_threshold(offset, expected):
     # Tall obstacle at (0.5, 0), r = 0.3: its surface is at x = 0.2.
     x = 0.2 - (0.05 + offset)
     tasks = TaskBatch.single([[x, 0.0, 0.6]] + FAR, [0.0, 0.8, 0.6], [(0.5, 0.0, 1.2)], evader_speed=0.0)
-    env = PursuitEvasionEnv(1)
+    env = PursuitEvasionEnv(1, PAPER)  # a point drone can come that close to the side
     env.reset(tasks)
     out = env.step(hover(env))
     assert out.info["collision"][0].tolist() == [expected, False, False, False]
@@ -65,7 +68,7 @@ def test_collision_above_a_low_obstacle_counts_its_top():
 def test_capture_and_collision_rewards_add():
     tasks = TaskBatch.single([[0.15, 0.0, 0.6], [-0.05, 0.0, 0.6], [-0.6, 0.4, 0.3], [0.0, -0.7, 0.9]],
                              [0.0, 0.0, 0.6], [(0.5, 0.0, 1.2)], catch_radius=0.1, evader_speed=0.0)
-    env = PursuitEvasionEnv(1)
+    env = PursuitEvasionEnv(1, PAPER)
     env.reset(tasks)
     out = env.step(hover(env))
     # drone 0 is 0.05 m from the obstacle surface at x = 0.2 minus hover drift: in collision.
@@ -120,7 +123,7 @@ def test_observation_layout_matches_the_state():
 
 def test_drones_and_evader_stay_in_free_space():
     n = 32
-    env = PursuitEvasionEnv(n, EnvConfig(episode_length=400), seed=1)
+    env = PursuitEvasionEnv(n, EnvConfig(episode_length=400, world=WorldConfig("paper")), seed=1)
     tasks = central_tower_tasks(n)
     env.reset(tasks)
     g = torch.Generator().manual_seed(0)
@@ -151,16 +154,18 @@ def test_evader_keeps_its_speed_in_open_space():
     assert speed == pytest.approx(2.4, rel=1e-4)
 
 
-def test_floor_holds_a_landed_drone_still():
+@pytest.mark.parametrize("profile,floor", [("paper", 0.0), ("release", 0.0125)])
+def test_floor_holds_a_landed_drone_still(profile, floor):
+    # a point rests at z = 0; the release's collision cylinder (half height 0.0125 m) on its base
     tasks = TaskBatch.single([[0.3, 0.0, 0.3]] + FAR, [0.0, 0.7, 0.6], evader_speed=0.0)
-    env = PursuitEvasionEnv(1)
+    env = PursuitEvasionEnv(1, EnvConfig(world=WorldConfig(profile)))
     env.reset(tasks)
     a = hover(env)
     a[0, 0, 3] = -1.0  # drone 0 cuts its thrust
     for _ in range(100):
         env.step(a)
     s = env.drones
-    assert s.pos[0, 0, 2].item() == 0.0
+    assert s.pos[0, 0, 2].item() == pytest.approx(floor, abs=1e-7)
     assert s.vel[0, 0].abs().max() == 0 and s.ang_vel[0, 0].abs().max() == 0
     assert s.pos[0, 0, :2].tolist() == pytest.approx([0.3, 0.0], abs=1e-3)
 
@@ -268,7 +273,8 @@ def test_auto_reset_from_a_sampler_is_seeded():
 
 def test_partial_reset_keeps_running_envs():
     tasks = central_tower_tasks(2)
-    env = PursuitEvasionEnv(2, EnvConfig(episode_length=10))
+    # (paper: in the release world the lowest drone sinks a little in the others' downwash)
+    env = PursuitEvasionEnv(2, EnvConfig(episode_length=10, world=WorldConfig("paper")))
     env.reset(tasks)
     for _ in range(4):
         env.step(hover(env))

@@ -67,7 +67,7 @@ def test_training_sampler_is_deterministic():
 
 
 def test_training_sampler_layout_indices_and_columns():
-    sampler = TrainingTaskSampler()
+    sampler = TrainingTaskSampler(layout_weighting="uniform")
     layouts = torch.tensor([0, 5, 130, 130])
     radius = torch.tensor([0.9, 0.5, 0.2, 0.12])
     tasks = sampler.sample_for_layouts(layouts, seeded(1), catch_radius=radius, evader_speed=0.0).validate()

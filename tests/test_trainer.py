@@ -13,6 +13,7 @@ import torch
 import yaml
 from run_compare import metric_rows, same_tree
 
+from dualcl.env.pursuit import EnvConfig
 from dualcl.policies.registry import resolve_policy
 from dualcl.train.checkpoint import load_checkpoint
 from dualcl.train.trainer import Trainer
@@ -147,9 +148,17 @@ def test_shipped_checkpoint_still_captures():
     """The shipped point-5 policy (docs/results/mappo-runs/fast-paper-bf16-s0: 1.000 over 3 x 1000
     episodes when trained) must keep capturing in the current simulator; a changed observation,
     dynamics or reward path shows up here."""
+    from dualcl.env.profiles import WorldConfig
     from dualcl.env.scenarios import get_scenario
     from dualcl.eval.evaluate import evaluate
-    policy = resolve_policy(str(ROOT / "docs/results/mappo-runs/fast-paper-bf16-s0"))
-    res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=64, seeds=(11,), progress=False)
+    from dualcl.eval.experiments import load_policy_spec
+    path = str(ROOT / "docs/results/mappo-runs/fast-paper-bf16-s0")
+    paper = EnvConfig(world=WorldConfig("paper"))  # it was trained before the profiles: in today's paper world
+    with pytest.raises(ValueError, match="trained in the 'paper' world profile"):
+        load_policy_spec(path, config=EnvConfig())  # refused in the release world ...
+    load_policy_spec(path, config=EnvConfig(), allow_profile_mismatch=True)  # ... unless the user says so
+    policy, info = load_policy_spec(path, config=paper)
+    assert info["trained_in_profile"] == "paper"
+    res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=64, seeds=(11,), progress=False, config=paper)
     assert res["summary"]["capture_rate"]["mean"] >= 0.95
     assert res["summary"]["capture_timestep"]["mean"] < 200  # trained: 105.4; hover: 716

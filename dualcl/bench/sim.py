@@ -1,7 +1,8 @@
 """Simulator speed in env-steps/s: the batched env (eager and compiled) against a per-env Python loop.
 
 One env-step = one ``PursuitEvasionEnv.step`` of one environment copy: all four drones advanced
-through the Crazyflie model (2 physics substeps), the evader moved by Eq. (1), capture/collision
+through the Crazyflie model (the world profile's substeps: 1 in release, 2 in paper; drone contact
+and downwash in release), the evader moved by its law, capture/collision
 judged, rewards and the observations [4, 70] and critic state [124] computed. Batched, E copies
 step at once, so env-steps/s = E * steps / seconds. Random actions uniform in [-1, 1] are drawn
 on the device inside the timed loop, as an RL loop would produce them.
@@ -12,6 +13,8 @@ obstacles), stepped ``WARMUP`` steps, then timed. The timed window never contain
 timing resumes, so ``--steps`` larger than 800 - WARMUP also works. env-steps/s is over the whole
 window (the asked figure); the median single-step time is given too, since on a shared machine a
 few stalled steps (another process taking a core) can dominate the total.
+Each setting is timed for every world profile of ``--profiles`` (default release and paper) in
+the same run, and the table gives the ratio to the last profile's row of the same setting.
 Compiled rows start from ``torch._dynamo.reset()`` so each compiles afresh with static shapes;
 their compile + warm-up seconds are reported apart and are not in env-steps/s.
 The baseline is ``--loop-envs`` separate ``PursuitEvasionEnv(1)`` stepped one after another in a
@@ -27,7 +30,8 @@ import time
 
 import torch
 
-from dualcl.env.pursuit import PursuitEvasionEnv
+from dualcl.env.profiles import WorldConfig
+from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
 
 WARMUP = 20
@@ -86,16 +90,16 @@ def warm_up(envs: list[PursuitEvasionEnv], sampler, g: torch.Generator) -> float
     return time.perf_counter() - t0
 
 
-def bench_batched(num_envs: int, steps: int, device, compile: bool, g) -> dict:
+def bench_batched(num_envs: int, steps: int, device, compile: bool, g, profile: str = "release") -> dict:
     sampler = TrainingTaskSampler(device=device)
-    env = PursuitEvasionEnv(num_envs, device=device)
+    env = PursuitEvasionEnv(num_envs, EnvConfig(world=WorldConfig(profile)), device=device)
     if compile:
         torch._dynamo.reset()
         env.compile()
     warm_s = warm_up([env], sampler, g)
     times = time_steps([env], sampler, steps, g)
-    return {"envs": num_envs, "mode": "compiled" if compile else "eager", **_rates(num_envs, times),
-            "compile_warmup_s": warm_s if compile else None}
+    return {"envs": num_envs, "mode": "compiled" if compile else "eager", "profile": profile,
+            **_rates(num_envs, times), "compile_warmup_s": warm_s if compile else None}
 
 
 def bench_loop(loop_envs: int, steps: int, device, g) -> dict:
@@ -151,26 +155,32 @@ def main(args) -> int:
     loop = bench_loop(args.loop_envs, loop_steps, device, g)
     _log(f"[bench]   {loop['env_steps_per_s']:.0f} env-steps/s")
     rows = []
+    profiles = list(getattr(args, "profiles", None) or ["release"])
     for n in args.envs:
         for compile in ([False, True] if args.compile else [False]):
-            _log(f"[bench] {n} envs, {'compiled' if compile else 'eager'}, {args.steps} steps ...")
-            row = bench_batched(n, args.steps, device, compile, g)
-            row["x_loop"] = row["env_steps_per_s"] / loop["env_steps_per_s"]
-            row["x_loop_median_step"] = row["env_steps_per_s_median_step"] / loop["env_steps_per_s_median_step"]
-            rows.append(row)
-            _log(f"[bench]   {row['env_steps_per_s']:.0f} env-steps/s")
+            for profile in profiles:
+                _log(f"[bench] {n} envs, {'compiled' if compile else 'eager'}, {profile} profile, {args.steps} steps ...")
+                row = bench_batched(n, args.steps, device, compile, g, profile)
+                row["x_loop"] = row["env_steps_per_s"] / loop["env_steps_per_s"]
+                row["x_loop_median_step"] = row["env_steps_per_s_median_step"] / loop["env_steps_per_s_median_step"]
+                rows.append(row)
+                _log(f"[bench]   {row['env_steps_per_s']:.0f} env-steps/s")
+            last = rows[-1]
+            for row in rows[-len(profiles):]:  # ratio to the last profile of the same setting
+                row["x_last_profile"] = row["env_steps_per_s"] / last["env_steps_per_s"]
     n_reset = max(args.envs)
     _log(f"[bench] reset timing, {n_reset} envs x {RESET_REPS} ...")
     reset = bench_reset(n_reset, device, g)
     info = machine_info(device)
 
-    print("| envs | mode | env-steps/s | x loop | median step ms | env-steps/s at median step "
-          "| compile + warm-up s |")
-    print("|---:|---|---:|---:|---:|---:|---:|")
+    print(f"| envs | mode | profile | env-steps/s | x {profiles[-1]} | x loop | median step ms "
+          "| env-steps/s at median step | compile + warm-up s |")
+    print("|---:|---|---|---:|---:|---:|---:|---:|---:|")
     for r in [loop] + rows:
         c = "" if r["compile_warmup_s"] is None else f"{r['compile_warmup_s']:.1f}"
-        print(f"| {r['envs']} | {r['mode']} | {r['env_steps_per_s']:,.0f} | {r.get('x_loop', 1.0):.1f} "
-              f"| {r['median_step_ms']:.2f} | {r['env_steps_per_s_median_step']:,.0f} | {c} |")
+        ratio = f"{r['x_last_profile']:.2f}" if "x_last_profile" in r else ""
+        print(f"| {r['envs']} | {r['mode']} | {r.get('profile', 'release')} | {r['env_steps_per_s']:,.0f} | {ratio} "
+              f"| {r.get('x_loop', 1.0):.1f} | {r['median_step_ms']:.2f} | {r['env_steps_per_s_median_step']:,.0f} | {c} |")
     print(f"\nreset of {reset['envs']} envs (median of {reset['reps']}): sample + reset "
           f"{reset['sample_and_reset_ms_median']:.1f} ms, of which sampling {reset['sample_ms_median']:.1f} ms")
     print(f"machine: {info['cpu']}; torch {info['torch']}; {info['threads']} threads; device {info['device']}"

@@ -6,8 +6,11 @@ automatically from that sampler (a training distribution, a test scenario, a cur
 without one it replays the tasks it was last reset with.
 
 Per step: the four drones advance through the Crazyflie model (dualcl.sim.dynamics), landed
-drones rest on the floor, the arena and the obstacles are solid, then the evader moves by Eq. (1)
-at its constant speed. Capture and collision are judged on the new positions.
+drones rest on the floor, obstacles are solid (the drone's collision cylinder against them), the
+drones are solid against each other and the arena wall is open (``release`` world profile) or
+the drones are points, pass through each other and the wall is solid (``paper``); the evader
+moves at its constant speed along its law's direction (dualcl.sim.evader). Capture and collision
+are judged on the new positions. The world profile (dualcl.env.profiles) sets every difference.
 
 Units and frames: SI, world frame z up, arena axis on z; quaternions (w, x, y, z) body -> world;
 angular velocity in the body frame. Observation layouts: :data:`OBS_LAYOUT`, :data:`STATE_LAYOUT`.
@@ -18,24 +21,29 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
+from dualcl.env.profiles import PROFILE_REWARDS, WorldConfig
 from dualcl.env.task import TaskBatch
 from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.sim.dynamics import DT, CrazyflieDynamics, DroneComponents, DroneState
-from dualcl.sim.evader import MIN_DISTANCE, evader_direction_components
+from dualcl.sim.evader import EVADER_LAW_FUNCTIONS, MIN_DISTANCE
 from dualcl.sim.geometry import (DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRONES, Arena,
-                                 confine_components, obstacle_slots, surface_gap_components)
+                                 confine_components, inflate_slots, obstacle_slots, separate_drones,
+                                 surface_gap_components)
 from dualcl.sim.vec import pack, quat_axes, unpack
 
 
 @dataclass
 class RewardConfig:
-    """The paper's rewards are on; the release's extra terms are switches, off by default."""
+    """The paper's rewards are on; the release's two penalties are on in the ``release`` world
+    profile and off in ``paper`` (None = the profile's choice); distance shaping is off."""
 
     capture: float = 10.0  # to every drone, on each step where any drone is within d_c
     collision: float = -1.0  # to a drone within d_col of an obstacle surface
-    speed_penalty: bool = False  # release: -100 per step when a drone asks for more than v_p
+    speed_penalty: bool | None = None  # release: -100 per step when a drone asks for more than v_p
     speed_penalty_value: float = -100.0
-    out_of_arena_penalty: bool = False  # release: -100 per step when the wall/ceiling pushes back
+    # release: -100 per step beyond the wall and -100 above the ceiling (open arena); with a
+    # solid arena, -100 per step when the wall or ceiling pushes the drone back
+    out_of_arena_penalty: bool | None = None
     out_of_arena_value: float = -100.0
     distance_shaping: bool = False  # -weight * (drone-evader distance) per step and drone
     distance_weight: float = 1.0
@@ -45,7 +53,7 @@ class RewardConfig:
 class EnvConfig:
     episode_length: int = 800  # T, steps; no early termination on capture
     dt: float = DT  # s per step and action
-    substeps: int = 2  # physics substeps per step (see dualcl.sim.dynamics)
+    world: WorldConfig = field(default_factory=WorldConfig)  # profile "release" (default) or "paper"
     max_speed: float = 1.0  # v_p, hard limit on drone speed [m/s]
     collision_radius: float = DRONE_COLLISION_RADIUS  # d_col [m]
     arena: Arena = field(default_factory=Arena)
@@ -53,6 +61,13 @@ class EnvConfig:
     check_actions: bool = True  # raise on NaN/inf actions (one host sync per step)
 
     def __post_init__(self):
+        # every field the profile sets is filled in here, so the config says what ran
+        if isinstance(self.world, str):
+            self.world = WorldConfig(self.world)
+        self.world = self.world.resolved()
+        switches = PROFILE_REWARDS[self.world.profile]
+        self.rewards = type(self.rewards)(**{**self.rewards.__dict__, **{
+            k: v for k, v in switches.items() if getattr(self.rewards, k) is None}})
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         if not self.dt > 0:
@@ -113,8 +128,13 @@ class PursuitEvasionEnv:
         self.config = config or EnvConfig()
         self.device = torch.device(device)
         self.arena = self.config.arena
-        self.dynamics = CrazyflieDynamics(params, dt=self.config.dt, substeps=self.config.substeps,
-                                          max_speed=self.config.max_speed, device=self.device)
+        w = self.world = self.config.world
+        self.dynamics = CrazyflieDynamics(params, dt=self.config.dt, substeps=w.substeps,
+                                          max_speed=self.config.max_speed, device=self.device,
+                                          body_mass=w.body_mass, body_arm_length=w.body_arm_length,
+                                          angular_damping=w.angular_damping, clip_actions=w.clip_actions,
+                                          downwash=w.downwash)
+        self._evader_law = EVADER_LAW_FUNCTIONS[w.evader_law]
         self.task_sampler = task_sampler
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         N = NUM_DRONES
@@ -161,6 +181,8 @@ class PursuitEvasionEnv:
                                             tasks.obstacle_active, self.num_drones)
         self._slots_evader = obstacle_slots(tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height,
                                             tasks.obstacle_active)
+        # what the drone's centre must stay out of: the obstacles grown by its collision cylinder
+        self._slots_solid = inflate_slots(self._slots_drones, self.world.drone_radius, self.world.drone_half_height)
         self._drones = DroneComponents.of(self.dynamics.hover_state(tasks.drone_pos.float()))
         self._evader = unpack(tasks.evader_pos.float())
         self._evader_vel = tuple(torch.zeros_like(c) for c in self._evader)
@@ -172,6 +194,8 @@ class PursuitEvasionEnv:
         self.ep_return = torch.zeros(E, device=self.device)
         self.ep_min_distance = torch.linalg.vector_norm(
             tasks.drone_pos - tasks.evader_pos[:, None], dim=-1).min(-1).values.float()
+        self.ep_out_of_arena = torch.zeros(E, dtype=torch.bool, device=self.device)
+        self.ep_drone_contacts = torch.zeros(E, device=self.device)
         return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
                               self._slots_evader)
 
@@ -180,25 +204,34 @@ class PursuitEvasionEnv:
         if self.tasks is None:
             raise RuntimeError("call reset() before step()")
         self._check_actions(actions)
-        (self._drones, self._evader, self._evader_vel, self.t, self.ep_captured, self.ep_capture_step,
-         self.ep_collisions, self.ep_return, self.ep_min_distance, reward, captured, collision,
-         hit, min_dist, obs, state) = self._step_fn(
-            self._drones, self._evader, self.t, self.ep_captured, self.ep_capture_step,
-            self.ep_collisions, self.ep_return, self.ep_min_distance, actions, self.tasks.catch_radius,
-            self.tasks.evader_speed, self._slots_drones, self._slots_evader)
+        counters = tuple(getattr(self, k) for k in self._EPISODE_FIELDS)
+        (self._drones, self._evader, self._evader_vel, self.t, counters, reward, captured, collision,
+         hit, contacts, min_dist, obs, state) = self._step_fn(
+            self._drones, self._evader, self.t, counters, actions, self.tasks.catch_radius,
+            self.tasks.evader_speed, self._slots_drones, self._slots_solid, self._slots_evader)
+        for k, v in zip(self._EPISODE_FIELDS, counters):
+            setattr(self, k, v)
         done = self.t >= self.config.episode_length
-        info = {"captured": captured, "collision": collision, "hit_boundary": hit, "min_distance": min_dist}
+        info = {"captured": captured, "collision": collision, "hit_boundary": hit, "drone_contacts": contacts,
+                "min_distance": min_dist}
         if bool(done.any()):
             info["episode"] = {"done": done, "captured": self.ep_captured.clone(),
                                "capture_step": self.ep_capture_step.clone(),
                                "collisions": self.ep_collisions.clone(), "return": self.ep_return.clone(),
-                               "min_distance": self.ep_min_distance.clone()}
+                               "min_distance": self.ep_min_distance.clone(),
+                               # a drone was beyond the wall or above the ceiling at some step
+                               "out_of_arena": self.ep_out_of_arena.clone(),
+                               "drone_contacts": self.ep_drone_contacts.clone(),  # touching pair-steps
+                               # what every copy ran (finished ones: their episode's task), taken
+                               # before the automatic reset replaces them: curricula listen here
+                               "tasks": self.tasks.clone()}
             info["final_obs"], info["final_state"] = obs, state
             obs, state = self._auto_reset(done)
         return StepOutput(obs, state, reward, done, info)
 
-    _STATE_FIELDS = ("_drones", "_evader", "_evader_vel", "t", "ep_captured", "ep_capture_step",
-                     "ep_collisions", "ep_return", "ep_min_distance")
+    _EPISODE_FIELDS = ("ep_captured", "ep_capture_step", "ep_collisions", "ep_return", "ep_min_distance",
+                       "ep_out_of_arena", "ep_drone_contacts")
+    _STATE_FIELDS = ("_drones", "_evader", "_evader_vel", "t") + _EPISODE_FIELDS
 
     def state_dict(self) -> dict:
         """Everything a later step depends on (tasks, physical state, episode counters, the
@@ -215,7 +248,8 @@ class PursuitEvasionEnv:
         self._drones = DroneComponents(*[tuple(c) for c in d["_drones"]])
         self._evader, self._evader_vel = tuple(d["_evader"]), tuple(d["_evader_vel"])
         for k in self._STATE_FIELDS[3:]:
-            setattr(self, k, d[k])
+            if k in d:  # (counters added later default to their reset values)
+                setattr(self, k, d[k])
         self.generator.set_state(d["generator"])
 
     # ------------------------------------------------------------------ internals
@@ -242,9 +276,7 @@ class PursuitEvasionEnv:
         new = self.task_sampler.sample(self.num_envs, self.generator) if self.task_sampler else self.tasks
         if bool(done.all()):
             return self.reset(new)
-        running = {k: getattr(self, k) for k in ("_drones", "_evader", "_evader_vel", "t", "ep_captured",
-                                                  "ep_capture_step", "ep_collisions", "ep_return",
-                                                  "ep_min_distance")}
+        running = {k: getattr(self, k) for k in self._STATE_FIELDS}
         self.reset(self.tasks.where(done, new.to(self.device)))
 
         def merge(fresh, old):
@@ -258,21 +290,33 @@ class PursuitEvasionEnv:
         return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
                               self._slots_evader)
 
-    def _advance(self, drones: DroneComponents, evader, t, ep_captured, ep_capture_step, ep_collisions,
-                 ep_return, ep_min_distance, actions, catch_radius, evader_speed, slots_d, slots_e):
-        """The tensor part of a step: physics, evader, rewards, bookkeeping, observations."""
-        cfg, arena = self.config, self.arena
+    def _advance(self, drones: DroneComponents, evader, t, counters, actions, catch_radius, evader_speed,
+                 slots_d, slots_solid, slots_e):
+        """The tensor part of a step: physics, contacts, evader, rewards, bookkeeping, observations."""
+        cfg, arena, w = self.config, self.arena, self.world
+        (ep_captured, ep_capture_step, ep_collisions, ep_return, ep_min_distance, ep_out, ep_contacts) = counters
+        if w.evader_sees_drones == "before":  # the release reads the poses before the physics step
+            direction = self._evader_law(evader, drones.pos, arena, slots_e)
         d, asked = self.dynamics.step_components(drones, actions)
-        # The floor holds a landed drone still.
+        # The floor holds a landed drone still (its collision cylinder resting on it).
         (px, py, pz), (vx, vy, vz) = d.pos, d.vel
-        landed = pz <= 0
-        pz = pz.clamp(min=0)
+        floor = w.drone_half_height
+        landed = pz <= floor
+        pz = pz.clamp(min=floor)
         still = lambda c: torch.where(landed, torch.zeros_like(c), c)  # noqa: E731
-        pos, vel, hit = confine_components((px, py, pz), (still(vx), still(vy), still(vz)), arena, slots_d)
-        drones = DroneComponents(pos, d.quat, vel, tuple(still(w) for w in d.ang_vel), d.throttle)
+        pos, vel, hit = confine_components((px, py, pz), (still(vx), still(vy), still(vz)), arena, slots_solid,
+                                           w.solid_arena)
+        contacts = torch.zeros_like(px[:, 0])
+        if w.drone_contact:
+            pos, vel, contacts = separate_drones(pos, vel, w.drone_radius, w.drone_half_height, floor=floor)
+            # a contact may push a drone into an obstacle or the floor again: those win
+            pos = (pos[0], pos[1], pos[2].clamp(min=floor))
+            pos, vel, _ = confine_components(pos, vel, arena, slots_solid, w.solid_arena)
+        drones = DroneComponents(pos, d.quat, vel, tuple(still(c) for c in d.ang_vel), d.throttle)
 
-        # Evader: Eq. (1) direction at constant speed, kept inside the arena and out of obstacles.
-        direction = evader_direction_components(evader, pos, arena, slots_e)
+        # Evader: constant speed along its law's direction, kept inside the arena and out of obstacles.
+        if w.evader_sees_drones == "after":
+            direction = self._evader_law(evader, pos, arena, slots_e)
         step = evader_speed * cfg.dt
         ex, ey, ez = (c + step * u for c, u in zip(evader, direction))
         ez = ez.clamp(MIN_DISTANCE, arena.height - MIN_DISTANCE)
@@ -292,19 +336,21 @@ class PursuitEvasionEnv:
         if rw.speed_penalty:
             reward = reward + rw.speed_penalty_value * (asked > cfg.max_speed + 1e-6).float()
         if rw.out_of_arena_penalty:
-            reward = reward + rw.out_of_arena_value * hit.float()
+            if w.solid_arena:  # the wall or the ceiling pushed the drone back
+                reward = reward + rw.out_of_arena_value * hit.float()
+            else:  # the release: each of "beyond the wall" and "above the ceiling" costs the value
+                beyond = (pos[0] ** 2 + pos[1] ** 2) > arena.radius ** 2
+                reward = reward + rw.out_of_arena_value * (beyond.float() + (pos[2] > arena.height).float())
         if rw.distance_shaping:
             reward = reward - rw.distance_weight * dist
 
         first = captured & ~ep_captured
-        ep_capture_step = torch.where(first, t, ep_capture_step)
-        ep_captured = ep_captured | captured
-        ep_collisions = ep_collisions + collision.float().sum(-1)
-        ep_return = ep_return + reward.mean(-1)
-        ep_min_distance = torch.minimum(ep_min_distance, min_dist)
+        counters = (ep_captured | captured, torch.where(first, t, ep_capture_step),
+                    ep_collisions + collision.float().sum(-1), ep_return + reward.mean(-1),
+                    torch.minimum(ep_min_distance, min_dist), ep_out | hit.any(-1), ep_contacts + contacts)
         obs, state = self._features(drones, e_new, evader_vel, t, slots_d, slots_e)
-        return (drones, e_new, evader_vel, t, ep_captured, ep_capture_step, ep_collisions, ep_return,
-                ep_min_distance, reward, captured, collision, hit, min_dist, obs, state)
+        return (drones, e_new, evader_vel, t, counters, reward, captured, collision, hit, contacts, min_dist,
+                obs, state)
 
     def _features(self, drones: DroneComponents, evader, evader_vel, t, slots_d, slots_e):
         """Observations [E, N, OBS_DIM] and centralised state [E, STATE_DIM] (see the layouts)."""

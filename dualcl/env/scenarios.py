@@ -334,25 +334,61 @@ def _layout_batch(obstacles: tuple[torch.Tensor, ...], drone_pos, evader_pos, ca
 
 # ---------------------------------------------------------------------- training distribution
 class TrainingTaskSampler:
-    """The training distribution: 0-3 obstacles (count uniform, then a layout uniform among the
-    131 training layouts with that count), grid spawns, feasible tasks only."""
+    """The training distribution: 0-3 obstacles (count uniform), then a layout among the 131
+    training layouts with that count, grid spawns, feasible tasks only.
+
+    ``layout_weighting`` says how the layout is picked within its count:
+    "joint" (the release, the default): as the release's rejection sampler, which redraws the
+    layout and the spawn together until the task is feasible, so a layout's weight is
+    proportional to the share of its spawn tuples that are feasible (a layout whose tall
+    obstacles cut the free grid in two is drawn less often); "uniform" (the paper profile): every
+    layout of the count alike, and a feasible spawn drawn for it.
+    """
 
     def __init__(self, catch_radius=0.12, evader_speed=2.4, num_drones: int = NUM_DRONES,
-                 device: torch.device | str = "cpu"):
+                 device: torch.device | str = "cpu", layout_weighting: str = "joint"):
+        if layout_weighting not in ("joint", "uniform"):
+            raise ValueError(f"layout_weighting must be 'joint' or 'uniform', got {layout_weighting!r}")
         self.catch_radius, self.evader_speed = catch_radius, evader_speed
         self.num_drones, self.device = num_drones, torch.device(device)
+        self.layout_weighting = layout_weighting
         self.layouts = training_layouts(self.device)
         self._spawner = _GridSpawner(self.layouts, num_drones + 1)
         # layouts are ordered by count, so each count is a contiguous index range
         self._group_size = torch.bincount(self.layouts.count, minlength=4)
         self._group_start = torch.cumsum(self._group_size, 0) - self._group_size
+        self.layout_weights = self._layout_weights()  # [L], each count's weights summing to 1
+        # count + cumulative weight within the count: increasing over all layouts, so one
+        # searchsorted of count + (1 - u) finds the layout (zero-weight layouts are never hit)
+        w = self.layout_weights
+        within = w.cumsum(0) - (w.cumsum(0) - w)[self._group_start[self.layouts.count]]
+        self._group_cdf = self.layouts.count.double() + within
+
+    def _layout_weights(self) -> torch.Tensor:
+        """P(layout | its count) [L] (float64)."""
+        if self.layout_weighting == "uniform":
+            w = torch.ones(self.layouts.num_layouts, dtype=torch.float64, device=self.device)
+        else:
+            # share of ordered spawn tuples (distinct free cells) that are feasible
+            n = self.layouts.spawn_free.sum(1).double()
+            total = torch.ones_like(n)
+            for k in range(self.num_drones + 1):
+                total *= (n - k).clamp(min=0)
+            w = self._spawner.cumulative[:, -1] / total
+        size = torch.zeros(4, dtype=torch.float64, device=self.device).index_add_(0, self.layouts.count, w)
+        return w / size[self.layouts.count]
 
     def sample_layout_indices(self, num_envs: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Layout indices [E] into ``self.layouts``: count uniform in 0..3, then uniform."""
+        """Layout indices [E] into ``self.layouts``: count uniform in 0..3, then by layout_weighting."""
         count = torch.randint(4, (num_envs,), generator=generator, device=self.device)
         size = self._group_size[count]
-        offset = (torch.rand(num_envs, generator=generator, device=self.device) * size).long()
-        return self._group_start[count] + torch.minimum(offset, size - 1)
+        if self.layout_weighting == "uniform":
+            offset = (torch.rand(num_envs, generator=generator, device=self.device) * size).long()
+            return self._group_start[count] + torch.minimum(offset, size - 1)
+        u = torch.rand(num_envs, dtype=torch.float64, generator=generator, device=self.device)
+        # inverse CDF inside the count's contiguous range of the cumulative weights
+        idx = torch.searchsorted(self._group_cdf, (count.double() + (1 - u))[:, None]).squeeze(1)
+        return torch.minimum(idx, self._group_start[count] + size - 1)
 
     def sample_for_layouts(self, layout_idx: torch.Tensor, generator: torch.Generator | None = None,
                            catch_radius=None, evader_speed=None) -> TaskBatch:

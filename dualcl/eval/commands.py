@@ -25,11 +25,21 @@ def _common(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _profile_args(p)
+
+
+def _profile_args(p) -> None:
+    from dualcl.env.profiles import PROFILE_NAMES
+    p.add_argument("--profile", default="release", choices=PROFILE_NAMES,
+                   help="world profile: release (the authors' code, default) or paper (the printed equations)")
+    p.add_argument("--allow-profile-mismatch", action="store_true",
+                   help="play a trained policy in another world profile than it was trained in")
 
 
 def _weights_arg(p) -> None:
     p.add_argument("--weights", default="default",
-                   help="heuristic weights file (default: configs/heuristics.yaml when it exists; "
+                   help="heuristic weights file (default: the profile's tuned file, configs/heuristics.yaml "
+                        "for release, configs/heuristics-paper.yaml for paper, when it exists; "
                         "'none' = the dataclass defaults)")
 
 
@@ -38,7 +48,8 @@ def _setup(args) -> tuple[torch.device, EnvConfig]:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.threads:
         torch.set_num_threads(args.threads)
-    return _device(args.device), EnvConfig(episode_length=args.steps)
+    from dualcl.env.profiles import WorldConfig
+    return _device(args.device), EnvConfig(episode_length=args.steps, world=WorldConfig(args.profile))
 
 
 def _weights_file(text: str):
@@ -106,23 +117,25 @@ def cmd_eval(args) -> int:
                          f"{', '.join(SCENARIO_NAMES)}, training")
     from dualcl.eval.experiments import make_sampler
     for s in scenarios:  # fail on a bad name before any episode is played
-        make_sampler(s, args.catch_radius, args.evader_speed, device)
+        make_sampler(s, args.catch_radius, args.evader_speed, device, config)
     record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
                            args.seeds, device, config, _weights_file(args.weights), _parse_params(args.param),
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch)
     info = record["policy"]
     src = ""
     if info["kind"] == "heuristic":
         src = f" (weights: {info['weights_file'] or 'dataclass defaults'})"
-    print(f"policy {args.policy}{src}; d_c = {args.catch_radius:g} m, v_e = {args.evader_speed:g} m/s; "
+    print(f"policy {args.policy}{src}; world profile {config.world.profile}; "
+          f"d_c = {args.catch_radius:g} m, v_e = {args.evader_speed:g} m/s; "
           f"{len(args.seeds)} seed(s) x {args.episodes} episodes x {args.steps} steps; "
           "mean (std) over seeds")
     w = max(16, *(len(s) for s in scenarios))
-    print(f"{'scenario':<{w}}  {'capture rate':>14}  {'capture timestep':>16}  {'collision rate':>14}  {'wall':>7}")
+    print(f"{'scenario':<{w}}  {'capture rate':>14}  {'capture timestep':>16}  {'collision rate':>14}  "
+          f"{'left arena':>14}  {'wall':>7}")
     for s, r in record["results"].items():
         m = r["summary"]
         print(f"{s:<{w}}  {m['capture_rate']['text']:>14}  {m['capture_timestep']['text']:>16}  "
-              f"{m['collision_rate']['text']:>14}  {r['wall_s']:6.1f}s")
+              f"{m['collision_rate']['text']:>14}  {m['out_of_arena_rate']['text']:>14}  {r['wall_s']:6.1f}s")
     print(f"total {record['wall_s']:.1f} s on {record['device']} ({record['device_name']})")
     if args.json:
         print(f"wrote {_write_json(record, args.json)}")
@@ -133,7 +146,11 @@ def cmd_eval(args) -> int:
 def cmd_tune(args) -> int:
     from dualcl.eval.experiments import tune, tuning_markdown, write_tuned_weights
 
+    from dualcl.policies.heuristics import default_weights_file
     device, config = _setup(args)
+    if args.out is None:  # the profile's file, written relative to here when it lies below (for the record)
+        default = default_weights_file(config.world.profile)
+        args.out = str(default.relative_to(Path.cwd()) if default.is_relative_to(Path.cwd()) else default)
     result = tune(args.policy, _parse_grid(args.grid), args.episodes, args.seeds, device, config,
                   progress=not args.no_progress)
     command = _command("tune", args, f"--policy {args.policy}",
@@ -142,7 +159,7 @@ def cmd_tune(args) -> int:
     record_dir = Path(args.record)
     json_path = _write_json(result, record_dir / f"tuning-{args.policy}.json")
     best = result["best"]
-    md = [f"# Tuning `{args.policy}`", "",
+    md = [f"# Tuning `{args.policy}` ({config.world.profile} world profile)", "",
           f"Grid search on the training distribution (0-3 obstacles, grid spawns), d_c = "
           f"{result['catch_radius']}, v_e = {result['evader_speed']}, {len(result['seeds'])} seed(s) "
           f"{result['seeds']} x {result['episodes']} episodes per point; every point plays the same "
@@ -176,6 +193,8 @@ def _command(sub: str, args, *parts) -> str:
         extra.append(f"--device {args.device}")
     if args.threads:
         extra.append(f"--threads {args.threads}")
+    if args.profile != "release":
+        extra.append(f"--profile {args.profile}")
     if getattr(args, "weights", "default") != "default":
         extra.append(f"--weights {args.weights}")
     return " ".join(["dualcl", sub, *parts, *extra])
@@ -199,7 +218,8 @@ def cmd_experiment(args) -> int:
         command = _command("experiment", args, *parts)
         from dualcl.eval.experiments import TABLE_SCENARIOS
         result = run_table(args.methods, args.scenarios or TABLE_SCENARIOS, args.episodes, args.seeds, device,
-                           config, weights, progress=not args.no_progress)
+                           config, weights, progress=not args.no_progress,
+                           allow_profile_mismatch=args.allow_profile_mismatch)
         body = table_markdown(result)
         title = "Table I (heuristic rows): d_c = 0.12, v_e = 2.4"
         png = None
@@ -211,16 +231,19 @@ def cmd_experiment(args) -> int:
             parts.append(f"--out {args.out}")
         command = _command("experiment", args, *parts)
         result = run_sweep(kind, args.methods, args.values, args.episodes, args.seeds, "empty", device, config,
-                           weights, progress=not args.no_progress)
+                           weights, progress=not args.no_progress,
+                           allow_profile_mismatch=args.allow_profile_mismatch)
         png = plot_sweep(result, out / f"{name}.png")
         body = sweep_markdown(result) + f"\n![{name}]({png.name})\n"
         fixed = ", ".join(f"{k} = {v:g}" for k, v in result["fixed"].items())
         title = f"Fig. 4 sweep in Empty: {'catch radius' if kind == 'radius' else 'evader speed'} ({fixed})"
     result["command"] = command
     json_path = _write_json(result, out / f"{name}.json")
-    weights_note = ("tuned weights of configs/heuristics.yaml" if weights == "default" else
+    from dualcl.policies.heuristics import default_weights_file
+    weights_note = (f"tuned weights of configs/{default_weights_file(config.world.profile).name}"
+                    if weights == "default" else
                     "dataclass default weights" if weights is None else f"weights of {weights}")
-    md = [f"# {title}", "",
+    md = [f"# {title}", "", f"World profile: **{config.world.profile}** (dualcl/env/profiles.py).", "",
           f"Command: `{command}`", "",
           f"Wall-clock: {_fmt_minutes(result['wall_s'])} on {MACHINE_NOTE} ({result['device_name']}, "
           f"torch {result['torch']}, {result['torch_threads']} threads); "
@@ -264,7 +287,8 @@ def register(sub) -> None:
                                        for n, g in DEFAULT_GRIDS.items()))
     t.add_argument("--policy", required=True, choices=list(HEURISTIC_METHODS))
     t.add_argument("--grid", action="append", metavar="NAME=V1,V2,...", help="replace the default grid (repeatable)")
-    t.add_argument("--out", default="configs/heuristics.yaml", help="weights file to update")
+    t.add_argument("--out", help="weights file to update (default: the profile's, configs/heuristics.yaml "
+                                 "for release, configs/heuristics-paper.yaml for paper)")
     t.add_argument("--record", default=DEFAULT_RESULTS, help="folder for tuning-<policy>.json/.md")
     _common(t, episodes=500, seeds=(100,))
     t.set_defaults(fn=cmd_tune)

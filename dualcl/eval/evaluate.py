@@ -3,7 +3,9 @@
 Metrics per seed: capture rate (share of episodes with a capture before T), capture timestep
 (first capture step, T = 800 for a failed episode, averaged over all episodes), collision rate
 (share of episodes in which some drone came within d_col of an obstacle), mean collisions
-(drone-steps per episode) and mean closest approach. Across seeds: "mean (std)" with the
+(drone-steps per episode), mean closest approach, out-of-arena rate (share of episodes in which a
+drone was beyond the wall or above the ceiling at some step: evaluation never rewards, it counts)
+and drone contacts (touching drone pairs x steps per episode). Across seeds: "mean (std)" with the
 population standard deviation over the seed means, as the paper reports.
 """
 from __future__ import annotations
@@ -17,7 +19,8 @@ from tqdm import tqdm
 
 from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
 
-METRICS = ("capture_rate", "capture_timestep", "collision_rate", "collisions", "min_distance")
+METRICS = ("capture_rate", "capture_timestep", "collision_rate", "collisions", "min_distance", "out_of_arena_rate",
+           "drone_contacts")
 
 
 @dataclass
@@ -29,6 +32,8 @@ class SeedResult:
     collision_rate: float
     collisions: float
     min_distance: float
+    out_of_arena_rate: float
+    drone_contacts: float
     wall_s: float
 
 
@@ -52,6 +57,7 @@ def run_seed(policy, sampler, episodes: int, seed: int, device: torch.device | s
     return SeedResult(seed, episodes, ep["captured"].float().mean().item(),
                       ep["capture_step"].float().mean().item(), (ep["collisions"] > 0).float().mean().item(),
                       ep["collisions"].mean().item(), ep["min_distance"].mean().item(),
+                      ep["out_of_arena"].float().mean().item(), ep["drone_contacts"].mean().item(),
                       time.perf_counter() - start)
 
 
@@ -62,7 +68,7 @@ def summarise(results: list[SeedResult]) -> dict:
         vals = [getattr(r, m) for r in results]
         mean = sum(vals) / len(vals)
         std = math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
-        digits = 3 if m in ("capture_rate", "collision_rate", "min_distance") else 1
+        digits = 3 if m in ("capture_rate", "collision_rate", "min_distance", "out_of_arena_rate") else 1
         out[m] = {"mean": mean, "std": std, "text": f"{mean:.{digits}f} ({std:.{digits}f})"}
     return out
 

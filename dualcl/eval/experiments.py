@@ -20,8 +20,9 @@ import yaml
 from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT, EnvConfig
 from dualcl.env.scenarios import SCENARIO_NAMES, TrainingTaskSampler, get_scenario
 from dualcl.eval.evaluate import evaluate, run_metadata
+from dualcl.env.profiles import check_profile_match, profile_of_meta
 from dualcl.policies.heuristics import (DEFAULT_WEIGHTS_FILE, HEURISTIC_CLASSES, HeuristicPolicy,
-                                        make_heuristic, read_weights_file)
+                                        default_weights_file, make_heuristic, read_weights_file)
 from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy
 from dualcl.sim.geometry import NUM_DRONES
 
@@ -67,11 +68,13 @@ DEFAULT_GRIDS: dict[str, dict[str, list[float]]] = {
 
 # ---------------------------------------------------------------------- specs -> objects
 def make_sampler(name: str, catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,
-                 device: torch.device | str = "cpu"):
-    """A sampler for a named test scenario, ``training`` (the training distribution) or a YAML file."""
+                 device: torch.device | str = "cpu", config: EnvConfig | None = None):
+    """A sampler for a named test scenario, ``training`` (the training distribution, weighted as
+    the world profile of ``config`` says) or a YAML file."""
     text = str(name)
     if text == TRAINING:
-        return TrainingTaskSampler(catch_radius, evader_speed, device=device)
+        weighting = (config or EnvConfig()).world.layout_weighting
+        return TrainingTaskSampler(catch_radius, evader_speed, device=device, layout_weighting=weighting)
     if not text.lower().endswith((".yaml", ".yml")) and text not in SCENARIO_NAMES:
         raise ValueError(f"unknown scenario {text!r}; valid names: {', '.join(SCENARIO_NAMES)}, "
                          f"{TRAINING} (the training distribution), or a path to a .yaml/.yml scenario file")
@@ -110,14 +113,19 @@ def check_observation_layout(policy, spec: str, device: torch.device | str = "cp
 
 
 def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file="default",
-                     params: dict | None = None):
-    """(policy, description) for a policy spec; ``weights_file`` and ``params`` apply to heuristics
-    (``params`` also to other built-ins as constructor arguments)."""
+                     params: dict | None = None, config: EnvConfig | None = None,
+                     allow_profile_mismatch: bool = False):
+    """(policy, description) for a policy spec played in the world of ``config``; ``weights_file``
+    and ``params`` apply to heuristics (``params`` also to other built-ins as constructor
+    arguments). A trained policy from another world profile is refused unless
+    ``allow_profile_mismatch``."""
     params = dict(params or {})
+    world = (config or EnvConfig()).world
     if spec in HEURISTIC_CLASSES:
-        policy = make_heuristic(spec, weights_file=weights_file, **params)
+        policy = make_heuristic(spec, weights_file=weights_file, world=world, **params)
         if weights_file == "default":
-            weights_file = DEFAULT_WEIGHTS_FILE if DEFAULT_WEIGHTS_FILE.exists() else None
+            default = default_weights_file(world.profile)
+            weights_file = default if default.exists() else None
         return policy, {"spec": spec, "kind": "heuristic", "class": type(policy).__name__,
                         "weights": _jsonable(policy.weights()),
                         "weights_file": None if weights_file is None else str(weights_file),
@@ -137,8 +145,10 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
         raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
                          f"(dualcl.train.checkpoint) is not available: {e}") from None
     check_observation_layout(policy, spec, device)
+    trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
+    check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
     return policy, {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
-                    "path": str(Path(spec).resolve())}
+                    "path": str(Path(spec).resolve()), "trained_in_profile": trained_in}
 
 
 def _jsonable(obj):
@@ -161,15 +171,15 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
                   evader_speed: float = TARGET_EVADER_SPEED, episodes: int = 1000, seeds=(0, 1, 2),
                   device: torch.device | str = "cpu", config: EnvConfig | None = None,
                   weights_file="default", params: dict | None = None, progress: bool = True,
-                  policy=None, policy_info: dict | None = None) -> dict:
+                  policy=None, policy_info: dict | None = None, allow_profile_mismatch: bool = False) -> dict:
     """``dualcl eval``: one policy on one or more scenarios; the full JSON record."""
     config = config or EnvConfig()
     start = time.perf_counter()
     if policy is None:
-        policy, policy_info = load_policy_spec(spec, device, weights_file, params)
+        policy, policy_info = load_policy_spec(spec, device, weights_file, params, config, allow_profile_mismatch)
     results = {}
     for name in scenarios:
-        sampler = make_sampler(name, catch_radius, evader_speed, device)
+        sampler = make_sampler(name, catch_radius, evader_speed, device, config)
         t0 = time.perf_counter()
         r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
                      label=f"{spec} / {name}")
@@ -178,18 +188,19 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
     return {"policy": policy_info, "scenarios": [str(s) for s in scenarios],
             "params": {"catch_radius": catch_radius, "evader_speed": evader_speed, "episodes": episodes,
                        "seeds": list(seeds), "episode_length": config.episode_length,
-                       "env_config": env_config_dict(config)},
+                       "profile": config.world.profile, "env_config": env_config_dict(config)},
             "results": results, "wall_s": time.perf_counter() - start, **run_metadata(device)}
 
 
 # ---------------------------------------------------------------------- Table I
 def run_table(methods=HEURISTIC_METHODS, scenarios=TABLE_SCENARIOS, episodes: int = 1000, seeds=(0, 1, 2),
               device: torch.device | str = "cpu", config: EnvConfig | None = None, weights_file="default",
-              progress: bool = True) -> dict:
+              progress: bool = True, allow_profile_mismatch: bool = False) -> dict:
     """Every method on every scenario at d_c = 0.12, v_e = 2.4."""
     start = time.perf_counter()
     runs = {m: evaluate_spec(m, scenarios, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, episodes, seeds, device,
-                             config, weights_file, None, progress) for m in methods}
+                             config, weights_file, None, progress,
+                             allow_profile_mismatch=allow_profile_mismatch) for m in methods}
     return {"experiment": "table", "methods": list(methods), "scenarios": list(scenarios),
             "params": next(iter(runs.values()))["params"],
             "policies": {m: r["policy"] for m, r in runs.items()},
@@ -228,7 +239,7 @@ def table_markdown(result: dict) -> str:
 # ---------------------------------------------------------------------- Fig. 4 sweeps
 def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int = 1000, seeds=(0, 1, 2),
               scenario: str = "empty", device: torch.device | str = "cpu", config: EnvConfig | None = None,
-              weights_file="default", progress: bool = True) -> dict:
+              weights_file="default", progress: bool = True, allow_profile_mismatch: bool = False) -> dict:
     """Capture rate and timestep against d_c (kind "radius", v_e = 2.4) or v_e (kind "speed",
     d_c = 0.2), one line per method."""
     if kind not in SWEEP_FIXED:
@@ -239,11 +250,11 @@ def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int =
     config = config or EnvConfig()
     out, policies = {}, {}
     for m in methods:
-        policy, policies[m] = load_policy_spec(m, device, weights_file)
+        policy, policies[m] = load_policy_spec(m, device, weights_file, None, config, allow_profile_mismatch)
         points = []
         for v in values:
             d_c, v_e = (v, fixed_value) if kind == "radius" else (fixed_value, v)
-            sampler = make_sampler(scenario, d_c, v_e, device)
+            sampler = make_sampler(scenario, d_c, v_e, device, config)
             t0 = time.perf_counter()
             r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
                          label=f"{m} d_c={d_c:.3g} v_e={v_e:.3g}")
@@ -253,7 +264,7 @@ def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int =
     return {"experiment": f"sweep-{kind}", "kind": kind, "scenario": scenario, "methods": list(methods),
             "values": values, "fixed": {fixed_name: fixed_value}, "policies": policies,
             "params": {"episodes": episodes, "seeds": list(seeds), "episode_length": config.episode_length,
-                       "env_config": env_config_dict(config)},
+                       "profile": config.world.profile, "env_config": env_config_dict(config)},
             "results": out, "wall_s": time.perf_counter() - start, **run_metadata(device)}
 
 
@@ -296,12 +307,12 @@ def tune(name: str, grid: dict[str, list[float]] | None = None, episodes: int = 
         if not vals:
             raise ValueError(f"grid for {k!r} is empty")
     config = config or EnvConfig()
-    sampler = make_sampler(TRAINING, catch_radius, evader_speed, device)
+    sampler = make_sampler(TRAINING, catch_radius, evader_speed, device, config)
     start = time.perf_counter()
     points = []
     combos = grid_points(grid)
     for k, combo in enumerate(combos):
-        policy: HeuristicPolicy = make_heuristic(name, weights_file=None, **combo)
+        policy: HeuristicPolicy = make_heuristic(name, weights_file=None, world=config.world, **combo)
         t0 = time.perf_counter()
         r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
                      label=f"tune {name} {k + 1}/{len(combos)}")
@@ -320,7 +331,8 @@ def tune(name: str, grid: dict[str, list[float]] | None = None, episodes: int = 
             "objective": "max capture rate, then min capture timestep",
             "defaults": _jsonable(HEURISTIC_CLASSES[name]().weights()), "grid": grid,
             "points": _jsonable(points), "best": _jsonable(best), "best_weights": _jsonable(best_weights),
-            "params": {"episode_length": config.episode_length, "env_config": env_config_dict(config)},
+            "params": {"episode_length": config.episode_length, "profile": config.world.profile,
+                       "env_config": env_config_dict(config)},
             "wall_s": time.perf_counter() - start, **run_metadata(device)}
 
 
@@ -349,10 +361,13 @@ def write_tuned_weights(result: dict, path: str | Path = DEFAULT_WEIGHTS_FILE, r
                    "seeds": result["seeds"], "objective": result["objective"],
                    "grid": result["grid"], "capture_rate": round(result["best"]["capture_rate"], 4),
                    "capture_timestep": round(result["best"]["capture_timestep"], 2),
+                   "profile": result["params"].get("profile"),
                    "git_commit": result.get("git_commit"), "record": record},
     }
     header = ("# Heuristic weights tuned by `dualcl tune` (grid search on the training distribution,\n"
-              "# d_c = 0.12, v_e = 2.4). `dualcl eval` and the experiments use these by default;\n"
+              "# d_c = 0.12, v_e = 2.4) in the world profile named under each `tuning`. `dualcl eval`\n"
+              "# and the experiments use configs/heuristics.yaml for the release profile and\n"
+              "# configs/heuristics-paper.yaml for the paper profile by default;\n"
               "# --weights none gives the dataclass defaults of dualcl/policies/heuristics.py.\n")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")

@@ -27,8 +27,14 @@ class VelocityGains:
 
 
 class VelocityController:
-    def __init__(self, params: CrazyflieParams = CrazyflieParams(), gains: VelocityGains = VelocityGains()):
+    """``mass``: the mass the thrust is computed for (default the model's 0.028 kg; the world's
+    body mass when the flier knows it: the release's physics integrates 0.0274 kg, and this
+    P-only loop would otherwise settle 0.035 m/s off a vertical command)."""
+
+    def __init__(self, params: CrazyflieParams = CrazyflieParams(), gains: VelocityGains = VelocityGains(),
+                 mass: float | None = None):
         self.params, self.gains = params, gains
+        self.mass = params.mass if mass is None else mass
 
     def __call__(self, obs: torch.Tensor, v_des: torch.Tensor) -> torch.Tensor:
         """obs [E, N, OBS_DIM], desired world velocity [E, N, 3] -> CTBR actions [E, N, 4]."""
@@ -43,7 +49,7 @@ class VelocityController:
         k = torch.clamp(math.tan(g.max_tilt) * az / horiz.clamp(min=1e-9), max=1.0)
         ax, ay = ax * k, ay * k
         heading, up = quat_axes(q)
-        thrust = p.mass * (ax * up[0] + ay * up[1] + az * up[2]).clamp(min=0)
+        thrust = self.mass * (ax * up[0] + ay * up[1] + az * up[2]).clamp(min=0)
         a_norm = norm((ax, ay, az))
         b3 = (ax / a_norm, ay / a_norm, az / a_norm)
         err = quat_rotate_inverse(q, cross(up, b3))  # rotation axis * sin(angle), body frame

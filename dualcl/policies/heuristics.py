@@ -55,7 +55,15 @@ from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES, NUM_D
 from dualcl.yamlio import read_yaml_mapping
 
 #: Tuned weights, written by ``dualcl tune`` and read by the factories in :data:`HEURISTICS`.
-DEFAULT_WEIGHTS_FILE = Path(__file__).resolve().parents[2] / "configs" / "heuristics.yaml"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+#: Tuned weights per world profile (the heuristics are tuned in the world they are played in).
+WEIGHTS_FILES = {"release": CONFIGS / "heuristics.yaml", "paper": CONFIGS / "heuristics-paper.yaml"}
+DEFAULT_WEIGHTS_FILE = WEIGHTS_FILES["release"]
+
+
+def default_weights_file(profile: str = "release") -> Path:
+    """The tuned weights file of a world profile (configs/heuristics.yaml for release)."""
+    return WEIGHTS_FILES[profile]
 _EPS = 1e-6
 
 # Rows of the observation, as indices into its last axis.
@@ -380,17 +388,23 @@ def _check_names(name: str, weights: dict, where: str) -> None:
             raise ValueError(f"{where}: {name} has no weight {k!r}; its weights: {', '.join(valid)}")
 
 
-def make_heuristic(name: str, weights_file: str | os.PathLike | None = "default", **overrides) -> HeuristicPolicy:
-    """A heuristic with the tuned weights of ``weights_file`` (default: configs/heuristics.yaml,
-    when present; None = the dataclass defaults), then ``overrides`` on top."""
+def make_heuristic(name: str, weights_file: str | os.PathLike | None = "default", world=None,
+                   **overrides) -> HeuristicPolicy:
+    """A heuristic with the tuned weights of ``weights_file`` (default: the world profile's file,
+    configs/heuristics.yaml for release, when present; None = the dataclass defaults), then
+    ``overrides`` on top. ``world`` (a WorldConfig; default release) also gives the velocity
+    controller the body mass the physics integrates."""
     if name not in HEURISTIC_CLASSES:
         raise ValueError(f"unknown heuristic {name!r}; valid: {', '.join(HEURISTIC_CLASSES)}")
+    from dualcl.env.profiles import WorldConfig
+    world = (world or WorldConfig()).resolved()
     weights: dict = {}
     if weights_file == "default":
-        weights_file = DEFAULT_WEIGHTS_FILE if DEFAULT_WEIGHTS_FILE.exists() else None
+        default = default_weights_file(world.profile)
+        weights_file = default if default.exists() else None
     if weights_file is not None:
         weights = dict(read_weights_file(weights_file).get(name, {}))
-    controller = overrides.pop("controller", None)
+    controller = overrides.pop("controller", None) or VelocityController(mass=world.body_mass)
     _check_names(name, overrides, "overrides")
     weights.update(overrides)
     return HEURISTIC_CLASSES[name](**weights, controller=controller)
@@ -400,7 +414,7 @@ def _factory(name: str):
     def factory(**kwargs) -> HeuristicPolicy:
         return make_heuristic(name, **kwargs)
     factory.__name__ = f"make_{name}"
-    factory.__doc__ = f"The {name} heuristic with the tuned weights (configs/heuristics.yaml) and overrides."
+    factory.__doc__ = f"The {name} heuristic with the tuned weights of its world profile and overrides."
     return factory
 
 

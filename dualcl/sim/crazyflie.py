@@ -43,14 +43,16 @@ class CrazyflieParams:
         """The CTBR thrust action in [-1, 1] that asks for exactly the weight."""
         return 2.0 * self.mass * GRAVITY / self.max_total_thrust - 1.0
 
-    def allocation_matrix(self) -> torch.Tensor:
-        """A [4, 4] with (torque_x, torque_y, torque_z, thrust) = A @ rotor_thrusts (body frame).
+    def allocation_matrix(self, arm_length: float | None = None) -> torch.Tensor:
+        """A [4, 4] with (torque_x, torque_y, torque_z, thrust) = A @ rotor_thrusts (body frame),
+        for rotors at ``arm_length`` (default: this model's arm).
 
         A rotor at (x, y) pushing f along body z gives torque r x f = (y f, -x f, 0); its drag
         gives a yaw torque direction * (moment / force constant) * f.
         """
         ang = torch.tensor(self.rotor_angles_deg, dtype=torch.float64) * math.pi / 180
-        x, y = self.arm_length * torch.cos(ang), self.arm_length * torch.sin(ang)
+        arm = self.arm_length if arm_length is None else arm_length
+        x, y = arm * torch.cos(ang), arm * torch.sin(ang)
         yaw = torch.tensor(self.rotor_directions, dtype=torch.float64) * (
             self.moment_constant / self.force_constant)
         return torch.stack([y, -x, yaw, torch.ones(4, dtype=torch.float64)])

@@ -41,8 +41,8 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv, RewardConfig
-from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.train import checkpoint as ckpt
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout, from_dict, to_dict
 from dualcl.train.parallel import SOLO, World
@@ -64,6 +64,7 @@ class TrainConfig:
     threads: int = 0  # torch intra-op threads per process; 0 = torch's default (1 when workers > 1)
     workers: int = 1  # data-parallel processes, each with num_envs / workers envs (dualcl.train.parallel)
     episode_length: int = 800  # T
+    world: WorldConfig = field(default_factory=WorldConfig)  # profile "release" (default) or "paper"
     task: TaskConfig = field(default_factory=TaskConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     ppo: MAPPOConfig = field(default_factory=MAPPOConfig)
@@ -113,15 +114,17 @@ def config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def make_sampler(task: TaskConfig, device):
+def make_sampler(task: TaskConfig, device, world: WorldConfig | None = None):
     from dualcl.env.scenarios import TrainingTaskSampler, get_scenario
     if task.scenario == "train":
-        return TrainingTaskSampler(task.catch_radius, task.evader_speed, device=device)
+        weighting = (world or WorldConfig()).resolved().layout_weighting
+        return TrainingTaskSampler(task.catch_radius, task.evader_speed, device=device, layout_weighting=weighting)
     return get_scenario(task.scenario, task.catch_radius, task.evader_speed, device=device)
 
 
 def env_config(cfg: TrainConfig) -> EnvConfig:
-    return EnvConfig(episode_length=cfg.episode_length, rewards=dataclasses.replace(cfg.rewards))
+    return EnvConfig(episode_length=cfg.episode_length, world=dataclasses.replace(cfg.world),
+                     rewards=dataclasses.replace(cfg.rewards))
 
 
 # ---------------------------------------------------------------------- trainer
@@ -149,13 +152,13 @@ class Trainer:
         self.device = torch.device(cfg.device)
         p = cfg.ppo
         self.num_envs = p.num_envs // world.size  # this worker's envs
-        self.sampler = make_sampler(cfg.task, self.device)
+        self.sampler = make_sampler(cfg.task, self.device, cfg.world)
         self.env = PursuitEvasionEnv(self.num_envs, env_config(cfg), self.device, self.sampler,
                                      seed=cfg.seed + 104729 * world.rank)
         if cfg.compile_env:
             self.env.compile()
         self.learner = MAPPO(p, OBS_DIM, STATE_DIM, self.env.num_drones, device=self.device, seed=cfg.seed,
-                             hover_thrust=CrazyflieParams().hover_thrust_action, world=world)
+                             hover_thrust=self.env.dynamics.hover_thrust_action, world=world)
         self.storage = RolloutStorage(p.rollout_steps, self.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM, 4,
                                       self.device)
         self.counters = {"frames": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
@@ -262,7 +265,7 @@ class Trainer:
         if self.world.size > 1:  # the other workers wait (blocked, not spinning): use their cores
             torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
         try:
-            result = evaluate(policy, make_sampler(self.cfg.task, self.device), episodes, tuple(seeds), self.device,
+            result = evaluate(policy, make_sampler(self.cfg.task, self.device, self.cfg.world), episodes, tuple(seeds), self.device,
                               env_config(self.cfg), progress=False, label=label)
         finally:
             torch.set_num_threads(threads)
