@@ -19,7 +19,7 @@ janosov:
     capture_rate: 0.268
     capture_timestep: 683.96
     git_commit: 628c15489627ae731a10d9354e51a8a7dab26ee1
-    record: docs/results/tuning-janosov.json
+    record: docs/results/paper-profile/tuning-janosov.json
 apf:
   weights: {v_p: 1.0, obstacle_range: 0.2, wall_weight: 2.0, wall_range: 0.15, floor_weight: 2.0,
     floor_range: 0.15, ceiling_weight: 2.0, ceiling_range: 0.15, lam: 0.3, mu: 0.5,
@@ -37,7 +37,7 @@ apf:
     capture_rate: 0.296
     capture_timestep: 670.83
     git_commit: 628c15489627ae731a10d9354e51a8a7dab26ee1
-    record: docs/results/tuning-apf.json
+    record: docs/results/paper-profile/tuning-apf.json
 angelani:
   weights: {v_p: 1.0, obstacle_range: 0.2, wall_weight: 2.0, wall_range: 0.15, floor_weight: 2.0,
     floor_range: 0.15, ceiling_weight: 2.0, ceiling_range: 0.15, r_f: 0.4, sigma: 0.1,
@@ -57,4 +57,4 @@ angelani:
     capture_rate: 0.326
     capture_timestep: 653.4
     git_commit: 628c15489627ae731a10d9354e51a8a7dab26ee1
-    record: docs/results/tuning-angelani.json
+    record: docs/results/paper-profile/tuning-angelani.json

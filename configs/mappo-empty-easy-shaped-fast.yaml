@@ -11,6 +11,8 @@ threads: 1                 # per worker process
 workers: 2                 # data-parallel processes, one per core (dualcl/train/parallel.py)
 compile_env: true
 episode_length: 800
+world:
+  profile: paper          # trained before the world profiles existed: today's paper world
 task:
   scenario: empty
   catch_radius: 0.3

@@ -8,6 +8,8 @@ max_minutes: 30.0
 device: cpu
 threads: 1                 # the 2 cores are shared with another job: 2 threads each oversubscribe and stall
 episode_length: 800
+world:
+  profile: paper          # trained before the world profiles existed: today's paper world
 task:
   scenario: empty
   catch_radius: 0.3

@@ -15,11 +15,11 @@ task:
   scenario: train          # "train" = 0-3 obstacles training distribution, or a test scenario name
   catch_radius: 0.12       # d_c [m]
   evader_speed: 2.4        # v_e [m/s]
-rewards:                   # the paper's rewards; the release's extra terms are switches
-  capture: 10.0
+world:
+  profile: release         # the authors' code's world (dualcl/env/profiles.py); "paper" = the printed one
+rewards:                   # capture +10, collision -1; the release's -100 speed and out-of-arena
+  capture: 10.0            # penalties come with the release profile (unset = the profile's choice)
   collision: -1.0
-  speed_penalty: false
-  out_of_arena_penalty: false
   distance_shaping: false
   distance_weight: 1.0
 ppo:

@@ -3,32 +3,32 @@ in both world profiles (downwash off: the four drones of the test env fly one co
 each, and another drone's rotor wash is not the controller's business).
 
 Stated bounds: from hover, a 0.5 m/s step in x, y, +z or -z reaches and stays within 5 % of the
-command (+-0.025 m/s) within SETTLING_S = 0.8
-VERTICAL_TRANSIENT = {"paper": 0.2, "release": 0.4}
-PROFILES = ("paper", "release") s, with at most OVERSHOOT = 10 % overshoot; the
-other horizontal axis stays still (< 0.01 m/s) and the vertical transient of a horizontal step stays
-below VERTICAL_TRANSIENT (paper 0.2 m/s; release 0.4 m/s, since its rate loop runs once per
-16 ms step and rings, so the tilt overshoots for a moment); a zero command holds position within
-2 cm over 5 s, from hover and after braking from a step. (Measured, paper / release: settling
-0.37 / 0.42 s horizontal, 0.42-0.43 s vertical, overshoot 3.0 % / 2.5 %, vertical transient
-0.16 / 0.31 m/s, drift 0.0 cm from hover and 0.38 / 0.79 cm after braking.) The controller is given
-the mass the world's physics integrates (release 0.0274 kg), as the evaluation harness does.
+command (+-0.025 m/s) within 0.8 s, with at most OVERSHOOTS (paper 10 %, release 35 %)
+overshoot; the other horizontal axis stays still (< 0.01 m/s) and the vertical transient of a
+horizontal step stays below VERTICAL_TRANSIENT (paper 0.2 m/s, release 0.1 m/s); a zero command
+holds position within 2 cm over 5 s, from hover and after braking from a step. Each profile flies
+its own gains (dualcl.policies.control.PROFILE_GAINS): the release's once-per-step rate loop is
+flown with a stiff velocity loop (k_vel 20) that captures best, so it overshoots more.
+(Measured, paper / release: settling 0.37 / 0.75 s horizontal, 0.42-0.43 / 0.18-0.19 s vertical,
+overshoot 3.0 % / 27 % horizontal, 0 % / 7.5 % vertical, vertical transient 0.16 / 0.075 m/s,
+drift 0.0 cm from hover and 0.38 / 0.82 cm after braking.) The controller is given the mass the
+world's physics integrates (release 0.0274 kg), as the evaluation harness does.
 """
-import pytest
 import math
 
+import pytest
 import torch
 
 from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
 from dualcl.env.task import TaskBatch
-from dualcl.policies.control import VelocityController
+from dualcl.policies.control import PROFILE_GAINS, VelocityController
 from dualcl.sim.dynamics import DT
 
 SETTLING_S = 0.8
-VERTICAL_TRANSIENT = {"paper": 0.2, "release": 0.4}
+VERTICAL_TRANSIENT = {"paper": 0.2, "release": 0.1}
+OVERSHOOTS = {"paper": 0.10, "release": 0.35}
 PROFILES = ("paper", "release")
-OVERSHOOT = 0.10
 BAND = 0.05
 STEP = 0.5  # m/s
 
@@ -47,7 +47,7 @@ def fly(starts, command, seconds, prelude=(), profile="release"):
     env = PursuitEvasionEnv(1, EnvConfig(episode_length=steps + sum(n for _, n in pre) + 1,
                                          world=WorldConfig(profile, downwash=0.0)))
     obs, _ = env.reset(tasks)
-    ctrl = VelocityController(mass=env.dynamics.mass)
+    ctrl = VelocityController(gains=PROFILE_GAINS[profile], mass=env.dynamics.mass)
     with torch.no_grad():
         for v_pre, n in pre:
             for _ in range(n):
@@ -76,7 +76,8 @@ def test_step_response_in_each_axis(profile):
     for i, (axis, cmd) in enumerate(zip(AXES, COMMANDS)):
         settle, overshoot = step_metrics(vel[:, i, axis], cmd[axis])
         assert settle <= SETTLING_S, f"drone {i}: settles in {settle:.3f} s > {SETTLING_S} s"
-        assert overshoot <= OVERSHOOT, f"drone {i}: overshoot {overshoot:.1%} > {OVERSHOOT:.0%}"
+        bound = OVERSHOOTS[profile]
+        assert overshoot <= bound, f"drone {i}: overshoot {overshoot:.1%} > {bound:.0%}"
         for k in range(3):
             if k != axis:
                 bound = VERTICAL_TRANSIENT[profile] if k == 2 else 0.01  # tilting costs lift for a moment

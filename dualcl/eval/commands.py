@@ -299,8 +299,8 @@ def register(sub) -> None:
     x.add_argument("--methods", nargs="+", default=list(HEURISTIC_METHODS),
                    help="policy specs, one row / line each (default: %(default)s)")
     x.add_argument("--scenarios", nargs="+", help="table only: scenarios (default: the six test scenarios)")
-    x.add_argument("--values", type=float, nargs="+", help="sweeps only: the swept values (default: 10 values "
-                                                           "as in the paper's Fig. 4)")
+    x.add_argument("--values", type=float, nargs="+", help="sweeps only: the swept values (default: the paper's points, "
+                                                           "d_c 0.5 0.4 0.3 0.2 0.12 at v_e 2.4; v_e 1.2 1.6 2.0 2.4 at d_c 0.2)")
     x.add_argument("--out", default=DEFAULT_RESULTS, help="output folder (default %(default)s)")
     _common(x)
     _weights_arg(x)

@@ -30,10 +30,10 @@ TRAINING = "training"  # the scenario name of the training distribution (0-3 obs
 TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED = 0.12, 2.4
 TABLE_SCENARIOS = SCENARIO_NAMES  # Empty + the five obstacle scenarios of Table I
 HEURISTIC_METHODS = ("angelani", "janosov", "apf")
-#: Fig. 4 (a, b): d_c from R_a = 0.9 down to the target 0.12 in 10 values, v_e = 2.4.
-RADIUS_SWEEP = tuple(round(0.9 - k * (0.9 - 0.12) / 9, 4) for k in range(10))
-#: Fig. 4 (c, d): v_e in 10 equal steps up to the target 2.4, d_c = 0.2.
-SPEED_SWEEP = tuple(round(2.4 * (k + 1) / 10, 4) for k in range(10))
+#: Fig. 4 (a, b): the paper's points (its plotting script), d_c at v_e = 2.4.
+RADIUS_SWEEP = (0.5, 0.4, 0.3, 0.2, 0.12)
+#: Fig. 4 (c, d): the paper's points, v_e at d_c = 0.2.
+SPEED_SWEEP = (1.2, 1.6, 2.0, 2.4)
 SWEEP_FIXED = {"radius": ("evader_speed", 2.4), "speed": ("catch_radius", 0.2)}
 
 #: The paper's Table I (d_c = 0.12, v_e = 2.4, 3 seeds x 1000 episodes): scenario -> method ->

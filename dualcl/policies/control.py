@@ -26,6 +26,13 @@ class VelocityGains:
     max_tilt: float = 0.7  # rad, largest tilt the outer loop asks for
 
 
+#: Gains per world profile. The release's rate loop runs once per 16 ms step and rings, and the
+#: release's own heuristics flew a PID straight to the rotors, not through it: a stiffer velocity
+#: loop and a softer attitude loop fly best through it (a search on the training distribution with
+#: APF, docs/results/controller-gains.md: capture rate 0.005 at (12, 6) -> 0.29 at k_att 6, k_vel 20).
+PROFILE_GAINS = {"paper": VelocityGains(), "release": VelocityGains(k_vel=20.0, k_att=6.0)}
+
+
 class VelocityController:
     """``mass``: the mass the thrust is computed for (default the model's 0.028 kg; the world's
     body mass when the flier knows it: the release's physics integrates 0.0274 kg, and this

@@ -49,7 +49,7 @@ from typing import ClassVar
 import torch
 
 from dualcl.env.pursuit import OBS_LAYOUT
-from dualcl.policies.control import VelocityController
+from dualcl.policies.control import PROFILE_GAINS, VelocityController
 from dualcl.sim.dynamics import DT
 from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES, NUM_DRONES
 from dualcl.yamlio import read_yaml_mapping
@@ -404,7 +404,8 @@ def make_heuristic(name: str, weights_file: str | os.PathLike | None = "default"
         weights_file = default if default.exists() else None
     if weights_file is not None:
         weights = dict(read_weights_file(weights_file).get(name, {}))
-    controller = overrides.pop("controller", None) or VelocityController(mass=world.body_mass)
+    controller = overrides.pop("controller", None) or VelocityController(gains=PROFILE_GAINS[world.profile],
+                                                                         mass=world.body_mass)
     _check_names(name, overrides, "overrides")
     weights.update(overrides)
     return HEURISTIC_CLASSES[name](**weights, controller=controller)

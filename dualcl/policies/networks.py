@@ -2,9 +2,10 @@
 
 Actor: obs [.., OBS_DIM] -> MLP (default [256, 128, 128], each Linear -> LayerNorm -> ELU) ->
 mean [.., 4]; the log standard deviation is a state-independent parameter. Actions are sampled
-from N(mean, std) and **clipped** to [-1, 1] for the environment; the unclipped sample is what
-the learner stores and scores (log-probabilities are those of the Gaussian, so the PPO ratio is
-exact). ``TrainedPolicy`` (evaluation, rendering) samples the same way by default; clip(mean) is
+from N(mean, std) and sent to the environment unclipped (its world profile clips them to
+[-1, 1], paper, or maps them as the release does: rates unclipped); the sample is what the
+learner stores and scores (log-probabilities are those of the Gaussian, so the PPO ratio is
+exact). ``TrainedPolicy`` (evaluation, rendering) samples the same way by default; the mean is
 its deterministic mode. The thrust channel's
 mean starts at the hover thrust (``action_bias``): an untrained actor hovers on average instead
 of climbing at half throttle.
@@ -174,11 +175,12 @@ class Critic(nn.Module):
 
 
 class TrainedPolicy:
-    """Callable obs [E, N, OBS_DIM] -> CTBR actions [E, N, 4] in [-1, 1].
+    """Callable obs [E, N, OBS_DIM] -> CTBR actions [E, N, 4], as the learner sends them: not
+    clipped (the env's world profile clips them, paper, or maps them as the release does).
 
-    ``deterministic=False`` (default): the policy as trained, actions sampled from N(mean, std)
-    and clipped, from its own generator seeded with ``seed`` (so an evaluation is reproducible);
-    ``deterministic=True``: clip(mean). Policies trained here can depend on their noise: the
+    ``deterministic=False`` (default): the policy as trained, actions sampled from N(mean, std),
+    from its own generator seeded with ``seed`` (so an evaluation is reproducible);
+    ``deterministic=True``: the mean. Policies trained here can depend on their noise: the
     Empty d_c = 0.3 run captured in 100% of episodes sampled and 29% with the mean
     (docs/results/mappo.md), so sampled is the default."""
 
@@ -192,8 +194,8 @@ class TrainedPolicy:
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.to(self.device)
-        if self.deterministic:
-            return self.actor(x).to(obs.device)
         mean = self.actor.mean(x).float()
+        if self.deterministic:
+            return mean.to(obs.device)
         noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
-        return (mean + self.actor.log_std.exp() * noise).clamp(-1, 1).to(obs.device)
+        return (mean + self.actor.log_std.exp() * noise).to(obs.device)

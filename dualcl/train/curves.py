@@ -91,6 +91,46 @@ def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
     return out
 
 
+def plot_curriculum_run(run: Path, out: Path | None = None) -> Path | None:
+    """One run's curve.png: capture rate against frames and wall-clock, with the phase evaluations
+    (curriculum.csv, at each phase's d_c / v_e), the target evaluations (eval.csv) and the training
+    episodes (metrics.csv); a dotted line where the phase advanced, labelled with the new phase."""
+    run = Path(run)
+    cur, ev, tr = _read(run / "curriculum.csv"), _read(run / "eval.csv"), _read(run / "metrics.csv")
+    if not (cur or ev or tr):
+        return None
+    fig = Figure(figsize=(11, 4.2))
+    FigureCanvasAgg(fig)
+    for k, (key, scale, label) in enumerate((("frames", 1e-6, "frames (env-steps) [millions]"),
+                                             ("wall_s", 1 / 3600, "training wall-clock [h]"))):
+        ax = fig.add_subplot(1, 2, k + 1)
+        tr_ok = [r for r in tr if r["train_capture_rate"] == r["train_capture_rate"]]
+        if tr_ok:
+            ax.plot([r[key] * scale for r in tr_ok], [r["train_capture_rate"] for r in tr_ok], color="0.6", lw=0.8,
+                    label="training episodes (phase's tasks)")
+        if cur:
+            ax.plot([r[key] * scale for r in cur], [r["capture_rate"] for r in cur], color="tab:blue", marker="o",
+                    ms=3, lw=1.5, label="phase evaluation (phase's d_c, v_e)")
+            for r in cur:
+                if r.get("advanced"):
+                    ax.axvline(r[key] * scale, color="tab:green", ls=":", lw=1)
+                    ax.text(r[key] * scale, 1.03, f"{int(r['new_phase'])}", fontsize=7, ha="center", color="tab:green")
+        if ev:
+            ax.plot([r[key] * scale for r in ev], [r["capture_rate"] for r in ev], color="tab:red", marker="s", ms=3,
+                    lw=1.5, label="target evaluation (task's d_c, v_e)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("capture rate")
+        ax.set_ylim(-0.02, 1.09)
+        ax.grid(alpha=0.3)
+        if k == 0:
+            ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle(f"{run.name}: capture rate (green: phase advanced, new phase number on top)", fontsize=9)
+    fig.tight_layout()
+    out = Path(out or run / "curve.png")
+    fig.savefig(out, dpi=100)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", action="append", required=True, metavar="LABEL=DIR")

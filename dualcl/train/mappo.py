@@ -412,7 +412,7 @@ def collect_rollout(env, learner: MAPPO, st: RolloutStorage, obs, state, on_epis
     for t in range(st.S):
         action, logp, value = learner.act(obs, state)
         st.obs[t], st.state[t], st.actions[t], st.logp[t], st.values[t] = obs, state, action, logp, value
-        out = env.step(action.clamp(-1.0, 1.0))
+        out = env.step(action)  # unclipped: the env's world profile says what it does with |a| > 1
         st.rewards[t], st.dones[t] = out.reward, out.done
         if "final_state" in out.info:
             fv = learner.value(out.info["final_state"])

@@ -22,8 +22,16 @@ small reduction per iteration, when to checkpoint and stop; a checkpoint then ho
 environments and generators ("workers" list), so resuming is bitwise too.
 
 Evaluations (periodic and final) play the policy as trained, actions sampled from its Gaussian
-with a seeded generator of their own (``eval_deterministic: true`` plays clip(mean) instead); they
+with a seeded generator of their own (``eval_deterministic: true`` plays the mean instead); they
 never touch the training generators, so they do not change the training run.
+
+Curricula (``curriculum.kind``: none | intrinsic | external | dualcl, dualcl.curriculum): the env
+is handed a CurriculumSampler and knows nothing of it. Finished episodes go to its archive (each
+worker's archive holds what its envs ran); every ``curriculum.eval_every_frames`` rank 0 plays
+``curriculum.eval_episodes`` episodes of the phase's evaluation distribution, every worker gets
+the capture rate through one reduction and advances (or not) the same way, so all workers stay
+in one phase. ``curriculum.csv`` holds one row per such evaluation, ``curve.png`` (capture rate
+against frames and wall-clock, phase changes marked) is redrawn at every checkpoint.
 """
 from __future__ import annotations
 
@@ -57,6 +65,24 @@ class TaskConfig:
 
 
 @dataclass
+class CurriculumConfig:
+    """Which of the paper's four learners trains (dualcl.curriculum.make_curriculum)."""
+
+    kind: str = "none"  # none (MAPPO at task's d_c / v_e) | intrinsic | external | dualcl
+    mode: str = "paper"  # paper | release: the defaults of schedule, admission and mixing
+    schedule: str | None = None  # intrinsic schedule: paper (21 phases) | release (20)
+    threshold: float = 0.98  # capture rate that advances the phase (>= paper, > release)
+    start_phase: int = 0
+    eval_every_frames: int = 5_000_000  # phase evaluations (rank 0)
+    eval_episodes: int = 1000
+    eval_seed: int = 5000  # + the number of the evaluation: fresh tasks each time
+    p: float = 0.7  # share of tasks replayed from the archive
+    capacity: int = 2000  # archive rows (per worker)
+    admission: str | None = None  # paper (uncaptured episodes) | release (closest approach rule)
+    mixing: str | None = None  # bernoulli (paper) | split (release)
+
+
+@dataclass
 class TrainConfig:
     seed: int = 0
     frames: int = 200_000_000  # env-steps to train for
@@ -68,7 +94,11 @@ class TrainConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     ppo: MAPPOConfig = field(default_factory=MAPPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     compile_env: bool = False  # torch.compile the environment step
+    # measure bf16 against fp32 matmuls at start-up and set ppo.bf16 / ppo.bf16_rollout to the faster
+    # (dualcl.train.precision; the choice goes to precision.json and may differ after a resume elsewhere)
+    auto_precision: bool = False
     eval_every_frames: int = 5_000_000  # periodic evaluation (0 = off)
     eval_episodes: int = 200
     eval_seeds: list[int] = field(default_factory=lambda: [1000])
@@ -100,11 +130,16 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Train
     return from_dict(TrainConfig, data)
 
 
+#: Speed switches that change the arithmetic only, not the run: a resumed run may set them otherwise
+#: (another machine: bf16 where it is native, fp32 elsewhere; compile where a compiler exists).
+SPEED_KEYS = ("ppo.bf16", "ppo.bf16_rollout", "ppo.compile", "ppo.micro_batch", "compile_env")
+
+
 def config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ (ignoring RUN_LOCAL_KEYS at the top level)."""
+    """Dotted keys whose values differ (ignoring RUN_LOCAL_KEYS at the top level and SPEED_KEYS)."""
     out = []
     for k in sorted(set(a) | set(b)):
-        if not prefix and k in RUN_LOCAL_KEYS:
+        if not prefix and k in RUN_LOCAL_KEYS or f"{prefix}{k}" in SPEED_KEYS:
             continue
         va, vb = a.get(k), b.get(k)
         if isinstance(va, dict) and isinstance(vb, dict):
@@ -120,6 +155,22 @@ def make_sampler(task: TaskConfig, device, world: WorldConfig | None = None):
         weighting = (world or WorldConfig()).resolved().layout_weighting
         return TrainingTaskSampler(task.catch_radius, task.evader_speed, device=device, layout_weighting=weighting)
     return get_scenario(task.scenario, task.catch_radius, task.evader_speed, device=device)
+
+
+def make_curriculum_sampler(cfg: TrainConfig, device):
+    """The curriculum's task sampler (None for kind "none"): Q_valid is the training distribution
+    at the task's d_c / v_e, weighted as the world profile says."""
+    cc = cfg.curriculum
+    if cc.kind == "none":
+        return None
+    if cfg.task.scenario != "train":
+        raise ValueError(f"curriculum.kind = {cc.kind!r} needs task.scenario = 'train' (its Q_valid is the "
+                         f"training distribution), got {cfg.task.scenario!r}")
+    from dualcl.curriculum import make_curriculum
+    return make_curriculum(cc.kind, cc.mode, schedule=cc.schedule, threshold=cc.threshold, start_phase=cc.start_phase,
+                           p=cc.p, capacity=cc.capacity, admission=cc.admission, mixing=cc.mixing,
+                           catch_radius=cfg.task.catch_radius, evader_speed=cfg.task.evader_speed,
+                           valid_sampler=make_sampler(cfg.task, device, cfg.world), device=device)
 
 
 def env_config(cfg: TrainConfig) -> EnvConfig:
@@ -150,9 +201,19 @@ class Trainer:
         if cfg.threads > 0 or cfg.workers > 1:
             torch.set_num_threads(cfg.threads if cfg.threads > 0 else 1)
         self.device = torch.device(cfg.device)
+        if cfg.auto_precision:
+            from dualcl.train.precision import choose, layer_shapes
+            self.precision = choose(layer_shapes(OBS_DIM, cfg.ppo.actor_hidden), self.device)
+            cfg = self.cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(
+                cfg.ppo, bf16=self.precision["bf16"], bf16_rollout=self.precision["bf16"]))
+            if world.is_main:
+                print(f"precision: {'bf16' if self.precision['bf16'] else 'fp32'} (bf16 "
+                      f"{self.precision['bf16_gflops']:.0f} GFLOP/s, fp32 {self.precision['fp32_gflops']:.0f} "
+                      f"GFLOP/s at the actor's shapes on {self.precision['machine']['cpu']})", file=sys.stderr)
         p = cfg.ppo
         self.num_envs = p.num_envs // world.size  # this worker's envs
-        self.sampler = make_sampler(cfg.task, self.device, cfg.world)
+        self.curriculum = make_curriculum_sampler(cfg, self.device)
+        self.sampler = self.curriculum or make_sampler(cfg.task, self.device, cfg.world)
         self.env = PursuitEvasionEnv(self.num_envs, env_config(cfg), self.device, self.sampler,
                                      seed=cfg.seed + 104729 * world.rank)
         if cfg.compile_env:
@@ -162,7 +223,9 @@ class Trainer:
         self.storage = RolloutStorage(p.rollout_steps, self.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM, 4,
                                       self.device)
         self.counters = {"frames": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
-                         "next_eval_frames": cfg.eval_every_frames}
+                         "next_eval_frames": cfg.eval_every_frames,
+                         "next_curriculum_eval_frames": cfg.curriculum.eval_every_frames, "curriculum_evals": 0,
+                         "last_curriculum_rate": float("nan")}
         self.last_train = {"capture_rate": float("nan"), "return": float("nan")}
         self._episode_sums = torch.zeros(3, dtype=torch.float64)  # ended, captured, return sum (this iteration)
         self.stop_signal = None
@@ -173,13 +236,19 @@ class Trainer:
             if world.is_main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
                 (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+        if cfg.auto_precision and world.is_main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            (self.run_dir / "precision.json").write_text(json.dumps(self.precision, indent=2) + "\n")
         self.tb = None
 
     # -- checkpoints
     def _shard(self) -> dict:
         """What differs between workers: environments, observations, generators."""
-        return {"env": self.env.state_dict(), "obs": self.obs, "state": self.state,
-                "generator": self.learner.generator.get_state(), "torch_rng": torch.get_rng_state()}
+        shard = {"env": self.env.state_dict(), "obs": self.obs, "state": self.state,
+                 "generator": self.learner.generator.get_state(), "torch_rng": torch.get_rng_state()}
+        if self.curriculum is not None:
+            shard["curriculum"] = self.curriculum.state_dict()
+        return shard
 
     def save(self) -> Path | None:
         """Collective with workers > 1: rank 0 gathers every worker's shard and writes one file."""
@@ -187,13 +256,19 @@ class Trainer:
         if not self.world.is_main:
             return None
         if self.world.size == 1:
-            tensors = {"learner": self.learner.state_dict(), **{k: shards[0][k] for k in ("env", "obs", "state",
-                                                                                          "torch_rng")}}
+            tensors = {"learner": self.learner.state_dict(), **{k: v for k, v in shards[0].items() if k != "generator"}}
         else:
             tensors = {"learner": self.learner.state_dict(), "workers": shards}
         meta = {"config": to_dict(self.cfg), "counters": dict(self.counters), "last_train": self.last_train,
                 "torch_version": torch.__version__, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-        return ckpt.save_checkpoint(self.run_dir, tensors, meta)
+        path = ckpt.save_checkpoint(self.run_dir, tensors, meta)
+        if self.curriculum is not None:
+            from dualcl.train.curves import plot_curriculum_run
+            try:
+                plot_curriculum_run(self.run_dir)
+            except Exception as e:  # a figure must never cost a checkpoint
+                tqdm.write(f"note: curve.png not redrawn: {type(e).__name__}: {e}")
+        return path
 
     def _restore(self) -> None:
         tensors, meta = ckpt.load_checkpoint(self.run_dir, self.device)
@@ -206,6 +281,8 @@ class Trainer:
             self.env.load_state_dict(shard["env"])
             if self.world.size > 1:
                 self.learner.generator.set_state(shard["generator"])
+            if self.curriculum is not None:
+                self.curriculum.load_state_dict(shard["curriculum"])
         except (KeyError, RuntimeError, TypeError, IndexError) as e:
             raise ValueError(f"checkpoint in {self.run_dir} does not fit its config: {type(e).__name__}: {e}") from None
         self.obs, self.state = shard["obs"], shard["state"]
@@ -215,7 +292,7 @@ class Trainer:
         if not self.world.is_main:
             return
         # metrics rows written after the checkpoint belong to the lost iterations: drop them
-        for name in ("metrics.csv", "eval.csv"):
+        for name in ("metrics.csv", "eval.csv", "curriculum.csv"):
             path = self.run_dir / name
             if path.exists():
                 rows = list(csv.DictReader(path.open()))
@@ -242,6 +319,8 @@ class Trainer:
 
     def _on_episode(self, ep: dict) -> None:
         done = ep["done"]
+        if self.curriculum is not None:  # the archive listens; its random eviction draws from the env's generator
+            self.curriculum.observe_episode(ep, self.env.generator)
         self._episode_sums += torch.stack([done.sum(), ep["captured"][done].sum(), ep["return"][done].sum()]
                                           ).double().cpu()
 
@@ -271,6 +350,38 @@ class Trainer:
             torch.set_num_threads(threads)
         self.learner.actor.train()
         return result
+
+    def curriculum_step(self) -> dict | None:
+        """Collective: rank 0 evaluates the phase, every worker applies the same capture rate."""
+        cfg, c = self.cfg, self.counters
+        rate = torch.zeros(1, dtype=torch.float64)
+        if self.world.is_main:
+            from dualcl.eval.evaluate import evaluate
+            from dualcl.policies.networks import TrainedPolicy
+            policy = TrainedPolicy(self.learner.actor, deterministic=cfg.eval_deterministic,
+                                   seed=cfg.curriculum.eval_seed + c["curriculum_evals"])
+            sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
+            threads = torch.get_num_threads()
+            if self.world.size > 1:
+                torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
+            try:
+                res = evaluate(policy, sampler, cfg.curriculum.eval_episodes,
+                               (cfg.curriculum.eval_seed + c["curriculum_evals"],), self.device, env_config(cfg),
+                               progress=False, label="curriculum eval")
+            finally:
+                torch.set_num_threads(threads)
+            self.learner.actor.train()
+            rate[0] = res["summary"]["capture_rate"]["mean"]
+        rate = float(self.world.all_reduce_sum(rate)[0])
+        before = self.curriculum.stats()
+        advanced = self.curriculum.observe_eval(rate)
+        c["curriculum_evals"] += 1
+        c["last_curriculum_rate"] = rate
+        c["next_curriculum_eval_frames"] += cfg.curriculum.eval_every_frames
+        after = self.curriculum.stats()
+        return {"phase": before["phase"], "d_c": round(before["d_c"], 5), "v_e": round(before["v_e"], 5),
+                "capture_rate": round(rate, 5), "advanced": int(advanced), "new_phase": after["phase"],
+                "archive_size": after["archive_size"]}
 
     def _handle(self, signum, frame):
         if self.stop_signal is not None:  # second signal: give up on the clean exit
@@ -317,6 +428,7 @@ class Trainer:
                 t0 = time.perf_counter()
                 self.obs, self.state = collect_rollout(self.env, self.learner, self.storage, self.obs, self.state,
                                                        self._on_episode)
+                cur = self.curriculum.stats() if self.curriculum is not None else None  # what this rollout played
                 t1 = time.perf_counter()
                 batch = self.learner.prepare(self.storage)
                 stats = self.learner.update(batch)
@@ -326,19 +438,39 @@ class Trainer:
                 c["frames"] += frames_per_iter
                 c["updates"] += 1
                 c["wall_s"] = wall0 + time.monotonic() - start
+                crow = None
+                if self.curriculum is not None and cfg.curriculum.eval_every_frames > 0 and \
+                        c["frames"] >= c["next_curriculum_eval_frames"]:
+                    crow = self.curriculum_step()  # (collective: every worker takes part)
+                    c["wall_s"] = wall0 + time.monotonic() - start
                 if not main:
                     continue
+                if crow is not None:
+                    self._append("curriculum.csv", {"update": c["updates"], "frames": c["frames"],
+                                                    "wall_s": round(c["wall_s"], 2), **crow})
+                    tqdm.write(f"curriculum eval @ {c['frames']:,} frames: phase {crow['phase']} (d_c {crow['d_c']:g}, "
+                               f"v_e {crow['v_e']:g}) capture rate {crow['capture_rate']:.3f}"
+                               + (f" -> phase {crow['new_phase']}" if crow["advanced"] else ""))
                 row = {"update": c["updates"], "frames": c["frames"], "wall_s": round(c["wall_s"], 2),
                        "sps": round(frames_per_iter / (t2 - t0), 1),
                        "rollout_sps": round(frames_per_iter / (t1 - t0), 1),
                        "update_sps": round(frames_per_iter / (t2 - t1), 1),
                        "episodes": c["episodes"], "train_capture_rate": self.last_train["capture_rate"],
                        "train_return": self.last_train["return"], "mean_reward": mean_reward,
+                       **({} if cur is None else {"phase": cur["phase"], "d_c": round(cur["d_c"], 5),
+                                                  "v_e": round(cur["v_e"], 5), "archive_size": cur["archive_size"],
+                                                  "archive_share": round(cur["archive_share"], 4),
+                                                  "curriculum_rate": c["last_curriculum_rate"]}),
                        **{k: round(v, 6) for k, v in stats.items()}}
                 self._append("metrics.csv", row)
                 bar.update(frames_per_iter)
-                bar.set_postfix(sps=f"{row['sps']:.0f}", cap=f"{self.last_train['capture_rate']:.3f}",
-                                ret=f"{self.last_train['return']:.1f}", refresh=False)
+                post = dict(sps=f"{row['sps']:.0f}", cap=f"{self.last_train['capture_rate']:.3f}",
+                            ret=f"{self.last_train['return']:.1f}")
+                if cur is not None:
+                    post.update(phase=f"{cur['phase']} ({cur['d_c']:.3g}, {cur['v_e']:.3g})",
+                                eval=f"{c['last_curriculum_rate']:.3f}", archive=f"{cur['archive_size']}"
+                                f" ({100 * cur['archive_share']:.0f}%)")
+                bar.set_postfix(**post, refresh=False)
                 if cfg.eval_every_frames > 0 and c["frames"] >= c["next_eval_frames"]:
                     res = self.evaluate(cfg.eval_episodes, cfg.eval_seeds)["summary"]
                     c["next_eval_frames"] += cfg.eval_every_frames

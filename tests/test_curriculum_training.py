@@ -1,0 +1,83 @@
+"""The curricula inside the trainer: phases advance from rank 0's evaluation and every worker
+follows, curriculum state is in the checkpoint (a resumed run is bitwise the uninterrupted one,
+with 1 and 2 workers), progress is visible (metrics columns, curriculum.csv, curve.png)."""
+import csv
+import json
+
+import pytest
+from run_compare import same_tree
+
+from dualcl.train.checkpoint import load_checkpoint
+
+TINY = {
+    "seed": 1, "threads": 1, "episode_length": 12,
+    "task": {"scenario": "train", "catch_radius": 0.12, "evader_speed": 2.4},
+    "ppo": {"num_envs": 8, "rollout_steps": 12, "minibatches": 2, "epochs": 1, "actor_hidden": [16],
+            "critic_hidden": [16]},
+    "curriculum": {"kind": "dualcl", "eval_every_frames": 96, "eval_episodes": 6, "threshold": 0.0},
+    "eval_every_frames": 0, "final_eval_episodes": 0, "checkpoint_minutes": 0.0,
+}
+PER_ITER = 96  # 8 envs x 12 steps: one episode per env and iteration
+
+
+def _cfg(**over):
+    from dualcl.train.mappo import from_dict
+    from dualcl.train.trainer import TrainConfig
+    data = json.loads(json.dumps(TINY))
+    for k, v in over.items():
+        if isinstance(v, dict):
+            data[k] = {**data.get(k, {}), **v}
+        else:
+            data[k] = v
+    return from_dict(TrainConfig, data)
+
+
+def _rows(path):
+    return list(csv.DictReader(open(path)))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_resumed_curriculum_run_is_the_uninterrupted_one(tmp_path, workers):
+    from dualcl.train.trainer import train
+    train(_cfg(frames=4 * PER_ITER, workers=workers), tmp_path / "a", progress=False)
+    train(_cfg(frames=2 * PER_ITER, workers=workers), tmp_path / "b", progress=False)
+    train(_cfg(frames=4 * PER_ITER, workers=workers), tmp_path / "b", resume=True, progress=False)
+    (ta, ma), (tb, mb) = load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b")
+    assert same_tree(ta, tb)  # weights, envs, archives, phases: bitwise
+    cur_a, cur_b = _rows(tmp_path / "a" / "curriculum.csv"), _rows(tmp_path / "b" / "curriculum.csv")
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    assert strip(cur_a) == strip(cur_b) and len(cur_a) == 4
+    # threshold 0: every evaluation advances, one phase per iteration: 4 evaluations, phase 4
+    assert [int(r["new_phase"]) for r in cur_a] == [1, 2, 3, 4]
+    shards = ta["workers"] if workers > 1 else [ta]
+    phases = [int(s["curriculum"]["intrinsic"]["phase"]) for s in shards]
+    assert phases == [4] * workers  # every worker holds the same phase
+    assert ma["counters"]["curriculum_evals"] == 4
+
+
+def test_progress_is_visible_and_the_archive_fills(tmp_path):
+    from dualcl.curriculum.intrinsic import paper_schedule
+    from dualcl.train.trainer import train
+    # threshold above 1: the phase never advances, so the archive is never emptied
+    train(_cfg(frames=3 * PER_ITER, curriculum={"threshold": 1.5}), tmp_path / "r", progress=False)
+    rows = _rows(tmp_path / "r" / "metrics.csv")
+    assert {"phase", "d_c", "v_e", "archive_size", "archive_share", "curriculum_rate"} <= set(rows[0])
+    d_c, v_e = paper_schedule()[0]
+    assert all(int(r["phase"]) == 0 and float(r["d_c"]) == pytest.approx(d_c) and float(r["v_e"]) == v_e
+               for r in rows)
+    cur = _rows(tmp_path / "r" / "curriculum.csv")
+    assert len(cur) == 3 and all(r["advanced"] == "0" for r in cur)
+    assert (tmp_path / "r" / "curve.png").stat().st_size > 10_000
+    # every finished, uncaptured episode went to the archive (paper admission); at phase 0 (d_c 0.9,
+    # v_e 0) some are caught, so the archive holds at most the 24 episodes played
+    tensors, _ = load_checkpoint(tmp_path / "r")
+    stored = tensors["curriculum"]["external"]["archive"]["catch_radius"].shape[0]  # rows in the checkpoint
+    assert 0 < stored <= 3 * 8
+    # the metrics row of an iteration shows the archive as it was while that rollout played
+    assert [int(r["archive_size"]) for r in rows][0] == 0
+
+
+def test_curriculum_needs_the_training_distribution(tmp_path):
+    from dualcl.train.trainer import Trainer
+    with pytest.raises(ValueError, match="needs task.scenario = 'train'"):
+        Trainer(_cfg(task={"scenario": "empty"}), tmp_path / "x", progress=False)
