@@ -44,3 +44,22 @@ angelani:
     profile: release
     git_commit: e2db0fa1d0679125045bac3ad5545567624d29e4
     record: docs/results/tuning-angelani.json
+apf:
+  weights: {v_p: 1.0, obstacle_range: 0.2, wall_weight: 2.0, wall_range: 0.15, floor_weight: 2.0,
+    floor_range: 0.15, ceiling_weight: 2.0, ceiling_range: 0.15, lam: 0.3, mu: 1.0,
+    inter_range: .inf, inter_min_distance: 0.02}
+  tuning:
+    sampler: training
+    catch_radius: 0.12
+    evader_speed: 2.4
+    episodes: 500
+    seeds: [100]
+    objective: max capture rate, then min capture timestep
+    grid:
+      lam: [0.05, 0.1, 0.2, 0.3, 0.4, 0.5]
+      mu: [0.5, 1.0, 2.0, 4.0]
+    capture_rate: 0.344
+    capture_timestep: 643.02
+    profile: release
+    git_commit: 14d1939164059dfa1a20a81d4950dc81907ed60d
+    record: docs/results/tuning-apf.json

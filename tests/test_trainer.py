@@ -133,11 +133,18 @@ def test_trained_run_is_a_policy_for_eval_and_render(tmp_path):
     policy = resolve_policy(str(tmp_path / "run"))
     obs = torch.randn(5, 4, 70)
     a = policy(obs)
-    assert a.shape == (5, 4, 4) and a.abs().max() <= 1
+    assert a.shape == (5, 4, 4)  # unclipped, as the learner sends them (the env's profile maps them)
     assert torch.equal(resolve_policy(str(tmp_path / "run" / "checkpoint.pt"))(obs), a)  # same seed, same draw
     from dualcl.train.checkpoint import load_policy
     det = load_policy(tmp_path / "run", deterministic=True)
-    assert torch.equal(det(obs), det.actor.mean(obs).clamp(-1, 1)) and not torch.equal(det(obs), a)
+    assert torch.equal(det(obs), det.actor.mean(obs).float()) and not torch.equal(det(obs), a)
+    # `dualcl eval --deterministic` plays that mean and says so in its record
+    from dualcl.cli import main
+    out = tmp_path / "det.json"
+    assert main(["eval", "--policy", str(tmp_path / "run"), "--scenario", "empty", "--episodes", "2", "--seeds", "0",
+                 "--steps", "8", "--deterministic", "--no-progress", "--json", str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert record["policy"]["actions"] == "mean" and record["params"]["profile"] == "release"
     from dualcl.env.pursuit import EnvConfig
     res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=4, seeds=(0,), config=EnvConfig(episode_length=24),
                    progress=False)

@@ -380,3 +380,25 @@ def test_world_config_fields_mix_and_are_recorded():
     with pytest.raises(ValueError, match="drone_radius must be >= 0, got -0.1"):
         WorldConfig(drone_radius=-0.1)
     assert EnvConfig().world.profile == "release"  # the default world
+
+
+def test_release_speed_penalty_reads_the_clamped_speed():
+    """The release's physics engine clamps the speed to v_p before its penalty reads it, so a drone
+    pushing against the limit costs nothing; reading what the dynamics asked for (before the
+    clamp) costs -100 per such step."""
+    tasks = TaskBatch.single([[0.0, 0.0, 0.3]] + FAR, [0.0, 0.8, 0.6], evader_speed=0.0)
+    totals = {}
+    for reads in ("measured", "asked"):
+        from dualcl.env.pursuit import RewardConfig
+        env = PursuitEvasionEnv(1, EnvConfig(episode_length=60, rewards=RewardConfig(speed_penalty_reads=reads)))
+        env.reset(tasks)
+        a = hover(env)
+        a[0, 0, 3] = 1.0  # full thrust straight up: reaches 1 m/s and keeps pushing
+        total, pushed = 0.0, 0
+        for _ in range(50):
+            out = env.step(a)
+            total += out.reward[0, 0].item()
+            pushed += int(torch.linalg.vector_norm(env.drones.vel[0, 0]).item() > 1.0 - 1e-6)
+        totals[reads] = (total, pushed)
+    assert totals["measured"][1] > 10 and totals["measured"][0] == 0.0  # at the limit, unpunished
+    assert totals["asked"][0] <= -100 * 10

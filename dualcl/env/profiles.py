@@ -21,7 +21,7 @@ the profile's, :data:`PROFILE_REWARDS`).
 | drone_contact | True: drones are solid against each other | False |
 | downwash | 0.3 (kz of the release's downwash model; 0 = off) | 0 |
 | solid_arena | False: wall and ceiling are not physical, leaving them is penalised | True |
-| rewards: speed_penalty, out_of_arena_penalty | True (-100 per step each) | False |
+| rewards: speed_penalty, out_of_arena_penalty | True (-100 per step each; the speed penalty reads the speed after the clamp to v_p, as the release's does after its physics engine's clamp) | False |
 | layout_weighting | "joint": layout and spawn redrawn together on rejection | "uniform" within a count |
 
 Sources: ``shared/reference-notes.md`` (Crazyflie model, evader, arena) and the release's
@@ -51,8 +51,8 @@ PROFILES: dict[str, dict] = {
 }
 #: The reward switches each profile sets (fields of dualcl.env.pursuit.RewardConfig left None).
 PROFILE_REWARDS: dict[str, dict] = {
-    "release": dict(speed_penalty=True, out_of_arena_penalty=True),
-    "paper": dict(speed_penalty=False, out_of_arena_penalty=False),
+    "release": dict(speed_penalty=True, speed_penalty_reads="measured", out_of_arena_penalty=True),
+    "paper": dict(speed_penalty=False, speed_penalty_reads="asked", out_of_arena_penalty=False),
 }
 
 

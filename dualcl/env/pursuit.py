@@ -39,8 +39,12 @@ class RewardConfig:
 
     capture: float = 10.0  # to every drone, on each step where any drone is within d_c
     collision: float = -1.0  # to a drone within d_col of an obstacle surface
-    speed_penalty: bool | None = None  # release: -100 per step when a drone asks for more than v_p
+    speed_penalty: bool | None = None  # release: -100 per step when a drone flies faster than v_p
     speed_penalty_value: float = -100.0
+    # what the speed penalty reads: "measured" (the release: the speed after the physics' clamp to
+    # v_p, so it only catches what the clamp lets through: float rounding there, nothing here) or
+    # "asked" (the speed the dynamics asked for before the clamp: punishes pushing against v_p)
+    speed_penalty_reads: str | None = None
     # release: -100 per step beyond the wall and -100 above the ceiling (open arena); with a
     # solid arena, -100 per step when the wall or ceiling pushes the drone back
     out_of_arena_penalty: bool | None = None
@@ -66,6 +70,9 @@ class EnvConfig:
             self.world = WorldConfig(self.world)
         self.world = self.world.resolved()
         switches = PROFILE_REWARDS[self.world.profile]
+        if self.rewards.speed_penalty_reads not in (None, "asked", "measured"):
+            raise ValueError(f"rewards.speed_penalty_reads must be 'asked' or 'measured', "
+                             f"got {self.rewards.speed_penalty_reads!r}")
         self.rewards = type(self.rewards)(**{**self.rewards.__dict__, **{
             k: v for k, v in switches.items() if getattr(self.rewards, k) is None}})
         if self.episode_length < 1:
@@ -334,7 +341,8 @@ class PursuitEvasionEnv:
         rw = cfg.rewards
         reward = rw.capture * captured[:, None].float() + rw.collision * collision.float()
         if rw.speed_penalty:
-            reward = reward + rw.speed_penalty_value * (asked > cfg.max_speed + 1e-6).float()
+            speed = asked if rw.speed_penalty_reads == "asked" else torch.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
+            reward = reward + rw.speed_penalty_value * (speed > cfg.max_speed + 1e-6).float()
         if rw.out_of_arena_penalty:
             if w.solid_arena:  # the wall or the ceiling pushed the drone back
                 reward = reward + rw.out_of_arena_value * hit.float()

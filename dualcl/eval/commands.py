@@ -120,7 +120,8 @@ def cmd_eval(args) -> int:
         make_sampler(s, args.catch_radius, args.evader_speed, device, config)
     record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
                            args.seeds, device, config, _weights_file(args.weights), _parse_params(args.param),
-                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch)
+                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch,
+                           deterministic=args.deterministic)
     info = record["policy"]
     src = ""
     if info["kind"] == "heuristic":
@@ -276,6 +277,8 @@ def register(sub) -> None:
     _weights_arg(e)
     e.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override one weight of a built-in policy (repeatable), e.g. --param c_inter=0.3")
+    e.add_argument("--deterministic", action="store_true",
+                   help="trained policies: play the mean action instead of sampling (the default, as trained)")
     e.add_argument("--json", help="write the full record (results, parameters, version, commit, device, time) here")
     e.set_defaults(fn=cmd_eval)
 

@@ -114,11 +114,11 @@ def check_observation_layout(policy, spec: str, device: torch.device | str = "cp
 
 def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file="default",
                      params: dict | None = None, config: EnvConfig | None = None,
-                     allow_profile_mismatch: bool = False):
+                     allow_profile_mismatch: bool = False, deterministic: bool = False):
     """(policy, description) for a policy spec played in the world of ``config``; ``weights_file``
     and ``params`` apply to heuristics (``params`` also to other built-ins as constructor
     arguments). A trained policy from another world profile is refused unless
-    ``allow_profile_mismatch``."""
+    ``allow_profile_mismatch``; it plays its sampled actions, or the mean with ``deterministic``."""
     params = dict(params or {})
     world = (config or EnvConfig()).world
     if spec in HEURISTIC_CLASSES:
@@ -140,7 +140,7 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     if params:
         raise ValueError(f"--param applies to built-in policies only, not to {spec!r}")
     try:
-        policy = resolve_policy(spec, device=device)
+        policy = resolve_policy(spec, device=device, deterministic=deterministic)
     except ImportError as e:
         raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
                          f"(dualcl.train.checkpoint) is not available: {e}") from None
@@ -148,7 +148,8 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
     check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
     return policy, {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
-                    "path": str(Path(spec).resolve()), "trained_in_profile": trained_in}
+                    "path": str(Path(spec).resolve()), "trained_in_profile": trained_in,
+                    "actions": "mean" if deterministic else "sampled"}
 
 
 def _jsonable(obj):
@@ -171,12 +172,14 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
                   evader_speed: float = TARGET_EVADER_SPEED, episodes: int = 1000, seeds=(0, 1, 2),
                   device: torch.device | str = "cpu", config: EnvConfig | None = None,
                   weights_file="default", params: dict | None = None, progress: bool = True,
-                  policy=None, policy_info: dict | None = None, allow_profile_mismatch: bool = False) -> dict:
+                  policy=None, policy_info: dict | None = None, allow_profile_mismatch: bool = False,
+                  deterministic: bool = False) -> dict:
     """``dualcl eval``: one policy on one or more scenarios; the full JSON record."""
     config = config or EnvConfig()
     start = time.perf_counter()
     if policy is None:
-        policy, policy_info = load_policy_spec(spec, device, weights_file, params, config, allow_profile_mismatch)
+        policy, policy_info = load_policy_spec(spec, device, weights_file, params, config, allow_profile_mismatch,
+                                               deterministic)
     results = {}
     for name in scenarios:
         sampler = make_sampler(name, catch_radius, evader_speed, device, config)

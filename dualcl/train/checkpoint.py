@@ -104,7 +104,7 @@ def load_checkpoint(path: Path, device="cpu") -> tuple[dict, dict]:
 
 def load_policy(path, device="cpu", deterministic: bool = False, seed: int = 0):
     """The trained policy of a run folder or checkpoint file: sampled actions from a generator
-    seeded with ``seed`` (default), or clip(mean) with ``deterministic=True``."""
+    seeded with ``seed`` (default), or the mean with ``deterministic=True``."""
     from dualcl.policies.networks import Actor, TrainedPolicy
     from dualcl.train.mappo import MAPPOConfig, from_dict
 

@@ -104,7 +104,7 @@ class TrainConfig:
     eval_seeds: list[int] = field(default_factory=lambda: [1000])
     final_eval_episodes: int = 1000  # after the last update (0 = off)
     final_eval_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
-    eval_deterministic: bool = False  # evaluate clip(mean) instead of the sampled policy as trained
+    eval_deterministic: bool = False  # evaluate the mean action instead of the sampled policy as trained
     checkpoint_minutes: float = 5.0
     max_minutes: float = 0.0  # stop after this much training wall-clock (0 = only ``frames`` stops)
 
