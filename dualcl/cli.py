@@ -25,7 +25,6 @@ def _policy_label(spec: str) -> str:
 
 
 def cmd_render(args) -> int:
-    from dualcl.env.profiles import WorldConfig
     from dualcl.env.pursuit import EnvConfig
     from dualcl.env.scenarios import get_scenario
     from dualcl.eval.experiments import load_policy_spec
@@ -33,7 +32,8 @@ def cmd_render(args) -> int:
     from dualcl.eval.rollout import record_episode
 
     device = pick_device(args.device)
-    config = EnvConfig(episode_length=args.steps, world=WorldConfig(args.profile))
+    from dualcl.eval.commands import world_config
+    config = EnvConfig(episode_length=args.steps, world=world_config(args))
     sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
                            device=device)
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))

@@ -35,7 +35,7 @@ import dataclasses
 from dataclasses import dataclass
 
 PROFILE_NAMES = ("release", "paper")
-EVADER_LAWS = ("release", "paper")
+EVADER_LAWS = ("release", "paper", "baseline")  # baseline: the release's heuristic-baseline env (2fe06e3)
 LAYOUT_WEIGHTINGS = ("joint", "uniform")
 
 #: The value of every profile-set field in each profile (see the module docstring).
@@ -61,7 +61,7 @@ class WorldConfig:
     """The world: a profile name and one field per paper/release difference (None = the profile's)."""
 
     profile: str = "release"
-    evader_law: str | None = None  # "release" | "paper"
+    evader_law: str | None = None  # "release" | "paper" | "baseline" (the release's heuristics' env)
     evader_sees_drones: str | None = None  # "before" | "after" the drones' step
     substeps: int | None = None  # physics substeps per 16 ms step (rate loop and rotor lag each)
     clip_actions: bool | None = None  # True: actions clipped to [-1, 1]; False: the release's mapping

@@ -34,6 +34,26 @@ def _profile_args(p) -> None:
                    help="world profile: release (the authors' code, default) or paper (the printed equations)")
     p.add_argument("--allow-profile-mismatch", action="store_true",
                    help="play a trained policy in another world profile than it was trained in")
+    p.add_argument("--world", action="append", metavar="FIELD=VALUE", default=[],
+                   help="set one field of the world profile (repeatable), e.g. --world evader_law=baseline "
+                        "(fields: dualcl/env/profiles.py WorldConfig)")
+
+
+def world_config(args):
+    """WorldConfig of --profile and its --world FIELD=VALUE overrides (YAML values, checked)."""
+    import dataclasses
+
+    import yaml
+
+    from dualcl.env.profiles import WorldConfig
+    names = {f.name for f in dataclasses.fields(WorldConfig)} - {"profile"}
+    over = {}
+    for item in getattr(args, "world", None) or []:
+        key, sep, value = item.partition("=")
+        if not sep or key not in names:
+            raise ValueError(f"--world {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(names))}")
+        over[key] = yaml.safe_load(value)
+    return WorldConfig(args.profile, **over)
 
 
 def _weights_arg(p) -> None:
@@ -48,8 +68,7 @@ def _setup(args) -> tuple[torch.device, EnvConfig]:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.threads:
         torch.set_num_threads(args.threads)
-    from dualcl.env.profiles import WorldConfig
-    return _device(args.device), EnvConfig(episode_length=args.steps, world=WorldConfig(args.profile))
+    return _device(args.device), EnvConfig(episode_length=args.steps, world=world_config(args))
 
 
 def _weights_file(text: str):
@@ -196,6 +215,7 @@ def _command(sub: str, args, *parts) -> str:
         extra.append(f"--threads {args.threads}")
     if args.profile != "release":
         extra.append(f"--profile {args.profile}")
+    extra += [f"--world {w}" for w in getattr(args, "world", None) or []]
     if getattr(args, "weights", "default") != "default":
         extra.append(f"--weights {args.weights}")
     return " ".join(["dualcl", sub, *parts, *extra])
@@ -244,7 +264,7 @@ def cmd_experiment(args) -> int:
     weights_note = (f"tuned weights of configs/{default_weights_file(config.world.profile).name}"
                     if weights == "default" else
                     "dataclass default weights" if weights is None else f"weights of {weights}")
-    md = [f"# {title}", "", f"World profile: **{config.world.profile}** (dualcl/env/profiles.py).", "",
+    md = [f"# {title}", "", f"World profile: **{config.world.describe()}** (dualcl/env/profiles.py).", "",
           f"Command: `{command}`", "",
           f"Wall-clock: {_fmt_minutes(result['wall_s'])} on {MACHINE_NOTE} ({result['device_name']}, "
           f"torch {result['torch']}, {result['torch_threads']} threads); "

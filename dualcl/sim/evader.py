@@ -126,4 +126,30 @@ def evader_direction_release_components(e: tuple, drones: tuple, arena: Arena,
     return fx / n, fy / n, fz / n
 
 
-EVADER_LAW_FUNCTIONS = {"paper": evader_direction_components, "release": evader_direction_release_components}
+def evader_direction_baseline_components(e: tuple, drones: tuple, arena: Arena,
+                                         slots: tuple[ObstacleSlot, ...]) -> tuple:
+    """The law of the release's heuristic-baseline environment (commit 2fe06e3,
+    ``hideandseek_circle_baseline.py``, the environment the heuristics of Table I were evaluated
+    in): as the release's, with 1e-9 regularisers, but each obstacle pushes like a ball around its
+    centre point (x, y, height / 2): (x_e - c) / (|x_e - c| - r)^2 (unit direction over distance
+    times |x_e - c| / (|x_e - c| - r))."""
+    eps = 1e-9
+    ex, ey, ez = e
+    d = [e[k][:, None] - drones[k] for k in range(3)]
+    dist = torch.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) + eps
+    fx, fy, fz = ((c / (dist * dist)).sum(-1) for c in d)
+    r = torch.sqrt(ex * ex + ey * ey)
+    k = -1.0 / ((arena.radius - r) ** 2 + eps)
+    fx, fy = fx + ex * k, fy + ey * k
+    fz = fz + 1.0 / (ez + eps) - 1.0 / (arena.height - ez + eps)
+    for o in slots:
+        cx, cy, cz = ex - o.x, ey - o.y, ez - 0.5 * o.height
+        gap = torch.sqrt(cx * cx + cy * cy + cz * cz) - o.radius + eps
+        w = o.active.to(ex.dtype) / (gap * gap)
+        fx, fy, fz = fx + cx * w, fy + cy * w, fz + cz * w
+    n = torch.sqrt(fx * fx + fy * fy + fz * fz) + eps
+    return fx / n, fy / n, fz / n
+
+
+EVADER_LAW_FUNCTIONS = {"paper": evader_direction_components, "release": evader_direction_release_components,
+                        "baseline": evader_direction_baseline_components}
