@@ -153,3 +153,14 @@ def test_micro_batches_accumulate_the_minibatch_gradient():
         assert not torch.equal(q, b)  # the update moved every tensor
     for k in ("policy_loss", "value_loss", "approx_kl"):
         assert s1[k] == pytest.approx(s2[k], rel=1e-3, abs=1e-6)
+
+
+def test_update_flops_per_env_step_by_hand():
+    """The figure bench train divides by: per env-step, 4 epochs x (forward + backward ~ 3 forwards)
+    of the actor on 4 observations and of the critic. Actor [70, 256, 128, 128, 4]: 2 x 67,584 FLOPs
+    per drone; heads critic [124, 256, 128, 128, 4]: 2 x 81,408; state+id critic [128, ..., 1] per drone:
+    2 x 82,048."""
+    from dualcl.bench.train import update_flops_per_env_step
+    from dualcl.train.mappo import MAPPOConfig
+    assert update_flops_per_env_step(MAPPOConfig(critic_input="heads")) == 12 * (4 * 2 * 67_584 + 2 * 81_408)
+    assert update_flops_per_env_step(MAPPOConfig()) == 12 * (4 * 2 * 67_584 + 4 * 2 * 82_048)

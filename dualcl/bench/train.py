@@ -15,6 +15,12 @@ the whole PPO loss), fp32 / bf16 everywhere. ``--workers N`` runs N data-paralle
 (dualcl.train.parallel), ``--micro-batch`` sets ppo.micro_batch. A warm-up iteration (compilation
 included) is not timed; its seconds are reported. The median iteration is reported next to the total, because on a shared
 machine single iterations can stall when another process takes a core.
+
+Against the machine's limit: before the rows, bf16 and fp32 matmuls of the actor's layer shapes are
+timed (dualcl.train.precision, what ``auto_precision`` measures) and the precision it would pick is
+printed; each row gives the update's achieved GFLOP/s (its matmul FLOPs per env-step, forward and
+backward of both networks for every epoch, times the update's env-steps/s) as a share of the
+measured matmul rate of the precision the mode uses.
 """
 from __future__ import annotations
 
@@ -29,7 +35,6 @@ import torch
 
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
-from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout
 from dualcl.train.parallel import launch
 
@@ -67,7 +72,7 @@ def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, thre
     if cfg.compile:
         env.compile(dynamic=False)
     learner = MAPPO(cfg, OBS_DIM, STATE_DIM, env.num_drones, device=device, seed=0,
-                    hover_thrust=CrazyflieParams().hover_thrust_action, world=world)
+                    hover_thrust=env.dynamics.hover_thrust_action, world=world)
     st = RolloutStorage(cfg.rollout_steps, local, env.num_drones, OBS_DIM, STATE_DIM, 4, device)
     obs, state = env.reset()
 
@@ -95,6 +100,23 @@ def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, thre
             "rollout_share": sum(roll) / sum(tot), "seconds": sum(tot)}
 
 
+def _mlp_flops(dims: list[int]) -> int:
+    """Multiply-add FLOPs of one forward pass of an MLP with these layer widths."""
+    return sum(2 * a * b for a, b in zip(dims[:-1], dims[1:]))
+
+
+def update_flops_per_env_step(cfg: MAPPOConfig, obs_dim: int = OBS_DIM, state_dim: int = STATE_DIM,
+                              agents: int = 4) -> float:
+    """Matmul FLOPs of the PPO update per env-step: every epoch runs forward + backward (~3x the
+    forward) of the actor on each drone's observation and of the critic on its inputs."""
+    actor = agents * _mlp_flops([obs_dim, *cfg.actor_hidden, 4])
+    if cfg.critic_input == "heads":
+        critic = _mlp_flops([state_dim, *cfg.critic_hidden, agents])
+    else:
+        critic = agents * _mlp_flops([state_dim + agents, *cfg.critic_hidden, 1])
+    return 3.0 * cfg.epochs * (actor + critic)
+
+
 def main(args) -> int:
     device = torch.device(args.device)
     if getattr(args, "threads", None):
@@ -109,23 +131,36 @@ def main(args) -> int:
             "load_avg_before": os.getloadavg() if hasattr(os, "getloadavg") else None,
             "network": "actor/critic MLP [256, 128, 128] + LayerNorm", "rollout_steps": 64,
             "epochs": 4, "minibatches": 16}
+    from dualcl.train.precision import choose, layer_shapes
+    prec = choose(layer_shapes(OBS_DIM, MAPPOConfig().actor_hidden), device)
+    info["precision"] = prec
+    _log(f"bench train: matmul rate at the actor's shapes: fp32 {prec['fp32_gflops']:.0f} GFLOP/s, bf16 "
+         f"{prec['bf16_gflops']:.0f} GFLOP/s -> auto_precision would pick {'bf16' if prec['bf16'] else 'fp32'}")
     rows = []
     for E in args.train_envs:
         for m in modes:
             _log(f"bench train: {m}, {E} envs ...")
             r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0,
                            args.micro_batch)
+            cfg = MAPPOConfig(**MODES[m])
+            r["update_gflops"] = r["update_env_steps_per_s"] * update_flops_per_env_step(cfg) / 1e9
+            # the whole machine's rate: the matmul rate was measured with this process's threads
+            r["matmul_gflops"] = prec["bf16_gflops" if cfg.bf16 else "fp32_gflops"]
+            r["share_of_matmul_rate"] = r["update_gflops"] / r["matmul_gflops"]
             rows.append(r)
             _log(f"  {r['env_steps_per_s']:,.0f} env-steps/s (rollout {r['rollout_env_steps_per_s']:,.0f}, "
                  f"update {r['update_env_steps_per_s']:,.0f}, rollout share {100 * r['rollout_share']:.0f}%)")
     info["load_avg_after"] = os.getloadavg() if hasattr(os, "getloadavg") else None
+    print(f"matmul rate at the actor's shapes ({prec['threads']} threads): fp32 {prec['fp32_gflops']:.0f} GFLOP/s, "
+          f"bf16 {prec['bf16_gflops']:.0f} GFLOP/s (x{prec['speedup']:.1f}): auto_precision picks "
+          f"{'bf16' if prec['bf16'] else 'fp32'} on {prec['machine']['cpu']}")
     print("| mode | envs | workers x threads | micro-batch | end-to-end env-steps/s | median iteration | rollout env-steps/s "
-          "| update env-steps/s | time in rollout | warm-up s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| update env-steps/s | update GFLOP/s | of the matmul rate | time in rollout | warm-up s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['mode']} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['micro_batch'] or 'whole'} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
-              f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | "
-              f"{100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
+              f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | {r['update_gflops']:.0f} | "
+              f"{100 * r['share_of_matmul_rate']:.0f}% | {100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
     print(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs, AMX bf16: {amx}, "
           f"load average before/after: {info['load_avg_before']} / {info['load_avg_after']}")
     if args.json:
