@@ -114,7 +114,7 @@ def test_checkpoint_with_another_observation_layout_is_refused(tmp_path, capsys,
     # The trainer's loader raises ValueError on a layout mismatch; eval surfaces its message.
     fake = types.ModuleType("dualcl.train.checkpoint")
 
-    def load_policy(path, device="cpu"):
+    def load_policy(path, device="cpu", deterministic=False):
         raise ValueError(f"{path}: checkpoint observation layout (obs_dim 64) does not match the "
                          "environment's OBS_LAYOUT (obs_dim 70)")
     fake.load_policy = load_policy
@@ -130,12 +130,12 @@ def test_checkpoint_with_another_observation_layout_is_refused(tmp_path, capsys,
 
         def __call__(self, obs):
             return torch.zeros(*obs.shape[:2], 4)
-    fake.load_policy = lambda path, device="cpu": Declares()
+    fake.load_policy = lambda path, device="cpu", deterministic=False: Declares()
     rc, _, err = run_cli(capsys, "eval", "--policy", str(ckpt), "--scenario", "empty", *FAST)
     assert rc == 2 and "observations of size 64" in err
 
     net = torch.nn.Linear(64, 4)
-    fake.load_policy = lambda path, device="cpu": net
+    fake.load_policy = lambda path, device="cpu", deterministic=False: net
     rc, _, err = run_cli(capsys, "eval", "--policy", str(ckpt), "--scenario", "empty", *FAST)
     assert rc == 2 and "does not accept this environment's observations" in err
 

@@ -46,6 +46,7 @@ def _fixed_batch(learner, R=16, N=4, seed=0):
 
 def _grad_job(world, critic_input):
     """Rank r computes the loss on rows r, r + size, ... of the same batch, then averages."""
+    torch.set_num_threads(1)  # as the trainer's workers: equal thread counts give bitwise equal Adam steps
     learner = MAPPO(MAPPOConfig(**SMALL, critic_input=critic_input), OBS_DIM, STATE_DIM, 4, seed=5, world=world)
     batch = _fixed_batch(learner)
     rows = torch.arange(world.rank, 16, world.size)
