@@ -52,6 +52,7 @@ from tqdm import tqdm
 from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv, RewardConfig
 from dualcl.train import checkpoint as ckpt
+from dualcl.train import lock as run_lock
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout, from_dict, to_dict
 from dualcl.train.parallel import SOLO, World
 from dualcl.yamlio import read_yaml_mapping
@@ -76,6 +77,9 @@ class CurriculumConfig:
     eval_every_frames: int = 5_000_000  # phase evaluations (rank 0)
     eval_episodes: int = 1000
     eval_seed: int = 5000  # + the number of the evaluation: fresh tasks each time
+    # the phase is judged on the mean action, as the release evaluates (its scripts/train_cl.py,
+    # eval.py); the policy's sampling noise costs ~1.5 points of capture rate early in training
+    eval_deterministic: bool = True
     p: float = 0.7  # share of tasks replayed from the archive
     capacity: int = 2000  # archive rows (per worker)
     admission: str | None = None  # paper (uncaptured episodes) | release (closest approach rule)
@@ -136,10 +140,12 @@ SPEED_KEYS = ("ppo.bf16", "ppo.bf16_rollout", "ppo.compile", "ppo.micro_batch", 
 
 
 def config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ (ignoring RUN_LOCAL_KEYS at the top level and SPEED_KEYS)."""
+    """Dotted keys whose values differ (ignoring RUN_LOCAL_KEYS at the top level and SPEED_KEYS).
+    ``a`` is the saved config: a key it lacks (added to the code after the run started) counts as
+    equal to ``b``'s value, so older runs resume with the new key at its current default."""
     out = []
     for k in sorted(set(a) | set(b)):
-        if not prefix and k in RUN_LOCAL_KEYS or f"{prefix}{k}" in SPEED_KEYS:
+        if not prefix and k in RUN_LOCAL_KEYS or f"{prefix}{k}" in SPEED_KEYS or k not in a:
             continue
         va, vb = a.get(k), b.get(k)
         if isinstance(va, dict) and isinstance(vb, dict):
@@ -197,6 +203,21 @@ class Trainer:
                  world: World = SOLO):
         check_workers(cfg)
         self.cfg, self.run_dir, self.world = cfg, Path(run_dir), world
+        # one owner per run folder (dualcl.train.lock), taken before anything is written, held until run() ends
+        self.lock = run_lock.acquire(self.run_dir, create=not resume) if world.is_main else None
+        try:
+            if world.is_main and not resume:
+                run_lock.refuse_used_folder(self.run_dir)
+            self._setup(cfg, resume, progress, world)
+        except BaseException:
+            self.release_lock()
+            raise
+
+    def release_lock(self) -> None:
+        if getattr(self, "lock", None) is not None:
+            self.lock.release()
+
+    def _setup(self, cfg: TrainConfig, resume: bool, progress: bool, world: World) -> None:
         self.progress = progress and world.is_main
         if cfg.threads > 0 or cfg.workers > 1:
             torch.set_num_threads(cfg.threads if cfg.threads > 0 else 1)
@@ -272,7 +293,9 @@ class Trainer:
 
     def _restore(self) -> None:
         tensors, meta = ckpt.load_checkpoint(self.run_dir, self.device)
-        diff = config_diff(meta["config"], to_dict(self.cfg))
+        saved = dict(meta["config"])
+        saved.setdefault("world", to_dict(WorldConfig("paper")))  # runs from before the profiles: paper world
+        diff = config_diff(saved, to_dict(self.cfg))
         if diff:
             raise ValueError(f"run directory {self.run_dir} belongs to another configuration: " + "; ".join(diff))
         try:
@@ -358,7 +381,7 @@ class Trainer:
         if self.world.is_main:
             from dualcl.eval.evaluate import evaluate
             from dualcl.policies.networks import TrainedPolicy
-            policy = TrainedPolicy(self.learner.actor, deterministic=cfg.eval_deterministic,
+            policy = TrainedPolicy(self.learner.actor, deterministic=cfg.curriculum.eval_deterministic,
                                    seed=cfg.curriculum.eval_seed + c["curriculum_evals"])
             sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
             threads = torch.get_num_threads()
@@ -402,6 +425,12 @@ class Trainer:
         return bool(flags[0] > 0), bool(flags[1] > 0)
 
     def run(self) -> dict:
+        try:
+            return self._run()
+        finally:
+            self.release_lock()
+
+    def _run(self) -> dict:
         cfg, c, main = self.cfg, self.counters, self.world.is_main
         if main:
             try:
