@@ -6,9 +6,11 @@ geometry) -> ``dualcl.env`` (TaskBatch, the batched environment, scenarios, feas
 """
 __version__ = "0.1.0"
 
-from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT, STATE_DIM, STATE_LAYOUT, EnvConfig, PursuitEvasionEnv, RewardConfig  # noqa: E402
+from dualcl.env.pursuit import (OBS_DIM, OBS_LAYOUT, STATE_DIM, STATE_LAYOUT, EnvConfig, PursuitEvasionEnv,  # noqa: E402
+                                RewardConfig, StepOutput)
 from dualcl.env.scenarios import SCENARIO_NAMES, TrainingTaskSampler, get_scenario  # noqa: E402
+from dualcl.env.spaces import Box  # noqa: E402
 from dualcl.env.task import TaskBatch  # noqa: E402
 
 __all__ = ["PursuitEvasionEnv", "EnvConfig", "RewardConfig", "TaskBatch", "TrainingTaskSampler", "get_scenario",
-           "SCENARIO_NAMES", "OBS_LAYOUT", "OBS_DIM", "STATE_LAYOUT", "STATE_DIM"]
+           "SCENARIO_NAMES", "OBS_LAYOUT", "OBS_DIM", "STATE_LAYOUT", "STATE_DIM", "StepOutput", "Box"]

@@ -17,11 +17,14 @@ angular velocity in the body frame. Observation layouts: :data:`OBS_LAYOUT`, :da
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 
+import numpy as np
 import torch
 
 from dualcl.env.profiles import PROFILE_REWARDS, WorldConfig
+from dualcl.env.spaces import Box
 from dualcl.env.task import TaskBatch
 from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.sim.dynamics import DT, CrazyflieDynamics, DroneComponents, DroneState
@@ -116,8 +119,12 @@ class StepOutput:
     obs: torch.Tensor  # [E, N, OBS_DIM]
     state: torch.Tensor  # [E, STATE_DIM]
     reward: torch.Tensor  # [E, N]
-    done: torch.Tensor  # [E] bool; True on the last step (t = T) of an episode
+    done: torch.Tensor  # [E] bool; True on the last step (t = T) of an episode; = terminated | truncated
     info: dict  # per-step flags; "episode" (finished episodes' stats) and "final_obs"/"final_state" when any done
+    # Gymnasium's split of done: episodes never end early (a capture does not end one), so
+    # terminated is all False and truncated is the time limit (t = T), equal to done
+    terminated: torch.Tensor | None = None  # [E] bool
+    truncated: torch.Tensor | None = None  # [E] bool
 
 
 class PursuitEvasionEnv:
@@ -143,7 +150,10 @@ class PursuitEvasionEnv:
                                           downwash=w.downwash)
         self._evader_law = EVADER_LAW_FUNCTIONS[w.evader_law]
         self.task_sampler = task_sampler
+        # the env's only source of randomness (the physics is deterministic): the task sampler and
+        # the automatic resets draw from it; reset(seed=...) reseeds it
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.dtype = torch.float32  # of the whole state; actions are cast to it
         N = NUM_DRONES
         # others[i] = the other drones of drone i, in increasing order: [N, N-1].
         self._others = torch.tensor([[j for j in range(N) if j != i] for i in range(N)], device=self.device)
@@ -168,8 +178,133 @@ class PursuitEvasionEnv:
         self._step_fn = torch.compile(self._advance, **kwargs)
         return self
 
-    def reset(self, tasks: TaskBatch | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Start every copy from ``tasks`` (or from the sampler). Returns (obs, state)."""
+    # ------------------------------------------------------------------ spaces
+    # Bounds that the simulation guarantees (up to float32 rounding, which Box.contains allows),
+    # for tasks whose obstacles lie inside the arena (disc within the wall, height <= arena
+    # height: every sampler, the plus-cell layouts and the built-in scenarios; TaskBatch itself
+    # does not enforce it). Infinite where nothing bounds the value.
+    def _drone_speed_bound(self) -> float:
+        """The dynamics clamp each drone's speed to v_p; with drone contact an inelastic push can
+        pass speed from one drone to another (a pair's kinetic energy never grows), so a drone
+        can hold at most all N drones' energy: speed <= sqrt(N) v_p."""
+        v = self.config.max_speed
+        return v * math.sqrt(self.num_drones) if self.world.drone_contact else v
+
+    def _drone_reach(self) -> tuple[float, float]:
+        """(|x|, |y| bound, z upper bound) of a drone's position. Solid arena: the wall and the
+        ceiling hold it, except on top of an obstacle as tall as the arena (its centre then sits
+        half a body height above). Open arena (release): nothing holds it, so the bound is how
+        far it can get in one episode: T dt at twice its speed bound (the spare half covers what
+        obstacle push-outs and drone contacts add) beyond the arena."""
+        R, H = self.arena.radius, self.arena.height
+        if self.world.solid_arena:
+            return R, H + self.world.drone_half_height
+        margin = 2 * self._drone_speed_bound() * self.config.episode_length * self.config.dt
+        return R + margin, H + margin
+
+    def _own_bounds(self) -> list[tuple[float, float]]:
+        P, Z = self._drone_reach()
+        v, inf = self._drone_speed_bound(), math.inf
+        b = {"pos": [(-P, P), (-P, P), (0.0, Z)],  # z >= 0: a spawn may sit on the floor
+             "quat": [(-1.0, 1.0)] * 4,
+             "vel": [(-v, v)] * 3,
+             "ang_vel_body": [(-inf, inf)] * 3,  # no hard limit on body rates
+             "heading": [(-1.0, 1.0)] * 3, "up": [(-1.0, 1.0)] * 3,  # unit vectors
+             "throttle": [(0.0, 1.0)] * 4}
+        return [x for name, _ in OWN_STATE for x in b[name]]
+
+    def _space(self, bounds: list[tuple[float, float]], batch: tuple[int, ...]) -> Box:
+        low, high = torch.tensor(bounds, dtype=self.dtype, device=self.device).T
+        shape = batch + (len(bounds),)
+        return Box(low.expand(shape), high.expand(shape), shape, self.dtype)
+
+    @property
+    def observation_space(self) -> Box:
+        """Box of ``obs`` [num_envs, num_drones, OBS_DIM] (see :data:`OBS_LAYOUT`).
+
+        Own state: position within the arena (:meth:`_drone_reach`: the arena radius, plus in an
+        open arena the distance a drone can fly in an episode), quaternion, heading and up
+        components in [-1, 1], velocity components within the speed bound (v_p; sqrt(N) v_p with
+        drone contact, :meth:`_drone_speed_bound`), body rates unbounded (no hard limit),
+        throttles in [0, 1]. The evader stays inside the arena (its wall is always solid); its
+        velocity is unbounded: its speed is per task and the env accepts any, and push-outs of
+        obstacles move it further than its speed. Time fraction in [0, 1]. Obstacle slots: axis
+        offsets within arena radius + drone reach, height in [0, arena height], radius in
+        [0, arena radius], active in {0, 1}; an inactive slot is all zeros (inside these ranges).
+        """
+        R, H = self.arena.radius, self.arena.height
+        P, Z = self._drone_reach()
+        inf = math.inf
+        rel_xy = R + P  # evader or obstacle axis (inside the arena) minus a drone's position
+        b = self._own_bounds()
+        b += [(-rel_xy, rel_xy), (-rel_xy, rel_xy), (-Z, H)]  # evader_rel_pos
+        b += [(-inf, inf)] * 3  # evader_rel_vel
+        b += [(-2 * P, 2 * P), (-2 * P, 2 * P), (-Z, Z)] * (self.num_drones - 1)  # others_rel_pos
+        b += self._evader_bounds()
+        b += [(-rel_xy, rel_xy), (-rel_xy, rel_xy), (0.0, H), (0.0, R), (0.0, 1.0)] * MAX_OBSTACLES
+        return self._space(b, (self.num_envs, self.num_drones))
+
+    @property
+    def state_space(self) -> Box:
+        """Box of ``state`` [num_envs, STATE_DIM] (see :data:`STATE_LAYOUT`); the same bounds as
+        :attr:`observation_space`, obstacles absolute (axis within the arena)."""
+        R, H = self.arena.radius, self.arena.height
+        b = self._own_bounds() * self.num_drones + self._evader_bounds()
+        b += [(-R, R), (-R, R), (0.0, H), (0.0, R), (0.0, 1.0)] * MAX_OBSTACLES
+        return self._space(b, (self.num_envs,))
+
+    def _evader_bounds(self) -> list[tuple[float, float]]:
+        """evader_pos, evader_vel, time_fraction."""
+        R, H, inf = self.arena.radius, self.arena.height, math.inf
+        return [(-R, R), (-R, R), (0.0, H)] + [(-inf, inf)] * 3 + [(0.0, 1.0)]
+
+    @property
+    def action_space(self) -> Box:
+        """Box of the actions [num_envs, num_drones, 4] (roll, pitch, yaw rate, thrust): [-1, 1].
+        The ``paper`` world clips actions to it; the ``release`` world (``clip_actions`` False)
+        accepts values outside it too (rates scale on past pi rad/s, thrust saturates at the
+        rotors): [-1, 1] is there the nominal range, not a limit."""
+        return self._space([(-1.0, 1.0)] * 4, (self.num_envs, self.num_drones))
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, mode: str = "rgb_array", env_index: int = 0):
+        """Top view of copy ``env_index`` now: arena, obstacles, drones and evader, as an
+        [H, W, 3] uint8 RGB array (drawn by dualcl.eval.render, as the episode figures)."""
+        if mode != "rgb_array":
+            raise ValueError(f"render mode {mode!r} is not supported; the env renders 'rgb_array' only")
+        if self.tasks is None:
+            raise RuntimeError("call reset() before render()")
+        if not 0 <= env_index < self.num_envs:
+            raise IndexError(f"env_index {env_index} is outside 0..{self.num_envs - 1}")
+        # lazy: dualcl.eval imports this module
+        from dualcl.eval.render import top_view_image
+        from dualcl.eval.rollout import Episode
+        i, task = env_index, self.tasks[env_index]
+        act = task.obstacle_active[0]
+        obstacles = [(float(x), float(y), float(h), float(r)) for (x, y), h, r in
+                     zip(task.obstacle_xy[0][act].tolist(), task.obstacle_height[0][act].tolist(),
+                         task.obstacle_radius[0][act].tolist())]
+        # a one-state episode record: the episode drawing shows it as markers at the current poses
+        ep = Episode(self.drones.pos[i:i + 1].cpu().numpy(), self.evader_pos[i:i + 1].cpu().numpy(),
+                     captured=False, capture_step=0, collisions=int(self.ep_collisions[i]),
+                     min_distance=float(self.ep_min_distance[i]), obstacles=obstacles,
+                     catch_radius=float(task.catch_radius[0]), evader_speed=float(task.evader_speed[0]),
+                     dt=self.config.dt, arena_radius=self.arena.radius, arena_height=self.arena.height)
+        t = int(self.t[i])
+        return top_view_image(ep, title=f"env {i}  |  t = {t * self.config.dt:.2f} s (step {t})")
+
+    def reset(self, tasks: TaskBatch | None = None, seed: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Start every copy from ``tasks`` (or from the sampler). Returns (obs, state).
+
+        ``seed`` (an int) first reseeds the env's generator, from which the task sampler and the
+        automatic resets draw: as the physics is deterministic, that reseeds the whole env (the same
+        seed and actions replay the same run). A sampler's own random state, if it keeps one (a
+        curriculum's archive), is not the env's and is not reseeded.
+        """
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+                raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+            self.generator.manual_seed(int(seed))
         if tasks is None:
             if self.task_sampler is None:
                 raise ValueError("reset() needs a TaskBatch when the env has no task_sampler")
@@ -206,11 +341,13 @@ class PursuitEvasionEnv:
         return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
                               self._slots_evader)
 
-    def step(self, actions: torch.Tensor) -> StepOutput:
-        """Advance every copy by one step with CTBR actions [num_envs, num_drones, 4] in [-1, 1]."""
+    def step(self, actions) -> StepOutput:
+        """Advance every copy by one step with CTBR actions [num_envs, num_drones, 4] in [-1, 1]
+        (see :attr:`action_space`): a torch tensor or numpy array of any floating dtype on any
+        device, cast to the env's float32 and device (the state's dtype never changes)."""
         if self.tasks is None:
             raise RuntimeError("call reset() before step()")
-        self._check_actions(actions)
+        actions = self._check_actions(actions)
         counters = tuple(getattr(self, k) for k in self._EPISODE_FIELDS)
         (self._drones, self._evader, self._evader_vel, self.t, counters, reward, captured, collision,
          hit, contacts, min_dist, obs, state) = self._step_fn(
@@ -234,7 +371,8 @@ class PursuitEvasionEnv:
                                "tasks": self.tasks.clone()}
             info["final_obs"], info["final_state"] = obs, state
             obs, state = self._auto_reset(done)
-        return StepOutput(obs, state, reward, done, info)
+        # no early termination: time limit only (a fresh tensor each, like done)
+        return StepOutput(obs, state, reward, done, info, terminated=torch.zeros_like(done), truncated=done.clone())
 
     _EPISODE_FIELDS = ("ep_captured", "ep_capture_step", "ep_collisions", "ep_return", "ep_min_distance",
                        "ep_out_of_arena", "ep_drone_contacts")
@@ -260,23 +398,30 @@ class PursuitEvasionEnv:
         self.generator.set_state(d["generator"])
 
     # ------------------------------------------------------------------ internals
-    def _check_actions(self, actions) -> None:
+    def _check_actions(self, actions) -> torch.Tensor:
+        """Validate the actions and return them as the env's dtype on its device."""
         E, N = self.num_envs, self.num_drones
-        if not isinstance(actions, torch.Tensor):
-            raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+        if isinstance(actions, np.ndarray):
+            if not np.issubdtype(actions.dtype, np.floating):
+                raise TypeError(f"actions must be floating point, got numpy {actions.dtype}")
+            actions = torch.from_numpy(actions)
+        elif not isinstance(actions, torch.Tensor):
+            raise TypeError(f"actions must be a torch.Tensor or a numpy array, got {type(actions).__name__}")
         if tuple(actions.shape) != (E, N, 4):
             raise ValueError(f"actions have shape {tuple(actions.shape)}, expected ({E}, {N}, 4) "
                              "= [num_envs, num_drones, (roll rate, pitch rate, yaw rate, thrust)]")
         if not actions.is_floating_point():
             raise TypeError(f"actions must be floating point, got {actions.dtype}")
-        if actions.device != self.device:
-            raise ValueError(f"actions are on {actions.device}, the env runs on {self.device}")
+        # A float64 action would otherwise promote the whole state to float64 for the rest of the
+        # run; .to() is a no-op (no copy) for float32 actions already on the device.
+        actions = actions.to(device=self.device, dtype=self.dtype)
         if self.config.check_actions:
             bad = ~torch.isfinite(actions)
             if bool(bad.any()):
                 idx = tuple(int(i) for i in bad.nonzero()[0])
                 raise ValueError(f"actions hold a non-finite value {actions[idx].item()} at "
                                  f"[env, drone, channel] = {list(idx)}")
+        return actions
 
     def _auto_reset(self, done: torch.Tensor):
         """Restart finished copies from the sampler (or their old tasks); keep the others."""

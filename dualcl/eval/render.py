@@ -100,6 +100,24 @@ def draw_top_view(ax: Axes, ep: Episode) -> None:
     ax.set_title("top view (x-y)")
 
 
+def top_view_image(ep: Episode, size_in: float = 4.0, dpi: int = 80, title: str | None = None) -> np.ndarray:
+    """The top view (:func:`draw_top_view`) alone as an [H, W, 3] uint8 RGB array (the env's
+    ``render``). The view widens to show points recorded beyond the arena wall (open arenas)."""
+    fig = Figure(figsize=(size_in, size_in), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    draw_top_view(ax, ep)
+    reach = max(float(np.abs(ep.drone_pos[..., :2]).max()), float(np.abs(ep.evader_pos[:, :2]).max()))
+    if reach > ep.arena_radius:
+        ax.set_xlim(-1.06 * reach, 1.06 * reach)
+        ax.set_ylim(-1.06 * reach, 1.06 * reach)
+    if title is not None:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
 def draw_side_view(ax: Axes, ep: Episode) -> None:
     """Side view (x-z): floor, ceiling, walls, obstacles as rectangles to scale, trajectories."""
     R, H = ep.arena_radius, ep.arena_height
