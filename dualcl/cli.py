@@ -11,10 +11,19 @@ import torch
 
 
 def pick_device(name: str) -> torch.device:
+    """cpu, cuda, cuda:N or auto; ValueError (one line, naming the device) for anything else or for
+    CUDA on a machine without it."""
+    import re
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise SystemExit(f"--device {name}: CUDA is not available on this machine (torch {torch.__version__})")
+    m = re.fullmatch(r"cpu|cuda(?::(\d+))?", str(name))
+    if m is None:
+        raise ValueError(f"--device {name}: unknown device; use cpu, cuda, cuda:N or auto")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"--device {name}: CUDA is not available on this machine (torch {torch.__version__})")
+        if m.group(1) is not None and int(m.group(1)) >= torch.cuda.device_count():
+            raise ValueError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     return torch.device(name)
 
 
@@ -31,8 +40,18 @@ def cmd_render(args) -> int:
     from dualcl.eval.render import render_episode
     from dualcl.eval.rollout import record_episode
 
+    from dualcl.eval import render as render_mod
+    from dualcl.eval.commands import check_min, check_out_dir, check_seeds, check_task_values, world_config
     device = pick_device(args.device)
-    from dualcl.eval.commands import world_config
+    check_min("--steps", args.steps)
+    check_seeds([args.seed], "--seed")
+    check_task_values(args.catch_radius, args.evader_speed)
+    if args.video == "mp4":
+        try:
+            render_mod.find_ffmpeg()
+        except RuntimeError as e:
+            raise ValueError(f"--video mp4: {e}") from None
+    check_out_dir(args.out, "--out")
     config = EnvConfig(episode_length=args.steps, world=world_config(args))
     sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
                            device=device)
@@ -47,8 +66,8 @@ def cmd_render(args) -> int:
                "capture_step": ep.capture_step, "capture_time_s": round(ep.capture_step * ep.dt, 3),
                "collisions": ep.collisions, "min_distance": round(ep.min_distance, 4),
                "files": {k: str(v) for k, v in paths.items()}}
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    (Path(args.out) / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    from dualcl.eval.experiments import atomic_write_text
+    atomic_write_text(Path(args.out) / "metrics.json", json.dumps(metrics, indent=2))
     print(f"{args.scenario} / {args.policy} (seed {args.seed}, d_c = {ep.catch_radius:.3g} m, "
           f"v_e = {ep.evader_speed:.3g} m/s): " + (f"captured at step {ep.capture_step} "
                                                 f"({ep.capture_step * ep.dt:.2f} s)" if ep.captured else
@@ -60,7 +79,19 @@ def cmd_render(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    # dualcl/bench/<what>.py holds each benchmark's main(args)
+    # dualcl/bench/<what>.py holds each benchmark's main(args); its options are checked here first
+    from dualcl.eval.commands import check_min, check_out_file
+    pick_device(args.device)
+    check_min("--steps", args.steps)
+    check_min("--iters", args.iters)
+    check_min("--envs", args.envs)
+    check_min("--loop-envs", args.loop_envs)
+    check_min("--train-envs", args.train_envs)
+    check_min("--workers", args.workers)
+    check_min("--threads", args.threads)
+    check_min("--micro-batch", args.micro_batch, 0)
+    if args.json:
+        check_out_file(args.json, "--json")
     return importlib.import_module(f"dualcl.bench.{args.what}").main(args)
 
 
@@ -74,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for name in SUBCOMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    train = sub.choices.get("train")
+    for action in (train._actions if train is not None else []):
+        if "--task" in action.option_strings:  # one name for the training distribution everywhere
+            action.help = ("'train' or its alias 'training' (as in `dualcl eval --scenario`: the training "
+                           "distribution), or a test scenario name / YAML file")
 
     r = sub.add_parser("render", help="play one episode and write a PNG (top + side view) and a GIF")
     r.add_argument("--scenario", default="3-central-tower", help="scenario name or YAML file")
@@ -116,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "train" and getattr(args, "task", None) == "training":
+        args.task = "train"  # alias: `dualcl eval --scenario training` names the same distribution
     try:
         return args.fn(args)
     except (ValueError, FileNotFoundError) as e:

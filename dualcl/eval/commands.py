@@ -18,6 +18,89 @@ def _device(name: str) -> torch.device:
     return pick_device(name)
 
 
+# ---------------------------------------------------------------------- argument checks (before any work)
+SEED_MAX = 2 ** 63 - 1
+TRAINING_ALIASES = ("training", "train")  # both names of the training distribution, in eval and train
+
+
+def check_min(flag: str, value, minimum: int = 1) -> None:
+    """Refuse an integer option below ``minimum`` (None = not given)."""
+    if value is None:
+        return
+    for v in (value if isinstance(value, (list, tuple)) else [value]):
+        if v < minimum:
+            raise ValueError(f"{flag} {v}: must be >= {minimum}")
+
+
+def check_seeds(seeds, flag: str = "--seeds") -> None:
+    seen = set()
+    for s in seeds:
+        if not 0 <= s <= SEED_MAX:
+            raise ValueError(f"{flag} {s}: a seed must lie in 0 .. 2**63-1 ({SEED_MAX})")
+        if s in seen:
+            raise ValueError(f"{flag} lists {s} twice: the std over seeds would be meaningless")
+        seen.add(s)
+
+
+def check_task_values(catch_radius=None, evader_speed=None, radius_flag="--catch-radius",
+                      speed_flag="--evader-speed") -> None:
+    """d_c > 0 and v_e >= 0, both finite."""
+    import math
+    if catch_radius is not None and not (math.isfinite(catch_radius) and catch_radius > 0):
+        raise ValueError(f"{radius_flag} {catch_radius:g}: the catch radius d_c must be a finite number > 0")
+    if evader_speed is not None and not (math.isfinite(evader_speed) and evader_speed >= 0):
+        raise ValueError(f"{speed_flag} {evader_speed:g}: the evader speed v_e must be a finite number >= 0")
+
+
+def check_out_file(path, flag: str) -> None:
+    """Refuse an output file path that cannot be written: a folder, or a parent that cannot be
+    created or written. Leaves nothing behind."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder, expected a file name")
+    _check_writable_dir(p.parent, flag, path)
+
+
+def check_out_dir(path, flag: str) -> None:
+    """Refuse an output folder that exists as a file or cannot be created / written."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {path}: is an existing file, expected a folder")
+    _check_writable_dir(p, flag, path)
+
+
+def _check_writable_dir(folder: Path, flag: str, path) -> None:
+    import os
+    import tempfile
+    missing = []
+    d = folder
+    while not d.exists() and d != d.parent:
+        missing.append(d)
+        d = d.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".dualcl-check-", suffix=".tmp")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot write there ({e.strerror or e})") from None
+    finally:
+        for m in missing:  # remove the folders this check created (deepest first)
+            try:
+                m.rmdir()
+            except OSError:
+                pass
+
+
+def check_common(args) -> None:
+    """The options of _common, checked before any work."""
+    check_min("--episodes", args.episodes)
+    check_min("--steps", args.steps)
+    check_min("--threads", args.threads)
+    check_seeds(args.seeds)
+    _device(args.device)
+
+
 def _common(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
     p.add_argument("--episodes", type=int, default=episodes, help=f"episodes per seed, all in parallel (default {episodes})")
     p.add_argument("--seeds", type=int, nargs="+", default=list(seeds), help="seeds (default %(default)s)")
@@ -64,8 +147,7 @@ def _weights_arg(p) -> None:
 
 
 def _setup(args) -> tuple[torch.device, EnvConfig]:
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    check_common(args)
     if args.threads:
         torch.set_num_threads(args.threads)
     return _device(args.device), EnvConfig(episode_length=args.steps, world=world_config(args))
@@ -110,12 +192,9 @@ def _parse_grid(items) -> dict | None:
 
 
 def _write_json(data: dict, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=str))
-    tmp.replace(path)
-    return path
+    """Atomically: a temporary file in the same folder, then os.replace (removed on failure)."""
+    from dualcl.eval.experiments import atomic_write_text
+    return atomic_write_text(path, json.dumps(data, indent=2, allow_nan=False, default=str))
 
 
 def _fmt_minutes(s: float) -> str:
@@ -128,15 +207,19 @@ def cmd_eval(args) -> int:
     from dualcl.eval.experiments import evaluate_spec
 
     device, config = _setup(args)
+    check_task_values(args.catch_radius, args.evader_speed)
     if args.all_scenarios and args.scenario:
         raise ValueError("give either --scenario or --all-scenarios, not both")
     scenarios = list(SCENARIO_NAMES) if args.all_scenarios else (args.scenario or [])
+    scenarios = ["training" if s in TRAINING_ALIASES else s for s in scenarios]
     if not scenarios:
         raise ValueError("give --scenario NAME|FILE (one or more) or --all-scenarios; valid names: "
                          f"{', '.join(SCENARIO_NAMES)}, training")
     from dualcl.eval.experiments import make_sampler
     for s in scenarios:  # fail on a bad name before any episode is played
         make_sampler(s, args.catch_radius, args.evader_speed, device, config)
+    if args.json:
+        check_out_file(args.json, "--json")
     record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
                            args.seeds, device, config, _weights_file(args.weights), _parse_params(args.param),
                            progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch,
@@ -171,7 +254,17 @@ def cmd_tune(args) -> int:
     if args.out is None:  # the profile's file, written relative to here when it lies below (for the record)
         default = default_weights_file(config.world.profile)
         args.out = str(default.relative_to(Path.cwd()) if default.is_relative_to(Path.cwd()) else default)
-    result = tune(args.policy, _parse_grid(args.grid), args.episodes, args.seeds, device, config,
+    from dualcl.eval.experiments import DEFAULT_GRIDS, HEURISTIC_CLASSES
+    grid = _parse_grid(args.grid)
+    valid = HEURISTIC_CLASSES[args.policy].weight_names()
+    for k, vals in (grid or DEFAULT_GRIDS[args.policy]).items():
+        if k not in valid:
+            raise ValueError(f"--grid {k}: {args.policy} has no weight {k!r}; its weights: {', '.join(valid)}")
+        if not vals:
+            raise ValueError(f"--grid {k}: no values")
+    check_out_file(args.out, "--out")
+    check_out_dir(args.record, "--record")
+    result = tune(args.policy, grid, args.episodes, args.seeds, device, config,
                   progress=not args.no_progress)
     command = _command("tune", args, f"--policy {args.policy}",
                        *(f"--grid {g}" for g in (args.grid or [])), f"--out {args.out}", f"--record {args.record}")
@@ -195,7 +288,8 @@ def cmd_tune(args) -> int:
           "Defaults: " + ", ".join(f"`{k}` = {v}" for k, v in result["defaults"].items()), "",
           tuning_markdown(result)]
     md_path = record_dir / f"tuning-{args.policy}.md"
-    md_path.write_text("\n".join(md))
+    from dualcl.eval.experiments import atomic_write_text
+    atomic_write_text(md_path, "\n".join(md))
     out = write_tuned_weights(result, args.out, record=str(json_path))
     print(f"best {args.policy}: " + ", ".join(f"{k}={v:g}" for k, v in best["params"].items())
           + f" (capture rate {best['capture_rate']:.3f}, timestep {best['capture_timestep']:.1f}); "
@@ -221,12 +315,39 @@ def _command(sub: str, args, *parts) -> str:
     return " ".join(["dualcl", sub, *parts, *extra])
 
 
+def _check_experiment(args, device, config, weights) -> None:
+    """Everything `dualcl experiment` is given, before the first episode."""
+    from dualcl.eval.experiments import TABLE_SCENARIOS, load_policy_spec, make_sampler
+    if args.what == "table":
+        if args.values:
+            raise ValueError("--values applies to `experiment sweep-radius` / `sweep-speed` only")
+        for s in args.scenarios or TABLE_SCENARIOS:
+            make_sampler(s, device=device, config=config)
+    else:
+        if args.scenarios:
+            raise ValueError("--scenarios applies to `experiment table` only")
+        for v in args.values or []:
+            if args.what == "sweep-radius":
+                check_task_values(catch_radius=v, radius_flag="--values")
+            else:
+                check_task_values(evader_speed=v, speed_flag="--values")
+    for m in args.methods:
+        try:
+            load_policy_spec(m, device, weights, None, config, args.allow_profile_mismatch)
+        except FileNotFoundError as e:
+            raise ValueError(f"--methods {m}: {e}") from None
+        except ValueError as e:
+            raise ValueError(f"--methods {m}: {e}") from None
+    check_out_dir(args.out, "--out")
+
+
 def cmd_experiment(args) -> int:
     from dualcl.eval.experiments import run_sweep, run_table, sweep_markdown, table_markdown
     from dualcl.eval.plots import plot_sweep
 
     device, config = _setup(args)
     weights = _weights_file(args.weights)
+    _check_experiment(args, device, config, weights)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = args.what
@@ -273,7 +394,8 @@ def cmd_experiment(args) -> int:
           f"{' + local changes' if result['git_dirty'] else ''}; {time.strftime('%Y-%m-%d')}.", "",
           body, f"Data: [{json_path.name}]({json_path.name})", ""]
     md_path = out / f"{name}.md"
-    md_path.write_text("\n".join(md))
+    from dualcl.eval.experiments import atomic_write_text
+    atomic_write_text(md_path, "\n".join(md))
     print(body)
     print(f"{name}: {_fmt_minutes(result['wall_s'])}; wrote {md_path}, {json_path}" + (f", {png}" if png else ""))
     return 0
@@ -289,7 +411,9 @@ def register(sub) -> None:
                                    "collision rate as mean (std) over seeds.")
     e.add_argument("--policy", required=True, help="built-in name (angelani, janosov, apf, chase, hover, random) "
                                                    "or a trained run folder / checkpoint")
-    e.add_argument("--scenario", nargs="+", help="scenario name(s), 'training', or .yaml scenario file(s)")
+    e.add_argument("--scenario", nargs="+", help="scenario name(s), 'training' (or its alias 'train', as in "
+                                                 "`dualcl train --task`: the training distribution), or .yaml "
+                                                 "scenario file(s)")
     e.add_argument("--all-scenarios", action="store_true", help="the six test scenarios")
     e.add_argument("--catch-radius", type=float, default=0.12, help="d_c [m] (default 0.12)")
     e.add_argument("--evader-speed", type=float, default=2.4, help="v_e [m/s] (default 2.4)")

@@ -248,6 +248,10 @@ def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int =
     if kind not in SWEEP_FIXED:
         raise ValueError(f"unknown sweep {kind!r}; valid: {', '.join(SWEEP_FIXED)}")
     values = list(values or (RADIUS_SWEEP if kind == "radius" else SPEED_SWEEP))
+    for v in values:  # before any episode
+        if not math.isfinite(v) or (v <= 0 if kind == "radius" else v < 0):
+            raise ValueError(f"--values {v:g}: " + ("d_c must be a finite number > 0" if kind == "radius"
+                                                    else "v_e must be a finite number >= 0"))
     fixed_name, fixed_value = SWEEP_FIXED[kind]
     start = time.perf_counter()
     config = config or EnvConfig()
@@ -372,8 +376,28 @@ def write_tuned_weights(result: dict, path: str | Path = DEFAULT_WEIGHTS_FILE, r
               "# and the experiments use configs/heuristics.yaml for the release profile and\n"
               "# configs/heuristics-paper.yaml for the paper profile by default;\n"
               "# --weights none gives the dataclass defaults of dualcl/policies/heuristics.py.\n")
+    return atomic_write_text(path, header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically: a temporary file in the same folder, then os.replace;
+    the temporary file is removed when anything fails."""
+    import os
+    import tempfile
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
-    tmp.replace(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~umask)  # mkstemp gives 0600
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
     return path
