@@ -59,4 +59,4 @@ final_eval_episodes: 1000
 final_eval_seeds: [0, 1, 2]
 checkpoint_minutes: 5.0
 max_minutes: 0.0           # 0 = stop only at `frames`
-eval_deterministic: false  # evaluate the sampled policy as trained (true: clip of the mean)
+eval_deterministic: false  # evaluate the sampled policy as trained (true: the mean action)

@@ -58,12 +58,13 @@ final_eval_episodes: 1000
 final_eval_seeds: [0, 1, 2]
 checkpoint_minutes: 5.0
 max_minutes: 0.0           # 0 = stop only at `frames`
-eval_deterministic: false  # evaluate the sampled policy as trained (true: clip of the mean)
+eval_deterministic: false  # evaluate the sampled policy as trained (true: the mean action)
 curriculum:
   kind: intrinsic
   mode: paper              # the paper's schedule, admission (uncaptured episodes) and Bernoulli mixing
   threshold: 0.98
   eval_every_frames: 2500000
   eval_episodes: 1000
+  eval_deterministic: true # the phase is judged on the mean action, as the release evaluates
   p: 0.7
   capacity: 2000

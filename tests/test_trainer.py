@@ -169,3 +169,12 @@ def test_shipped_checkpoint_still_captures():
     res = evaluate(policy, get_scenario("empty", 0.3, 1.0), episodes=64, seeds=(11,), progress=False, config=paper)
     assert res["summary"]["capture_rate"]["mean"] >= 0.95
     assert res["summary"]["capture_timestep"]["mean"] < 200  # trained: 105.4; hover: 716
+
+
+def test_config_diff_ignores_keys_the_saved_run_predates():
+    from dualcl.train.trainer import config_diff
+    saved = {"seed": 0, "curriculum": {"kind": "dualcl"}}
+    now = {"seed": 0, "curriculum": {"kind": "dualcl", "eval_deterministic": True}, "frames": 5}
+    assert config_diff(saved, now) == []  # a key added later resumes at its default
+    assert config_diff({**saved, "curriculum": {"kind": "none"}}, now) == ["curriculum.kind: 'none' there, 'dualcl' here"]
+    assert config_diff({**saved, "ppo": {"bf16": True}}, {**now, "ppo": {"bf16": False}}) == []  # a speed switch
