@@ -26,7 +26,7 @@ def no_episodes(monkeypatch):
     monkeypatch.setattr(btrain, "bench_mode", played)
 
 
-def refused(capsys, argv, *needles):
+def assert_refused(capsys, argv, *needles):
     rc = main(argv)
     err = capsys.readouterr().err
     assert rc == 2, err
@@ -52,7 +52,7 @@ def no_files(folder):
 ])
 def test_experiment_refuses_bad_methods_and_values_before_episodes(argv, needles, tmp_path, capsys, no_episodes):
     out = tmp_path / "out"
-    refused(capsys, argv + ["--out", str(out), *FAST], *needles)
+    assert_refused(capsys, argv + ["--out", str(out), *FAST], *needles)
     assert not out.exists()
 
 
@@ -66,7 +66,7 @@ def test_run_sweep_checks_values_first(no_episodes):
     (["eval", "--policy", "chase", "--scenario", "empty", "--evader-speed", "-0.5"], ["--evader-speed -0.5"]),
 ])
 def test_eval_refuses_bad_task_values(argv, needles, capsys, no_episodes):
-    refused(capsys, argv + FAST, *needles)
+    assert_refused(capsys, argv + FAST, *needles)
 
 
 # ---------------------------------------------------------------------- row 2: output paths, atomic writes
@@ -81,7 +81,7 @@ def _bad_out_paths(tmp_path):
 @pytest.mark.parametrize("case", ["directory", "below a file", "unwritable"])
 def test_eval_json_path_checked_before_work(case, tmp_path, capsys, no_episodes):
     path, msg = _bad_out_paths(tmp_path)[case]
-    refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--json", str(path), *FAST],
+    assert_refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--json", str(path), *FAST],
             "--json", str(path), msg)
     assert not list(tmp_path.rglob("*.tmp"))
 
@@ -92,7 +92,7 @@ def test_eval_json_read_only_folder(tmp_path, capsys, no_episodes):
     ro.mkdir()
     ro.chmod(0o500)
     try:
-        refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--json", str(ro / "x.json"), *FAST],
+        assert_refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--json", str(ro / "x.json"), *FAST],
                 "--json", "cannot write there")
     finally:
         ro.chmod(0o700)
@@ -100,22 +100,22 @@ def test_eval_json_read_only_folder(tmp_path, capsys, no_episodes):
 
 def test_experiment_out_and_tune_paths_checked_before_work(tmp_path, capsys, no_episodes):
     (tmp_path / "afile").write_text("x")
-    refused(capsys, ["experiment", "table", "--methods", "chase", "--out", str(tmp_path / "afile"), *FAST],
+    assert_refused(capsys, ["experiment", "table", "--methods", "chase", "--out", str(tmp_path / "afile"), *FAST],
             "--out", "is an existing file")
-    refused(capsys, ["experiment", "sweep-radius", "--methods", "chase", "--out", str(tmp_path / "afile" / "sub"),
+    assert_refused(capsys, ["experiment", "sweep-radius", "--methods", "chase", "--out", str(tmp_path / "afile" / "sub"),
                      *FAST], "--out", "cannot write there")
-    refused(capsys, ["tune", "--policy", "apf", "--grid", "lam=0.1", "--out", str(tmp_path),
+    assert_refused(capsys, ["tune", "--policy", "apf", "--grid", "lam=0.1", "--out", str(tmp_path),
                      "--record", str(tmp_path / "rec"), *FAST], "--out", "is a folder")
-    refused(capsys, ["tune", "--policy", "apf", "--grid", "lam=0.1", "--out", str(tmp_path / "w.yaml"),
+    assert_refused(capsys, ["tune", "--policy", "apf", "--grid", "lam=0.1", "--out", str(tmp_path / "w.yaml"),
                      "--record", str(tmp_path / "afile"), *FAST], "--record", "is an existing file")
-    refused(capsys, ["tune", "--policy", "apf", "--grid", "nope=0.1", "--out", str(tmp_path / "w.yaml"),
+    assert_refused(capsys, ["tune", "--policy", "apf", "--grid", "nope=0.1", "--out", str(tmp_path / "w.yaml"),
                      "--record", str(tmp_path / "rec"), *FAST], "--grid nope")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # the checks left nothing behind
 
 
 def test_path_check_leaves_no_folders(tmp_path, capsys, no_episodes):
     deep = tmp_path / "a" / "b" / "out.json"
-    refused(capsys, ["eval", "--policy", "chase", "--scenario", "nope", "--json", str(deep), *FAST], "'nope'")
+    assert_refused(capsys, ["eval", "--policy", "chase", "--scenario", "nope", "--json", str(deep), *FAST], "'nope'")
     from dualcl.eval.commands import check_out_file
     check_out_file(deep, "--json")
     assert not (tmp_path / "a").exists()
@@ -143,7 +143,7 @@ def test_eval_json_is_written_atomically(tmp_path, capsys, monkeypatch):
     (["-1"], ["--seeds -1"]),
 ])
 def test_bad_seeds(seeds, needles, capsys, no_episodes):
-    refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--seeds", *seeds, *FAST], *needles)
+    assert_refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--seeds", *seeds, *FAST], *needles)
 
 
 # ---------------------------------------------------------------------- row 4: counts >= 1
@@ -161,34 +161,34 @@ def test_bad_seeds(seeds, needles, capsys, no_episodes):
     (["bench", "train", "--threads", "0"], "--threads 0: must be >= 1"),
 ])
 def test_counts_must_be_positive(argv, needle, tmp_path, capsys, no_episodes):
-    refused(capsys, argv, needle)
+    assert_refused(capsys, argv, needle)
 
 
 # ---------------------------------------------------------------------- row 5: devices
 def test_unknown_device(capsys, no_episodes):
-    refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--device", "gpu", *FAST],
+    assert_refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--device", "gpu", *FAST],
             "--device gpu: unknown device")
-    refused(capsys, ["bench", "train", "--device", "tpu"], "--device tpu")
+    assert_refused(capsys, ["bench", "train", "--device", "tpu"], "--device tpu")
     with pytest.raises(ValueError, match="--device cuda:x"):
         pick_device("cuda:x")
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 def test_cuda_without_cuda_is_one_line(capsys, no_episodes):
-    refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--device", "cuda", *FAST],
+    assert_refused(capsys, ["eval", "--policy", "chase", "--scenario", "empty", "--device", "cuda", *FAST],
             "--device cuda: CUDA is not available")
-    refused(capsys, ["render", "--device", "cuda:0"], "--device cuda:0")
-    refused(capsys, ["bench", "sim", "--device", "cuda"], "--device cuda")
+    assert_refused(capsys, ["render", "--device", "cuda:0"], "--device cuda:0")
+    assert_refused(capsys, ["bench", "sim", "--device", "cuda"], "--device cuda")
 
 
 # ---------------------------------------------------------------------- row 6: options that do not apply
 def test_options_that_do_not_apply_are_refused(tmp_path, capsys, no_episodes):
     out = tmp_path / "o"
-    refused(capsys, ["experiment", "sweep-speed", "--methods", "chase", "--scenarios", "1-central-tower",
+    assert_refused(capsys, ["experiment", "sweep-speed", "--methods", "chase", "--scenarios", "1-central-tower",
                      "--out", str(out), *FAST], "--scenarios applies to `experiment table` only")
-    refused(capsys, ["experiment", "table", "--methods", "chase", "--values", "1", "--out", str(out), *FAST],
+    assert_refused(capsys, ["experiment", "table", "--methods", "chase", "--values", "1", "--out", str(out), *FAST],
             "--values applies to")
-    refused(capsys, ["experiment", "table", "--methods", "chase", "--scenarios", "nope", "--out", str(out), *FAST],
+    assert_refused(capsys, ["experiment", "table", "--methods", "chase", "--scenarios", "nope", "--out", str(out), *FAST],
             "'nope'")
     assert not out.exists()
 
@@ -221,7 +221,7 @@ def test_render_mp4_without_ffmpeg(tmp_path, capsys, monkeypatch, no_episodes):
     def missing():
         raise RuntimeError("video='mp4' needs ffmpeg, which was not found")
     monkeypatch.setattr(render, "find_ffmpeg", missing)
-    refused(capsys, ["render", "--video", "mp4", "--steps", "5", "--out", str(tmp_path / "r")],
+    assert_refused(capsys, ["render", "--video", "mp4", "--steps", "5", "--out", str(tmp_path / "r")],
             "--video mp4", "ffmpeg")
     assert not (tmp_path / "r").exists()
 
@@ -229,5 +229,5 @@ def test_render_mp4_without_ffmpeg(tmp_path, capsys, monkeypatch, no_episodes):
 def test_render_out_is_a_file(tmp_path, capsys, no_episodes):
     f = tmp_path / "f.png"
     f.write_text("x")
-    refused(capsys, ["render", "--steps", "5", "--video", "none", "--out", str(f)], f"--out {f}", "existing file")
+    assert_refused(capsys, ["render", "--steps", "5", "--video", "none", "--out", str(f)], f"--out {f}", "existing file")
     assert f.read_text() == "x"

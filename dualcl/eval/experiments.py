@@ -128,7 +128,7 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
             weights_file = default if default.exists() else None
         return policy, {"spec": spec, "kind": "heuristic", "class": type(policy).__name__,
                         "weights": _jsonable(policy.weights()),
-                        "weights_file": None if weights_file is None else str(weights_file),
+                        "weights_file": None if weights_file is None else _display_path(weights_file),
                         "overrides": _jsonable(params)}
     if spec in BUILTIN_POLICIES:
         try:
@@ -148,8 +148,18 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
     check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
     return policy, {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
-                    "path": str(Path(spec).resolve()), "trained_in_profile": trained_in,
+                    "path": _display_path(spec), "trained_in_profile": trained_in,
                     "actions": "mean" if deterministic else "sampled"}
+
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def _display_path(path) -> str:
+    """A path as records keep it: relative to the repository when it lies inside it (records are
+    committed and must not hold this machine's absolute paths), else absolute."""
+    p = Path(path).resolve()
+    return str(p.relative_to(REPO_ROOT)) if p.is_relative_to(REPO_ROOT) else str(p)
 
 
 def _jsonable(obj):
