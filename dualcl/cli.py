@@ -55,6 +55,8 @@ def cmd_render(args) -> int:
     config = EnvConfig(episode_length=args.steps, world=world_config(args))
     sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
                            device=device)
+    from dualcl.env.scenarios import check_plausible
+    check_plausible(args.catch_radius, args.evader_speed, sampler)  # before the episode is played
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
     policy, _ = load_policy_spec(args.policy, device, config=config, allow_profile_mismatch=args.allow_profile_mismatch)
     meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed, "profile": args.profile}
@@ -97,7 +99,7 @@ def cmd_bench(args) -> int:
 
 # Each later part of the system registers its subcommands from its own module with a function
 # `register(subparsers)`; list the module here.
-SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands"]
+SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands"]
 
 
 def build_parser() -> argparse.ArgumentParser:

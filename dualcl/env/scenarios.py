@@ -519,3 +519,44 @@ def get_scenario(name_or_path: str | os.PathLike, catch_radius=0.12, evader_spee
         raise ValueError(f"unknown scenario {text!r}; valid names: {', '.join(SCENARIO_NAMES)} "
                          f"(or a path to a .yaml/.yml scenario file)")
     return ScenarioSampler(NAMED_SCENARIOS[text], catch_radius, evader_speed, num_drones, device)
+
+
+# ---------------------------------------------------------------------- plausibility of d_c / v_e
+def _min_active_radius(sampler) -> float | None:
+    """Smallest radius of an obstacle the sampler can place (None: no obstacle at all)."""
+    if isinstance(sampler, TrainingTaskSampler):
+        radius, active = sampler.layouts.obstacle_radius, sampler.layouts.obstacle_active
+    elif isinstance(sampler, ScenarioSampler):
+        _, _, radius, active = sampler._obstacles
+    else:
+        return None
+    radius = radius[active.bool()]
+    return float(radius.min()) if radius.numel() else None
+
+
+def check_evader_step(evader_speed: float, min_radius: float | None, dt: float | None = None,
+                      where: str = "", flag: str = "--evader-speed") -> None:
+    """Refuse an evader speed at which one policy step (dt) is longer than the thinnest obstacle's
+    radius: the evader would jump through obstacles. ValueError naming the value."""
+    from dualcl.sim.dynamics import DT
+    dt = DT if dt is None else dt
+    if min_radius is None or evader_speed is None:
+        return
+    if evader_speed * dt > min_radius:
+        raise ValueError(f"{flag} {evader_speed:g}: implausible{' in ' + where if where else ''}: one step "
+                         f"(v_e * dt = {evader_speed:g} * {dt:g} s = {evader_speed * dt:.3g} m) crosses the "
+                         f"smallest obstacle (radius {min_radius:g} m); v_e must be <= "
+                         f"{min_radius / dt:g} m/s here")
+
+
+def check_plausible(catch_radius, evader_speed, sampler, where: str | None = None,
+                    flag: str = "--evader-speed") -> None:
+    """Refuse an evader speed (the one the sampler plays when it has one: a scenario file's wins)
+    at which one step crosses an obstacle of the sampler's scenario (see check_evader_step)."""
+    v_e = getattr(sampler, "evader_speed", None)
+    v_e = evader_speed if v_e is None else v_e
+    try:
+        v_e = float(v_e)
+    except (TypeError, ValueError):
+        return  # a per-task tensor (curricula): nothing single to check
+    check_evader_step(v_e, _min_active_radius(sampler), where=where or getattr(sampler, "name", ""), flag=flag)

@@ -215,9 +215,13 @@ def cmd_eval(args) -> int:
     if not scenarios:
         raise ValueError("give --scenario NAME|FILE (one or more) or --all-scenarios; valid names: "
                          f"{', '.join(SCENARIO_NAMES)}, training")
+    from dualcl.env.scenarios import check_plausible
     from dualcl.eval.experiments import make_sampler
-    for s in scenarios:  # fail on a bad name before any episode is played
-        make_sampler(s, args.catch_radius, args.evader_speed, device, config)
+    played = {}  # scenario -> (d_c, v_e) it actually plays (a scenario file's values win)
+    for s in scenarios:  # fail on a bad name or an implausible speed before any episode is played
+        sampler = make_sampler(s, args.catch_radius, args.evader_speed, device, config)
+        check_plausible(args.catch_radius, args.evader_speed, sampler)
+        played[s] = (float(sampler.catch_radius), float(sampler.evader_speed))
     if args.json:
         check_out_file(args.json, "--json")
     record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
@@ -228,8 +232,20 @@ def cmd_eval(args) -> int:
     src = ""
     if info["kind"] == "heuristic":
         src = f" (weights: {info['weights_file'] or 'dataclass defaults'})"
+    for s, (d_c, v_e) in played.items():
+        if (d_c, v_e) != (float(args.catch_radius), float(args.evader_speed)):
+            print(f"note: scenario file {s} sets d_c = {d_c:g} m, v_e = {v_e:g} m/s: the scenario file's "
+                  f"values win over the command line's (--catch-radius {args.catch_radius:g}, "
+                  f"--evader-speed {args.evader_speed:g})")
+    values = set(played.values())
+    if len(values) == 1:
+        d_c, v_e = next(iter(values))
+        task_text = f"d_c = {d_c:g} m, v_e = {v_e:g} m/s"
+    else:
+        task_text = "d_c / v_e per scenario: " + ", ".join(f"{s} {d:g} m / {v:g} m/s"
+                                                            for s, (d, v) in played.items())
     print(f"policy {args.policy}{src}; world profile {config.world.profile}; "
-          f"d_c = {args.catch_radius:g} m, v_e = {args.evader_speed:g} m/s; "
+          f"{task_text}; "
           f"{len(args.seeds)} seed(s) x {args.episodes} episodes x {args.steps} steps; "
           "mean (std) over seeds")
     w = max(16, *(len(s) for s in scenarios))
@@ -251,9 +267,8 @@ def cmd_tune(args) -> int:
 
     from dualcl.policies.heuristics import default_weights_file
     device, config = _setup(args)
-    if args.out is None:  # the profile's file, written relative to here when it lies below (for the record)
-        default = default_weights_file(config.world.profile)
-        args.out = str(default.relative_to(Path.cwd()) if default.is_relative_to(Path.cwd()) else default)
+    if args.out is None:  # the very file `dualcl eval` reads by default (absolute, whatever the cwd)
+        args.out = str(Path(default_weights_file(config.world.profile)).resolve())
     from dualcl.eval.experiments import DEFAULT_GRIDS, HEURISTIC_CLASSES
     grid = _parse_grid(args.grid)
     valid = HEURISTIC_CLASSES[args.policy].weight_names()
@@ -264,10 +279,15 @@ def cmd_tune(args) -> int:
             raise ValueError(f"--grid {k}: no values")
     check_out_file(args.out, "--out")
     check_out_dir(args.record, "--record")
+    from dualcl.env.scenarios import check_plausible
+    from dualcl.eval.experiments import TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, TRAINING, make_sampler
+    check_plausible(TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED,
+                    make_sampler(TRAINING, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, device, config))
     result = tune(args.policy, grid, args.episodes, args.seeds, device, config,
                   progress=not args.no_progress)
-    command = _command("tune", args, f"--policy {args.policy}",
-                       *(f"--grid {g}" for g in (args.grid or [])), f"--out {args.out}", f"--record {args.record}")
+    from dualcl.eval.experiments import _display_path
+    command = _command("tune", args, f"--policy {args.policy}", *(f"--grid {g}" for g in (args.grid or [])),
+                       f"--out {_display_path(args.out)}", f"--record {args.record}")
     result["command"] = command
     record_dir = Path(args.record)
     json_path = _write_json(result, record_dir / f"tuning-{args.policy}.json")
@@ -290,11 +310,13 @@ def cmd_tune(args) -> int:
     md_path = record_dir / f"tuning-{args.policy}.md"
     from dualcl.eval.experiments import atomic_write_text
     atomic_write_text(md_path, "\n".join(md))
-    out = write_tuned_weights(result, args.out, record=str(json_path))
+    out = write_tuned_weights(result, args.out, record=_display_path(json_path))
     print(f"best {args.policy}: " + ", ".join(f"{k}={v:g}" for k, v in best["params"].items())
           + f" (capture rate {best['capture_rate']:.3f}, timestep {best['capture_timestep']:.1f}); "
           f"{len(result['points'])} points in {result['wall_s']:.0f} s")
-    print(f"wrote {out}, {json_path}, {md_path}")
+    print(f"wrote {_display_path(out)} (read by `dualcl eval` by default)" if out.resolve() == Path(
+        default_weights_file(config.world.profile)).resolve() else f"wrote {out}", end="")
+    print(f", {json_path}, {md_path}")
     return 0
 
 
@@ -321,8 +343,9 @@ def _check_experiment(args, device, config, weights) -> None:
     if args.what == "table":
         if args.values:
             raise ValueError("--values applies to `experiment sweep-radius` / `sweep-speed` only")
+        from dualcl.env.scenarios import check_plausible
         for s in args.scenarios or TABLE_SCENARIOS:
-            make_sampler(s, device=device, config=config)
+            check_plausible(None, None, make_sampler(s, device=device, config=config))
     else:
         if args.scenarios:
             raise ValueError("--scenarios applies to `experiment table` only")
@@ -331,6 +354,9 @@ def _check_experiment(args, device, config, weights) -> None:
                 check_task_values(catch_radius=v, radius_flag="--values")
             else:
                 check_task_values(evader_speed=v, speed_flag="--values")
+                from dualcl.env.scenarios import check_plausible
+                check_plausible(0.2, v, make_sampler("empty", 0.2, v, device=device, config=config),
+                                flag="--values")
     for m in args.methods:
         try:
             load_policy_spec(m, device, weights, None, config, args.allow_profile_mismatch)

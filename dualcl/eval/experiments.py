@@ -197,6 +197,8 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
         r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
                      label=f"{spec} / {name}")
         r["wall_s"] = time.perf_counter() - t0
+        # what was played: a scenario file's catch_radius / evader_speed win over the arguments
+        r["catch_radius"], r["evader_speed"] = float(sampler.catch_radius), float(sampler.evader_speed)
         results[str(name)] = r
     return {"policy": policy_info, "scenarios": [str(s) for s in scenarios],
             "params": {"catch_radius": catch_radius, "evader_speed": evader_speed, "episodes": episodes,

@@ -12,8 +12,10 @@ pyplot global state is touched and no display is needed.
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -262,14 +264,53 @@ def render_episode(ep: Episode, out_dir: str | Path, name: str = "episode", vide
         raise ValueError(f"fps must be >= 1, got {fps}")
     steps = frame_steps(num_states, stride)
     ffmpeg = find_ffmpeg() if video == "mp4" else None  # fail before any work is done
+    check_plausible_episode(ep)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = {"png": out_dir / f"{name}.png"}
-    render_figure(ep, written["png"])
-    if video == "gif":
-        written["gif"] = out_dir / f"{name}.gif"
-        save_gif(animation_frames(ep, steps), written["gif"], fps)
-    elif video == "mp4":
-        written["mp4"] = out_dir / f"{name}.mp4"
-        save_mp4(animation_frames(ep, steps), written["mp4"], fps, ffmpeg)
+    if video is not None:
+        written[video] = out_dir / f"{name}.{video}"
+    # every file goes to a temporary file in the same folder first; only when all are complete are
+    # they renamed into place, so a failure (disk full, ...) leaves the previous files untouched
+    temps = {k: _temp_path(p) for k, p in written.items()}
+    try:
+        render_figure(ep, temps["png"])
+        if video == "gif":
+            save_gif(animation_frames(ep, steps), temps["gif"], fps)
+        elif video == "mp4":
+            save_mp4(animation_frames(ep, steps), temps["mp4"], fps, ffmpeg)
+        for k, p in written.items():
+            _set_mode(temps[k], p)
+        for k, p in written.items():
+            os.replace(temps[k], p)
+    finally:
+        for t in temps.values():
+            try:
+                t.unlink()
+            except OSError:
+                pass
     return written
+
+
+def _temp_path(path: Path) -> Path:
+    """A fresh, empty temporary file next to ``path`` with the same suffix (writers pick the
+    format from it)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    return Path(tmp)
+
+
+def _set_mode(tmp: Path, path: Path) -> None:
+    """The mode the file would have had when written directly (mkstemp gives 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~umask)
+
+
+def check_plausible_episode(ep: Episode) -> None:
+    """Refuse an episode whose evader speed crosses an obstacle in one step (see
+    dualcl.env.scenarios.check_evader_step)."""
+    from dualcl.env.scenarios import check_evader_step
+    radii = [float(r) for *_, r in ep.obstacles]
+    check_evader_step(float(ep.evader_speed), min(radii) if radii else None, dt=float(ep.dt),
+                      where=str(ep.meta.get("scenario", "")) if ep.meta else "")

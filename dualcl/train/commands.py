@@ -54,6 +54,7 @@ def cmd_train(args) -> int:
             if diff:
                 raise ValueError(f"run directory {run_dir} belongs to another configuration than {args.config}: "
                                  + "; ".join(diff))
+        _check_scenario_digest(run_dir, cfg.task.scenario, getattr(args, "allow_changed_scenario", False))
         resume = True
     else:
         if not args.run_dir:
@@ -72,6 +73,30 @@ def cmd_train(args) -> int:
     result = train(cfg, run_dir, resume=resume, progress=not args.no_progress)
     print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
     return 0
+
+
+def _check_scenario_digest(run_dir: Path, scenario: str, allow: bool) -> None:
+    """Refuse to resume on a scenario file whose SHA-256 differs from the one recorded when the
+    run started (run_dir/scenario.sha256), unless ``allow`` (then the new digest is recorded)."""
+    from dualcl.train.trainer import SCENARIO_DIGEST_NAME, scenario_digest
+    record = run_dir / SCENARIO_DIGEST_NAME
+    if not record.exists():
+        return  # a named scenario, or a run from before the digest was recorded
+    saved = record.read_text().split()[0] if record.read_text().strip() else ""
+    now = scenario_digest(scenario)
+    if now is None:
+        raise ValueError(f"--resume {run_dir}: its scenario file {scenario} is not found (from here); "
+                         f"run from the folder the run was started in")
+    if now == saved:
+        return
+    if not allow:
+        raise ValueError(f"--resume {run_dir}: the scenario file {scenario} changed since the run started "
+                         f"(SHA-256 {saved[:12]}... recorded in {record}, now {now[:12]}...); the run would go "
+                         f"on in another layout. Restore the file, start a new --run-dir, or pass "
+                         f"--allow-changed-scenario to resume on the edited file")
+    print(f"note: scenario file {scenario} changed since the run started (SHA-256 {saved[:12]}... -> "
+          f"{now[:12]}...); resuming on the edited file (--allow-changed-scenario)")
+    record.write_text(f"{now}  {scenario}\n")
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -102,5 +127,8 @@ def register(subparsers) -> None:
     t.add_argument("--device", help="cpu or cuda")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override any config key, e.g. --set ppo.lr=3e-4 --set rewards.distance_shaping=true")
+    t.add_argument("--allow-changed-scenario", action="store_true",
+                   help="with --resume: go on although the scenario YAML file changed since the run started "
+                        "(its SHA-256 is kept in RUN/scenario.sha256)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar (log files)")
     t.set_defaults(fn=cmd_train)

@@ -194,6 +194,18 @@ def check_workers(cfg: TrainConfig) -> None:
                          f"{local} env-steps per rollout cannot make {cfg.ppo.minibatches} minibatches")
 
 
+SCENARIO_DIGEST_NAME = "scenario.sha256"  # the run's scenario file's SHA-256, "<hex>  <path>"
+
+
+def scenario_digest(scenario) -> str | None:
+    """SHA-256 (hex) of a .yaml/.yml scenario file, None for a named scenario or a missing file."""
+    import hashlib
+    text = str(scenario)
+    if not text.lower().endswith((".yaml", ".yml")) or not Path(text).is_file():
+        return None
+    return hashlib.sha256(Path(text).read_bytes()).hexdigest()
+
+
 class Trainer:
     """One training process. With ``workers > 1`` every worker builds one (``world`` = its place in
     the group, see dualcl.train.parallel); rank 0 alone writes the run folder, evaluates and
@@ -257,6 +269,9 @@ class Trainer:
             if world.is_main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
                 (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+                digest = scenario_digest(cfg.task.scenario)
+                if digest is not None:  # `dualcl train --resume` refuses a resume on an edited file
+                    (self.run_dir / SCENARIO_DIGEST_NAME).write_text(f"{digest}  {cfg.task.scenario}\n")
         if cfg.auto_precision and world.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "precision.json").write_text(json.dumps(self.precision, indent=2) + "\n")
@@ -527,7 +542,33 @@ class Trainer:
             return result
         if cfg.final_eval_episodes > 0:
             t = time.perf_counter()
-            res = self.evaluate(cfg.final_eval_episodes, cfg.final_eval_seeds, "final eval")
+            # the checkpoint is written: a signal now stops the evaluation only (rc 0, one message)
+            class _Stop(BaseException):
+                pass
+
+            def _stop(signum, frame):
+                raise _Stop(signum)
+            try:
+                prev = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+            except ValueError:  # not the main thread: no handlers can be installed
+                prev = {}
+            try:
+                res = self.evaluate(cfg.final_eval_episodes, cfg.final_eval_seeds, "final eval")
+            except _Stop as e:
+                name = signal.Signals(e.args[0]).name
+                print(f"{name}: interrupted during the final evaluation; the checkpoint is saved; evaluate "
+                      f"it with: dualcl eval --policy {self.run_dir} --scenario {cfg.task.scenario} "
+                      f"--catch-radius {cfg.task.catch_radius:g} --evader-speed {cfg.task.evader_speed:g} "
+                      f"--episodes {cfg.final_eval_episodes} "
+                      f"--seeds {' '.join(map(str, cfg.final_eval_seeds))} --steps {cfg.episode_length} "
+                      f"--profile {cfg.world.profile}" + (" --deterministic" if cfg.eval_deterministic else ""),
+                      file=sys.stderr)
+                result["interrupted"] = True
+                result["final_eval_interrupted"] = name
+                return result
+            finally:
+                for s, h in prev.items():
+                    signal.signal(s, h)
             res.update(frames=c["frames"], wall_s=c["wall_s"], eval_s=time.perf_counter() - t,
                        task=to_dict(cfg.task))
             (self.run_dir / "final_eval.json").write_text(json.dumps(res, indent=2) + "\n")

@@ -1,0 +1,301 @@
+"""Export a trained actor for deployment: ONNX graph, actor-only safetensors, metadata.
+
+``export_run(RUN, OUT)`` writes into the folder OUT:
+
+  policy.onnx         one self-contained ONNX file (weights inline, no external data file), opset
+                      17 (the first with LayerNormalization), exported with PyTorch's classic
+                      TorchScript-based exporter (``torch.onnx.export(..., dynamo=False)``; needs no
+                      onnxscript). Input ``obs`` [batch, 70] float32 -> output ``action_mean``
+                      [batch, 4] float32: the actor's observation normaliser (when the run has one),
+                      its MLP and the thrust bias, i.e. ``Actor.mean``. The batch is any number of
+                      drones (the env's [E, N, 70] observations reshaped to [E * N, 70]).
+  actor.safetensors   the actor's tensors only (MLP weights, log_std, action_bias, the observation
+                      normaliser's mean / var / count in float64): ``Actor.state_dict()``.
+  policy.json         the metadata below; the same JSON is in the ONNX file's metadata_props
+                      (key ``dualcl.policy``; a few fields also as flat keys).
+
+Metadata: the observation layout (``OBS_LAYOUT`` slices) and its SHA-256 (:func:`layout_sha256`),
+dt, the world profile the run was trained in, the action mapping (rates a * pi rad/s, thrust
+(a + 1) / 2 * max total thrust; clipped to [-1, 1] first or not, as the run's world does), the
+noise convention (Gaussian, std = exp(log_std), state-independent: the graph returns the mean, a
+sampled policy adds ``std * N(0, 1)`` outside it, see :class:`OnnxPolicy`), the source run
+(folder, checkpoint SHA-256) and its counters.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+FORMAT = "dualcl-exported-actor"
+VERSION = 1
+OPSET = 17
+ONNX_NAME, WEIGHTS_NAME, META_NAME = "policy.onnx", "actor.safetensors", "policy.json"
+INPUT_NAME, OUTPUT_NAME = "obs", "action_mean"
+META_KEY = "dualcl.policy"
+
+
+def layout_dict() -> dict:
+    """The observation layout as plain data: {"obs_dim": 70, "slices": {name: [start, stop]}}."""
+    from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT
+    return {"obs_dim": OBS_DIM, "slices": {k: [s.start, s.stop] for k, s in OBS_LAYOUT.items()}}
+
+
+def layout_sha256(layout: dict | None = None) -> str:
+    """SHA-256 of the canonical JSON (sorted keys, no spaces) of :func:`layout_dict`: two builds with
+    the same hash feed the policy the same features in the same places."""
+    layout = layout_dict() if layout is None else layout
+    text = json.dumps(layout, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class MeanGraph(nn.Module):
+    """``Actor.mean`` as a float32 graph: the normaliser's float64 statistics are cast the way
+    ``RunningMeanStd.normalize`` casts them for a float32 input (sqrt in float64, then float32)."""
+
+    def __init__(self, actor):
+        super().__init__()
+        self.net = actor.net
+        self.register_buffer("action_bias", actor.action_bias.detach().float().clone())
+        norm = actor.obs_norm
+        self.has_norm = norm is not None
+        if norm is not None:
+            self.clip = float(norm.clip)
+            self.register_buffer("obs_mean", norm.mean.detach().to(torch.float32).clone())
+            self.register_buffer("obs_std", (norm.var.detach() + norm.eps).sqrt().to(torch.float32).clone())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.has_norm:
+            obs = ((obs - self.obs_mean) / self.obs_std).clamp(-self.clip, self.clip)
+        return self.net(obs) + self.action_bias
+
+
+def _load_run(run):
+    """(TrainedPolicy, meta, checkpoint sha256) of a run folder; ValueError naming a missing one."""
+    from dualcl.train import checkpoint as ckpt
+    p = Path(run)
+    if not p.exists():
+        raise ValueError(f"run folder {run} does not exist")
+    try:
+        data, file = ckpt.read_verified(p)
+        policy = ckpt.load_policy(p, "cpu", deterministic=True)
+    except FileNotFoundError as e:
+        raise ValueError(str(e)) from None
+    return policy, policy.meta, hashlib.sha256(data).hexdigest(), file
+
+
+def _world(meta: dict):
+    from dualcl.env.profiles import WorldConfig
+    from dualcl.train.mappo import from_dict
+    world = (meta.get("config") or {}).get("world")
+    return from_dict(WorldConfig, world or {"profile": "paper"}, "world.")
+
+
+def build_metadata(actor, meta: dict, run_dir, checkpoint_sha256: str) -> dict:
+    from dualcl.env.profiles import PROFILES, profile_of_meta
+    from dualcl.sim.crazyflie import CrazyflieParams
+    from dualcl.sim.dynamics import DT
+    from dualcl.train.mappo import MAPPOConfig, from_dict
+
+    profile = profile_of_meta(meta)
+    world = _world(meta)
+    clip = bool(world.resolved().clip_actions)
+    params = CrazyflieParams()
+    ppo = from_dict(MAPPOConfig, meta["config"]["ppo"], "ppo.")
+    cfg = meta["config"]
+    log_std = actor.log_std.detach().float()
+    layout = layout_dict()
+    return {
+        "format": FORMAT, "version": VERSION,
+        "onnx": {"file": ONNX_NAME, "opset": OPSET, "input": INPUT_NAME, "output": OUTPUT_NAME,
+                 "input_shape": ["batch", layout["obs_dim"]], "output_shape": ["batch", 4], "dtype": "float32",
+                 "exporter": "torch.onnx.export(dynamo=False) (TorchScript-based)",
+                 "torch": torch.__version__},
+        "weights": {"file": WEIGHTS_NAME, "keys": sorted(actor.state_dict())},
+        "network": {"hidden": list(ppo.actor_hidden), "layernorm": bool(ppo.layernorm), "activation": "elu",
+                    "obs_norm": actor.obs_norm is not None,
+                    "obs_norm_clip": None if actor.obs_norm is None else float(actor.obs_norm.clip),
+                    "obs_norm_eps": None if actor.obs_norm is None else float(actor.obs_norm.eps)},
+        "observation": {**layout, "sha256": layout_sha256(layout),
+                        "per": "drone: one row per drone; the env's [E, N, 70] reshaped to [E * N, 70]"},
+        "dt": float(cfg["dt"]) if isinstance(cfg.get("dt"), (int, float)) else float(DT),
+        "episode_length": cfg.get("episode_length"),
+        "world": {"profile": profile, "overrides": world.overrides(), "description": world.describe()},
+        "action": {
+            "dim": 4, "order": ["roll_rate", "pitch_rate", "yaw_rate", "thrust"],
+            "clip": clip,
+            "clip_note": ("all four clipped to [-1, 1] before the mapping" if clip else
+                          "not clipped: rates scale on past +-1, thrust floored at 0 N only"),
+            "rates": {"scale_rad_s": params.max_body_rate, "formula": "a[0:3] * pi rad/s (body frame)"},
+            "thrust": {"max_total_n": params.max_total_thrust, "max_rotor_n": params.max_rotor_thrust,
+                       "formula": "(a[3] + 1) / 2 * 4 * max_rotor_n N (collective)"},
+            "profile_default_clip": PROFILES[profile]["clip_actions"],
+        },
+        "noise": {"distribution": "gaussian", "state_independent": True,
+                  "log_std": log_std.tolist(), "std": log_std.exp().tolist(),
+                  "graph_returns": "mean",
+                  "sampling": "action = mean + exp(log_std) * N(0, 1), drawn outside the graph "
+                              "(dualcl TrainedPolicy: torch.randn(mean.shape, generator) on the mean's device)"},
+        "source": {"run": str(Path(run_dir).resolve()), "checkpoint_sha256": checkpoint_sha256,
+                   "counters": meta.get("counters"), "task": cfg.get("task"), "seed": cfg.get("seed")},
+    }
+
+
+def _onnx_bytes(graph: nn.Module, obs_dim: int) -> bytes:
+    import io
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the legacy exporter's deprecation notices
+        torch.onnx.export(graph, (torch.zeros(2, obs_dim),), buf, dynamo=False, opset_version=OPSET,
+                          input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
+                          dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+                          do_constant_folding=True, export_params=True)
+    return buf.getvalue()
+
+
+def export_run(run, out, force: bool = False) -> dict:
+    """Write policy.onnx, actor.safetensors and policy.json of run folder ``run`` into folder
+    ``out``; returns the metadata. ValueError for a missing run, an --out that is a file, or
+    export files already in ``out`` (unless ``force``)."""
+    import onnx
+    import onnxruntime as ort
+    from safetensors.torch import save_file
+
+    from dualcl.eval.commands import check_out_dir
+    from dualcl.train.checkpoint import atomic_write_bytes
+
+    policy, meta, sha, _ = _load_run(run)
+    check_out_dir(out, "--out")
+    out = Path(out)
+    existing = [n for n in (ONNX_NAME, WEIGHTS_NAME, META_NAME) if (out / n).exists()]
+    if existing and not force:
+        raise ValueError(f"--out {out}: already holds {', '.join(existing)}; pick another folder or pass --force")
+    actor = policy.actor.eval()
+    md = build_metadata(actor, meta, run, sha)
+    graph = MeanGraph(actor).eval()
+    obs_dim = md["observation"]["obs_dim"]
+
+    model = onnx.load_from_string(_onnx_bytes(graph, obs_dim))
+    md_text = json.dumps(md, sort_keys=False)
+    props = {META_KEY: md_text, "dualcl.layout_sha256": md["observation"]["sha256"],
+             "dualcl.profile": md["world"]["profile"], "dualcl.dt": repr(md["dt"]),
+             "dualcl.clip_actions": str(md["action"]["clip"]).lower(),
+             "dualcl.log_std": json.dumps(md["noise"]["log_std"])}
+    onnx.helper.set_model_props(model, props)
+    model.producer_name, model.doc_string = "dualcl", "dualcl actor: obs [batch, 70] -> action mean [batch, 4]"
+    onnx.checker.check_model(model)
+    for t in model.graph.initializer:
+        if t.data_location == onnx.TensorProto.EXTERNAL:
+            raise RuntimeError(f"ONNX initializer {t.name} was stored as external data")
+    data = model.SerializeToString()
+
+    # self-check before anything is written: onnxruntime vs PyTorch on random observations
+    x = torch.randn(256, obs_dim, generator=torch.Generator().manual_seed(0)) * 3
+    sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        ref = actor.mean(x).float().numpy()
+    diff = float(abs(sess.run([OUTPUT_NAME], {INPUT_NAME: x.numpy()})[0] - ref).max())
+    if not diff < 1e-4:
+        raise RuntimeError(f"exported graph differs from the PyTorch actor by {diff:.3g} (max abs)")
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / ONNX_NAME, data)
+    tensors = {k: v.detach().contiguous().clone() for k, v in actor.state_dict().items()}
+    tmp = out / f".{WEIGHTS_NAME}.tmp"
+    save_file(tensors, str(tmp), metadata={"format": FORMAT, "layout_sha256": md["observation"]["sha256"],
+                                           "source_checkpoint_sha256": sha})
+    tmp.replace(out / WEIGHTS_NAME)
+    atomic_write_bytes(out / META_NAME, (json.dumps(md, indent=2) + "\n").encode())
+    return {**md, "export_check_max_abs_diff": diff}
+
+
+# ---------------------------------------------------------------------- reading an export back
+
+def read_onnx_metadata(onnx_path) -> dict:
+    """The metadata JSON stored in an exported ONNX file's metadata_props."""
+    import onnx
+    model = onnx.load(str(onnx_path), load_external_data=False)
+    props = {p.key: p.value for p in model.metadata_props}
+    if META_KEY not in props:
+        raise ValueError(f"{onnx_path}: no {META_KEY} metadata (not a dualcl export)")
+    return json.loads(props[META_KEY])
+
+
+def load_exported_actor(folder):
+    """The PyTorch ``Actor`` rebuilt from an export folder's actor.safetensors + policy.json."""
+    from safetensors.torch import load_file
+
+    from dualcl.policies.networks import Actor
+    folder = Path(folder)
+    md = json.loads((folder / META_NAME).read_text())
+    net = md["network"]
+    actor = Actor(md["observation"]["obs_dim"], 4, net["hidden"], net["layernorm"], 0.0, None, net["obs_norm"])
+    actor.load_state_dict(load_file(str(folder / WEIGHTS_NAME)))
+    return actor.eval()
+
+
+class OnnxPolicy:
+    """Callable obs [..., 70] -> actions [..., 4] from an exported ONNX file, with the same noise
+    convention and generator use as ``TrainedPolicy`` on the CPU: ``deterministic=True`` gives the
+    mean, otherwise mean + exp(log_std) * torch.randn(mean.shape, generator seeded with ``seed``)."""
+
+    def __init__(self, onnx_path, deterministic: bool = False, seed: int = 0, threads: int = 1):
+        import onnxruntime as ort
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
+        self.session = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
+        self.meta = read_onnx_metadata(onnx_path)
+        self.log_std = torch.tensor(self.meta["noise"]["log_std"], dtype=torch.float32)
+        self.deterministic, self.seed = deterministic, seed
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def mean(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.detach().cpu().float().reshape(-1, obs.shape[-1]).numpy()
+        m = self.session.run([OUTPUT_NAME], {INPUT_NAME: x})[0]
+        return torch.from_numpy(m).reshape(*obs.shape[:-1], 4)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        mean = self.mean(obs)
+        if self.deterministic:
+            return mean.to(obs.device)
+        noise = torch.randn(mean.shape, generator=self.generator)
+        return (mean + self.log_std.exp() * noise).to(obs.device)
+
+
+def latency(onnx_path, runs: int = 1000, drones: int = 4, threads: int = 1) -> dict:
+    """Median and p99 single-step latency (ms) of the mean for ``drones`` observations: onnxruntime
+    (CPU, ``threads`` intra-op threads) vs the PyTorch actor rebuilt from the export folder."""
+    onnx_path = Path(onnx_path)
+    pol = OnnxPolicy(onnx_path, deterministic=True, threads=threads)
+    actor = load_exported_actor(onnx_path.parent)
+    obs_dim = pol.meta["observation"]["obs_dim"]
+    x = torch.randn(drones, obs_dim, generator=torch.Generator().manual_seed(0))
+    xn = x.numpy()
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+
+    def timed(fn) -> dict:
+        for _ in range(min(50, runs)):
+            fn()
+        ts = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t0) * 1e3)
+        ts.sort()
+        return {"median_ms": statistics.median(ts), "p99_ms": ts[min(len(ts) - 1, math.ceil(0.99 * len(ts)) - 1)]}
+
+    try:
+        with torch.inference_mode():
+            res_torch = timed(lambda: actor.mean(x))
+        res_ort = timed(lambda: pol.session.run([OUTPUT_NAME], {INPUT_NAME: xn}))
+    finally:
+        torch.set_num_threads(old)
+    return {"drones": drones, "runs": runs, "threads": threads, "onnxruntime": res_ort, "pytorch": res_torch}
