@@ -10,6 +10,10 @@ its deterministic mode. The thrust channel's
 mean starts at the hover thrust (``action_bias``): an untrained actor hovers on average instead
 of climbing at half throttle.
 
+``CategoricalActor`` (``MAPPOConfig.action_type = "categorical"``, e.g. DACOOP's (mu, lambda) grid,
+dualcl.policies.dacoop): the same MLP body with a logits head (gain 0.01: near uniform at the
+start); the learner stores the sampled index as a float [.., 1].
+
 Critic: centralised. Rewards differ per drone (the collision penalty), so the critic gives one
 value per drone. Two input schemes (``MAPPOConfig.critic_input``):
   "state+id" (default): the global state concatenated with a one-hot drone id,
@@ -137,6 +141,38 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic action in [-1, 1] (evaluation)."""
         return self.mean(obs).float().clamp(-1, 1)
+
+
+class CategoricalActor(nn.Module):
+    """Discrete actor (DACOOP's (mu, lambda) grid): obs [.., OBS_DIM] -> the same MLP body as
+    :class:`Actor` -> logits [.., num_actions]; the logits head starts with gain 0.01 (a near
+    uniform policy). The learner stores the sampled index as a float [.., 1]."""
+
+    def __init__(self, obs_dim: int, num_actions: int = 12, hidden=(256, 128, 128), layernorm: bool = True,
+                 obs_norm: bool = False):
+        super().__init__()
+        if num_actions < 2:
+            raise ValueError(f"a categorical actor needs >= 2 actions, got {num_actions}")
+        self.num_actions = num_actions
+        self.net = mlp(obs_dim, list(hidden), num_actions, layernorm, out_gain=0.01)
+        self.obs_norm = RunningMeanStd(obs_dim) if obs_norm else None
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.obs_norm is not None:
+            obs = self.obs_norm.normalize(obs)
+        return self.net(obs).float()
+
+    def dist(self, obs: torch.Tensor) -> torch.distributions.Categorical:
+        return torch.distributions.Categorical(logits=self.logits(obs))
+
+    @staticmethod
+    def log_prob(dist: torch.distributions.Categorical, actions: torch.Tensor) -> torch.Tensor:
+        """Log-probabilities [..] of stored actions [.., 1] (float-encoded or long indices)."""
+        return dist.log_prob(actions.squeeze(-1).long())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic action (the most probable index) [.., 1] as float (evaluation)."""
+        return self.logits(obs).argmax(-1, keepdim=True).float()
 
 
 class Critic(nn.Module):

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from dualcl.policies.networks import Actor, Critic, ValueNorm
+from dualcl.policies.networks import Actor, CategoricalActor, Critic, ValueNorm
 from dualcl.train.parallel import SOLO, World
 
 
@@ -70,6 +70,8 @@ class MAPPOConfig:
     bf16_rollout: bool = False  # bf16 autocast for rollout inference
     compile: bool = False  # torch.compile the actor and critic MLPs
     micro_batch: int = 0  # env-steps per forward/backward pass, gradients accumulated; 0 = whole minibatch
+    action_type: str = "gaussian"  # "gaussian" (CTBR) or "categorical" (e.g. DACOOP's weight grid)
+    num_actions: int = 12  # categorical only: number of discrete actions
 
     def __post_init__(self):
         for k in ("num_envs", "rollout_steps", "epochs", "minibatches"):
@@ -86,6 +88,10 @@ class MAPPOConfig:
             raise ValueError(f"ppo.critic_input must be 'state+id' or 'heads', got {self.critic_input!r}")
         if self.lr <= 0 or self.clip <= 0:
             raise ValueError(f"ppo.lr and ppo.clip must be > 0, got {self.lr}, {self.clip}")
+        if self.action_type not in ("gaussian", "categorical"):
+            raise ValueError(f"ppo.action_type must be 'gaussian' or 'categorical', got {self.action_type!r}")
+        if self.num_actions < 2:
+            raise ValueError(f"ppo.num_actions must be >= 2, got {self.num_actions}")
 
 
 def _check_type(value, tp, key: str):
@@ -160,6 +166,22 @@ def gaussian_entropy(log_std):
     return (0.5 + HALF_LOG_2PI + log_std).sum(-1)
 
 
+# ---------------------------------------------------------------------- categorical policy maths
+def categorical_log_prob(actions, logits):
+    """log softmax(logits)[action] for stored actions [.., 1] (float-encoded indices) -> [..];
+    the rollout and the update both use this, so the first PPO ratio is exactly 1."""
+    if actions.shape[-1] != 1:
+        raise ValueError(f"categorical actions are stored as [.., 1] indices, got {tuple(actions.shape)} "
+                         "(a RolloutStorage built with act_dim = learner.act_dim = 1?)")
+    return torch.log_softmax(logits, -1).gather(-1, actions.long()).squeeze(-1)
+
+
+def categorical_entropy(logits):
+    """-sum_k p_k log p_k per sample -> [..] (p log p taken as 0 where p underflows to 0)."""
+    logp = torch.log_softmax(logits, -1)
+    return -(logp.exp() * logp.clamp(min=torch.finfo(logp.dtype).min)).sum(-1)
+
+
 # ---------------------------------------------------------------------- storage and GAE
 class RolloutStorage:
     """One rollout: S steps x E envs x N drones (env-major tensors, batch first after time)."""
@@ -204,10 +226,16 @@ class MAPPO:
         networks from ``seed`` and keeps them identical by averaging gradients."""
         self.cfg, self.device, self.world = cfg, torch.device(device), world
         self.num_agents, self.act_dim = num_agents, act_dim
+        self.categorical = cfg.action_type == "categorical"
         torch.manual_seed(seed)  # initial weights
-        bias = [0.0, 0.0, 0.0, hover_thrust if cfg.hover_bias else 0.0][:act_dim]
-        self.actor = Actor(obs_dim, act_dim, cfg.actor_hidden, cfg.layernorm, cfg.init_log_std, bias,
-                           cfg.obs_norm).to(self.device)
+        if self.categorical:  # one stored action per drone: the index, as a float [.., 1]
+            self.act_dim = 1
+            self.actor = CategoricalActor(obs_dim, cfg.num_actions, cfg.actor_hidden, cfg.layernorm,
+                                          cfg.obs_norm).to(self.device)
+        else:
+            bias = [0.0, 0.0, 0.0, hover_thrust if cfg.hover_bias else 0.0][:act_dim]
+            self.actor = Actor(obs_dim, act_dim, cfg.actor_hidden, cfg.layernorm, cfg.init_log_std, bias,
+                               cfg.obs_norm).to(self.device)
         self.critic = Critic(state_dim, num_agents, cfg.critic_hidden, cfg.layernorm, cfg.obs_norm,
                              cfg.critic_input).to(self.device)
         self.value_norm = ValueNorm(cfg.value_norm_beta).to(self.device) if cfg.value_norm else None
@@ -232,6 +260,11 @@ class MAPPO:
             obs = self.actor.obs_norm.normalize(obs)
         return self._actor_net(obs).float() + self.actor.action_bias
 
+    def _logits(self, obs):
+        if self.actor.obs_norm is not None:
+            obs = self.actor.obs_norm.normalize(obs)
+        return self._actor_net(obs).float()
+
     def _values_of_inputs(self, x):
         out = self._critic_net(x)
         return (out if self.critic.heads else out.squeeze(-1)).float()
@@ -243,7 +276,10 @@ class MAPPO:
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state: torch.Tensor):
         """obs [E, N, O], state [E, S] -> (sampled actions [E, N, A] unclipped, log-probs [E, N],
-        denormalised values [E, N])."""
+        denormalised values [E, N]). Categorical: actions are the sampled indices as floats
+        [E, N, 1] (drawn from ``self.generator``)."""
+        if self.categorical:
+            return self._act_categorical(obs, state)
         with self._autocast(self.cfg.bf16_rollout):
             mean = self._mean(obs)
             value = self._values_of_inputs(self.critic.inputs(state))
@@ -251,6 +287,15 @@ class MAPPO:
         noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
         action = mean + log_std.exp() * noise
         return action, gaussian_log_prob(action, mean, log_std), self.denorm(value)
+
+    def _act_categorical(self, obs, state):
+        with self._autocast(self.cfg.bf16_rollout):
+            logits = self._logits(obs)
+            value = self._values_of_inputs(self.critic.inputs(state))
+        probs = torch.softmax(logits, -1)
+        index = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, generator=self.generator)
+        action = index.reshape(*logits.shape[:-1], 1).to(torch.float32)
+        return action, categorical_log_prob(action, logits), self.denorm(value)
 
     @torch.no_grad()
     def value(self, state: torch.Tensor) -> torch.Tensor:
@@ -307,6 +352,8 @@ class MAPPO:
     def _loss_terms(self, actor_in, critic_in, actions, old_logp, adv, target):
         """The PPO losses of one minibatch (one graph: torch.compile takes it whole)."""
         cfg = self.cfg
+        if self.categorical:
+            return self._loss_terms_categorical(actor_in, critic_in, actions, old_logp, adv, target)
         with self._autocast(cfg.bf16):
             mean = self.actor.net(actor_in).float() + self.actor.action_bias  # inputs normalised in prepare()
             v = self.critic.value_of_inputs(critic_in)
@@ -316,6 +363,23 @@ class MAPPO:
         pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
         vloss = F.huber_loss(v, target, delta=cfg.huber_delta)
         entropy = gaussian_entropy(log_std)  # state-independent std: the same for every sample
+        loss = pg + cfg.value_coef * vloss - cfg.entropy_coef * entropy
+        with torch.no_grad():
+            kl = ((ratio - 1) - log_ratio).mean()
+            clipfrac = ((ratio - 1).abs() > cfg.clip).float().mean()
+        return loss, pg, vloss, entropy, ratio, kl, clipfrac
+
+    def _loss_terms_categorical(self, actor_in, critic_in, actions, old_logp, adv, target):
+        """As :meth:`_loss_terms` for the categorical actor; the entropy is the mean over samples."""
+        cfg = self.cfg
+        with self._autocast(cfg.bf16):
+            logits = self.actor.net(actor_in).float()  # inputs normalised in prepare()
+            v = self.critic.value_of_inputs(critic_in)
+        log_ratio = categorical_log_prob(actions, logits) - old_logp
+        ratio = log_ratio.exp()
+        pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+        vloss = F.huber_loss(v, target, delta=cfg.huber_delta)
+        entropy = categorical_entropy(logits).mean()
         loss = pg + cfg.value_coef * vloss - cfg.entropy_coef * entropy
         with torch.no_grad():
             kl = ((ratio - 1) - log_ratio).mean()
@@ -360,7 +424,8 @@ class MAPPO:
                 self.optimizer.step()
         sums = self.world.all_reduce_sum(sums) / self.world.size
         stats = dict(zip(keys, (sums / (cfg.epochs * cfg.minibatches)).tolist()))
-        stats["std"] = float(self.actor.log_std.detach().exp().mean())
+        # (categorical: no std; NaN keeps the stats' keys the same)
+        stats["std"] = float("nan") if self.categorical else float(self.actor.log_std.detach().exp().mean())
         return stats
 
     def _average_gradients(self) -> None:
@@ -426,4 +491,5 @@ def collect_rollout(env, learner: MAPPO, st: RolloutStorage, obs, state, on_epis
     return obs, state
 
 
-__all__ = ["MAPPOConfig", "RolloutStorage", "compute_gae", "MAPPO", "collect_rollout", "from_dict", "to_dict"]
+__all__ = ["MAPPOConfig", "RolloutStorage", "compute_gae", "MAPPO", "collect_rollout", "from_dict", "to_dict",
+           "categorical_log_prob", "categorical_entropy"]

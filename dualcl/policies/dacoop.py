@@ -1,0 +1,248 @@
+"""DACOOP: APF whose two weights are chosen per drone and per step by a (MAPPO) policy.
+
+The policy's action is a discrete index into a grid of (obstacle weight mu, interaction weight
+lambda) of :class:`~dualcl.policies.heuristics.APFPolicy`; index i -> (mu[i // L], lambda[i % L])
+with L = len(lambda). The release's grid is mu in {0, 1} x lambda in {0.1, 0.3, 0.5, 0.7, 1.0, 1.5}
+(12 actions, :class:`DACOOPConfig`).
+
+:func:`dacoop_actions` turns the indices [E, N] into CTBR actions [E, N, 4]: every drone's APF
+desired velocity with its own (mu, lambda), tracked by the APF's velocity controller. It is a
+vectorised copy of :meth:`APFPolicy.desired_velocity_components` with per-drone weight tensors
+[E, N] instead of floats, written with the same operations in the same order, so with a constant
+index it gives exactly (bit for bit) APFPolicy's actions for that (mu, lambda).
+
+:class:`DACOOPEnv` wraps a :class:`~dualcl.env.pursuit.PursuitEvasionEnv` so that ``step`` takes
+the indices (integer, or float-encoded as the MAPPO learner stores them, [E, N] or [E, N, 1]):
+the learner's rollout loop (:func:`dualcl.train.mappo.collect_rollout`) drives it unchanged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from dualcl.policies.control import VelocityController
+from dualcl.policies.heuristics import (_EPS, _EVADER, _OBST, _OTHERS, _POS, APFPolicy, _Obs, _ramp,
+                                        _unit, make_heuristic)
+from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES, NUM_DRONES
+
+
+@dataclass(frozen=True)
+class DACOOPConfig:
+    """The (mu, lambda) grid of the discrete action: index i -> (mu[i // len(lam)], lam[i % len(lam)])."""
+
+    mu: tuple[float, ...] = (0.0, 1.0)
+    lam: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 1.0, 1.5)
+
+    def __post_init__(self):
+        object.__setattr__(self, "mu", tuple(float(m) for m in self.mu))
+        object.__setattr__(self, "lam", tuple(float(x) for x in self.lam))
+        if not self.mu or not self.lam:
+            raise ValueError("dacoop: the mu and lam grids must not be empty")
+        if any(m < 0 for m in self.mu) or any(x < 0 for x in self.lam):
+            raise ValueError(f"dacoop: grid weights must be >= 0, got mu={self.mu}, lam={self.lam}")
+
+    @property
+    def num_actions(self) -> int:
+        return len(self.mu) * len(self.lam)
+
+    def weights(self, i: int) -> tuple[float, float]:
+        """(mu, lambda) of action index ``i``."""
+        if not 0 <= i < self.num_actions:
+            raise IndexError(f"dacoop action {i} is outside 0..{self.num_actions - 1}")
+        return self.mu[i // len(self.lam)], self.lam[i % len(self.lam)]
+
+    def tables(self, device=None, dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu, lambda) per action index: two tensors [num_actions]."""
+        pairs = [self.weights(i) for i in range(self.num_actions)]
+        return (torch.tensor([p[0] for p in pairs], device=device, dtype=dtype),
+                torch.tensor([p[1] for p in pairs], device=device, dtype=dtype))
+
+
+def as_indices(index, num_envs: int, num_drones: int, num_actions: int, device) -> torch.Tensor:
+    """Integer or float-encoded actions [E, N] or [E, N, 1] -> long indices [E, N] (checked)."""
+    index = torch.as_tensor(index, device=device)
+    if index.dim() == 3 and index.shape[-1] == 1:
+        index = index.squeeze(-1)
+    if tuple(index.shape) != (num_envs, num_drones):
+        raise ValueError(f"dacoop actions must be [{num_envs}, {num_drones}] or [{num_envs}, {num_drones}, 1] "
+                         f"indices, got {tuple(index.shape)}")
+    if index.is_floating_point():
+        rounded = index.round()
+        if not torch.equal(rounded, index):
+            raise ValueError("dacoop actions must be whole numbers (float-encoded indices)")
+        index = rounded
+    index = index.long()
+    if bool(((index < 0) | (index >= num_actions)).any()):
+        raise ValueError(f"dacoop actions must be in 0..{num_actions - 1}, got {index.min().item()}.."
+                         f"{index.max().item()}")
+    return index
+
+
+def _interaction(apf: APFPolicy, pos, others, lam: torch.Tensor):
+    """APFPolicy.interaction with a per-drone lambda [E, N] (same operations, same order:
+    ``float / tensor`` is ``tensor.reciprocal() * float`` in torch)."""
+    zero = torch.zeros_like(pos[0])
+    sx, sy, sz = zero, zero, zero
+    for dx, dy, dz, d in others:
+        dd = d.clamp(min=apf.inter_min_distance)
+        k = (0.5 - dd.reciprocal() * lam) / d.clamp(min=_EPS) * (d < apf.inter_range)
+        sx, sy, sz = sx + k * dx, sy + k * dy, sz + k * dz
+    return sx, sy, sz
+
+
+def _boundary_repulsion(apf: APFPolicy, o: _Obs, pos, mu: torch.Tensor):
+    """HeuristicPolicy.boundary_repulsion with a per-drone obstacle weight mu [E, N]. Where a
+    drone's mu is 0 its obstacle terms are exact zeros, as APFPolicy skipping them."""
+    px, py, pz = pos
+    fx, fy, fz = torch.zeros_like(px), torch.zeros_like(px), torch.zeros_like(px)
+    if apf.obstacle_range > 0 and bool((mu > 0).any()):
+        for m in range(MAX_OBSTACLES):
+            base = _OBST + 5 * m
+            dx, dy = o.row(base), o.row(base + 1)
+            height, radius, active = o.row(base + 2), o.row(base + 3), o.row(base + 4)
+            rho = torch.sqrt(dx * dx + dy * dy)
+            inv_rho = 1.0 / rho.clamp(min=_EPS)
+            ox, oy = -dx * inv_rho, -dy * inv_rho
+            radial = (rho - radius).clamp(min=0)
+            vertical = (pz - height).clamp(min=0)
+            gap = torch.sqrt(radial * radial + vertical * vertical)
+            inv_gap = 1.0 / gap.clamp(min=_EPS)
+            touching = gap <= _EPS
+            nx = torch.where(touching, ox, ox * radial * inv_gap)
+            ny = torch.where(touching, oy, oy * radial * inv_gap)
+            nz = torch.where(touching, torch.zeros_like(gap), vertical * inv_gap)
+            mag = mu * _ramp(gap, apf.obstacle_range) * active
+            fx, fy, fz = fx + mag * nx, fy + mag * ny, fz + mag * nz
+    if apf.wall_weight > 0:
+        r = torch.sqrt(px * px + py * py)
+        mag = apf.wall_weight * _ramp(ARENA_RADIUS - r, apf.wall_range) / r.clamp(min=_EPS)
+        fx, fy = fx - mag * px, fy - mag * py
+    if apf.floor_weight > 0:
+        fz = fz + apf.floor_weight * _ramp(pz, apf.floor_range)
+    if apf.ceiling_weight > 0:
+        fz = fz - apf.ceiling_weight * _ramp(ARENA_HEIGHT - pz, apf.ceiling_range)
+    return fx, fy, fz
+
+
+def apf_desired_velocity(obs: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor, apf: APFPolicy) -> torch.Tensor:
+    """APFPolicy.desired_velocity with per-drone weights mu, lam [E, N] (every other weight
+    from ``apf``; its own ``mu`` and ``lam`` are not read) -> [E, N, 3]."""
+    o = _Obs(obs)
+    pos = o.vec(_POS)
+    cx, cy, cz, _ = _unit(*o.vec(_EVADER))
+    others = []
+    for j in range(NUM_DRONES - 1):
+        dx, dy, dz = o.vec(_OTHERS + 3 * j)
+        others.append((dx, dy, dz, torch.sqrt(dx * dx + dy * dy + dz * dz)))
+    mu, lam = mu.to(cx.dtype), lam.to(cx.dtype)
+    ix, iy, iz = _interaction(apf, pos, others, lam)
+    bx, by, bz = _boundary_repulsion(apf, o, pos, mu)
+    fx, fy, fz = cx + ix + bx, cy + iy + by, cz + iz + bz
+    ux, uy, uz, n = _unit(fx, fy, fz)
+    ok = n > _EPS
+    ux, uy, uz = torch.where(ok, ux, cx), torch.where(ok, uy, cy), torch.where(ok, uz, cz)
+    return torch.stack((ux * apf.v_p, uy * apf.v_p, uz * apf.v_p), -1)
+
+
+def dacoop_actions(obs: torch.Tensor, index, config: DACOOPConfig | None = None, apf: APFPolicy | None = None,
+                   controller: VelocityController | None = None) -> torch.Tensor:
+    """obs [E, N, OBS_DIM], action indices [E, N] (or [E, N, 1], integer or float-encoded) ->
+    CTBR actions [E, N, 4]: each drone's APF with its (mu, lambda) from ``config``'s grid.
+
+    ``apf``: the other APF weights (default: the tuned release APF of configs/heuristics.yaml);
+    ``controller``: tracks the desired velocity (default: ``apf.controller``)."""
+    config = config or DACOOPConfig()
+    apf = apf if apf is not None else make_heuristic("apf")
+    controller = controller or apf.controller
+    E, N = obs.shape[0], obs.shape[1]
+    idx = as_indices(index, E, N, config.num_actions, obs.device)
+    mu_table, lam_table = config.tables(obs.device, obs.dtype)
+    v_des = apf_desired_velocity(obs, mu_table[idx], lam_table[idx], apf)
+    return controller(obs, v_des)
+
+
+class DACOOPEnv:
+    """A :class:`PursuitEvasionEnv` whose actions are DACOOP grid indices.
+
+    ``step(index)`` converts the indices [E, N] / [E, N, 1] into CTBR actions with
+    :func:`dacoop_actions` on the current observation (the last one ``reset``/``step`` returned)
+    and steps the inner env; its StepOutput is returned unchanged. ``config`` is the inner env's
+    EnvConfig (the grid is ``dacoop``); num_envs, num_drones, device, generator, state_dict and
+    load_state_dict pass through, and so does any other attribute of the inner env except its
+    (CTBR) ``action_space``.
+    """
+
+    def __init__(self, env, dacoop: DACOOPConfig | None = None, apf: APFPolicy | None = None,
+                 controller: VelocityController | None = None):
+        self.env = env
+        self.dacoop = dacoop or DACOOPConfig()
+        self.apf = apf if apf is not None else make_heuristic("apf", world=env.config.world)
+        self.controller = controller or self.apf.controller
+        self.num_actions = self.dacoop.num_actions
+        self._obs: torch.Tensor | None = None
+
+    # -- passthrough
+    @property
+    def num_envs(self) -> int:
+        return self.env.num_envs
+
+    @property
+    def num_drones(self) -> int:
+        return self.env.num_drones
+
+    @property
+    def device(self):
+        return self.env.device
+
+    @property
+    def generator(self):
+        return self.env.generator
+
+    @property
+    def config(self):
+        return self.env.config
+
+    @property
+    def action_space(self):
+        raise AttributeError("DACOOPEnv takes discrete actions: integers in 0..num_actions - 1 "
+                             "(the inner env's action_space is its CTBR box)")
+
+    def __getattr__(self, name):
+        if name in ("env", "__setstate__", "__getstate__"):
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    # -- the env
+    def reset(self, *args, **kwargs):
+        obs, state = self.env.reset(*args, **kwargs)
+        self._obs = obs
+        return obs, state
+
+    def actions(self, index) -> torch.Tensor:
+        """The CTBR actions [E, N, 4] that ``step(index)`` sends."""
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        return dacoop_actions(self._obs, index, self.dacoop, self.apf, self.controller)
+
+    def step(self, index):
+        out = self.env.step(self.actions(index))
+        self._obs = out.obs
+        return out
+
+    def state_dict(self) -> dict:
+        return self.env.state_dict()
+
+    def load_state_dict(self, d: dict) -> None:
+        self.env.load_state_dict(d)
+        e = self.env
+        self._obs, _ = e._features(e._drones, e._evader, e._evader_vel, e.t, e._slots_drones, e._slots_evader)
+
+
+def fixed_index_policy(i: int, config: DACOOPConfig | None = None, **apf_overrides) -> APFPolicy:
+    """The APFPolicy that DACOOP's action ``i`` for every drone flies (tuned APF, that (mu, lambda))."""
+    mu, lam = (config or DACOOPConfig()).weights(i)
+    return make_heuristic("apf", **apf_overrides, mu=mu, lam=lam)
+
+
+__all__ = ["DACOOPConfig", "DACOOPEnv", "dacoop_actions", "apf_desired_velocity", "as_indices", "fixed_index_policy"]
