@@ -22,9 +22,8 @@ from dataclasses import dataclass
 import torch
 
 from dualcl.policies.control import VelocityController
-from dualcl.policies.heuristics import (_EPS, _EVADER, _OBST, _OTHERS, _POS, APFPolicy, _Obs, _ramp,
-                                        _unit, make_heuristic)
-from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES, NUM_DRONES
+from dualcl.policies.heuristics import _EPS, _EVADER, _OTHERS, _POS, APFPolicy, _Obs, _unit, make_heuristic
+from dualcl.sim.geometry import NUM_DRONES
 
 
 @dataclass(frozen=True)
@@ -91,40 +90,6 @@ def _interaction(apf: APFPolicy, pos, others, lam: torch.Tensor):
     return sx, sy, sz
 
 
-def _boundary_repulsion(apf: APFPolicy, o: _Obs, pos, mu: torch.Tensor):
-    """HeuristicPolicy.boundary_repulsion with a per-drone obstacle weight mu [E, N]. Where a
-    drone's mu is 0 its obstacle terms are exact zeros, as APFPolicy skipping them."""
-    px, py, pz = pos
-    fx, fy, fz = torch.zeros_like(px), torch.zeros_like(px), torch.zeros_like(px)
-    if apf.obstacle_range > 0 and bool((mu > 0).any()):
-        for m in range(MAX_OBSTACLES):
-            base = _OBST + 5 * m
-            dx, dy = o.row(base), o.row(base + 1)
-            height, radius, active = o.row(base + 2), o.row(base + 3), o.row(base + 4)
-            rho = torch.sqrt(dx * dx + dy * dy)
-            inv_rho = 1.0 / rho.clamp(min=_EPS)
-            ox, oy = -dx * inv_rho, -dy * inv_rho
-            radial = (rho - radius).clamp(min=0)
-            vertical = (pz - height).clamp(min=0)
-            gap = torch.sqrt(radial * radial + vertical * vertical)
-            inv_gap = 1.0 / gap.clamp(min=_EPS)
-            touching = gap <= _EPS
-            nx = torch.where(touching, ox, ox * radial * inv_gap)
-            ny = torch.where(touching, oy, oy * radial * inv_gap)
-            nz = torch.where(touching, torch.zeros_like(gap), vertical * inv_gap)
-            mag = mu * _ramp(gap, apf.obstacle_range) * active
-            fx, fy, fz = fx + mag * nx, fy + mag * ny, fz + mag * nz
-    if apf.wall_weight > 0:
-        r = torch.sqrt(px * px + py * py)
-        mag = apf.wall_weight * _ramp(ARENA_RADIUS - r, apf.wall_range) / r.clamp(min=_EPS)
-        fx, fy = fx - mag * px, fy - mag * py
-    if apf.floor_weight > 0:
-        fz = fz + apf.floor_weight * _ramp(pz, apf.floor_range)
-    if apf.ceiling_weight > 0:
-        fz = fz - apf.ceiling_weight * _ramp(ARENA_HEIGHT - pz, apf.ceiling_range)
-    return fx, fy, fz
-
-
 def apf_desired_velocity(obs: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor, apf: APFPolicy) -> torch.Tensor:
     """APFPolicy.desired_velocity with per-drone weights mu, lam [E, N] (every other weight
     from ``apf``; its own ``mu`` and ``lam`` are not read) -> [E, N, 3]."""
@@ -137,7 +102,7 @@ def apf_desired_velocity(obs: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor,
         others.append((dx, dy, dz, torch.sqrt(dx * dx + dy * dy + dz * dz)))
     mu, lam = mu.to(cx.dtype), lam.to(cx.dtype)
     ix, iy, iz = _interaction(apf, pos, others, lam)
-    bx, by, bz = _boundary_repulsion(apf, o, pos, mu)
+    bx, by, bz = apf.boundary_repulsion(o, pos, obstacle_weight=mu)  # a drone's mu 0: exact zeros
     fx, fy, fz = cx + ix + bx, cy + iy + by, cz + iz + bz
     ux, uy, uz, n = _unit(fx, fy, fz)
     ok = n > _EPS

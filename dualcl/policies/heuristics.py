@@ -201,12 +201,14 @@ class HeuristicPolicy:
         ux, uy, uz = torch.where(ok, ux, cx), torch.where(ok, uy, cy), torch.where(ok, uz, cz)
         return ux * self.v_p, uy * self.v_p, uz * self.v_p
 
-    def boundary_repulsion(self, o: _Obs, pos) -> tuple:
-        """Obstacles, wall, floor and ceiling (x, y, z) [E, N] (see the module docstring)."""
+    def boundary_repulsion(self, o: _Obs, pos, obstacle_weight: torch.Tensor | None = None) -> tuple:
+        """Obstacles, wall, floor and ceiling (x, y, z) [E, N] (see the module docstring).
+        ``obstacle_weight`` [E, N]: a weight per drone instead of the policy's own (DACOOP)."""
         px, py, pz = pos
-        w_obst = float(getattr(self, self.obstacle_weight_field))
+        per_drone = obstacle_weight is not None
+        w_obst = obstacle_weight if per_drone else float(getattr(self, self.obstacle_weight_field))
         fx, fy, fz = torch.zeros_like(px), torch.zeros_like(px), torch.zeros_like(px)
-        if w_obst > 0 and self.obstacle_range > 0:
+        if (per_drone or w_obst > 0) and self.obstacle_range > 0:
             for m in range(MAX_OBSTACLES):
                 base = _OBST + 5 * m
                 dx, dy = o.row(base), o.row(base + 1)  # obstacle axis - drone
