@@ -140,16 +140,37 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     if params:
         raise ValueError(f"--param applies to built-in policies only, not to {spec!r}")
     try:
-        policy = resolve_policy(spec, device=device, deterministic=deterministic)
+        policy = _dacoop_policy(spec, device, world, deterministic)  # None: not a DACOOP run
+        if policy is None:
+            policy = resolve_policy(spec, device=device, deterministic=deterministic)
     except ImportError as e:
         raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
                          f"(dualcl.train.checkpoint) is not available: {e}") from None
     check_observation_layout(policy, spec, device)
     trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
     check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
-    return policy, {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
-                    "path": _display_path(spec), "trained_in_profile": trained_in,
-                    "actions": "mean" if deterministic else "sampled"}
+    info = {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
+            "path": _display_path(spec), "trained_in_profile": trained_in,
+            "actions": "mean" if deterministic else "sampled"}
+    if hasattr(policy, "dacoop"):  # DACOOP: the grid index is sampled, or the most probable one
+        info.update(actions="most probable index" if deterministic else "sampled index",
+                    dacoop_grid={"mu": list(policy.dacoop.mu), "lam": list(policy.dacoop.lam)},
+                    apf_weights=_jsonable(policy.apf.weights()))
+    return policy, info
+
+
+def _dacoop_policy(spec: str, device, world, deterministic: bool):
+    """The DACOOPPolicy of a DACOOP run folder / checkpoint, None for anything else (a Gaussian
+    run loads through the registry as before)."""
+    path = Path(spec)
+    if not path.exists():
+        return None
+    from dualcl.policies.dacoop import is_dacoop_meta, policy_from_checkpoint
+    from dualcl.train.checkpoint import load_checkpoint
+    tensors, meta = load_checkpoint(path, device)
+    if not is_dacoop_meta(meta):
+        return None
+    return policy_from_checkpoint(tensors, meta, device, world, deterministic=deterministic)
 
 
 REPO_ROOT = Path(__file__).resolve().parents[2]

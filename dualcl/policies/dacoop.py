@@ -204,10 +204,75 @@ class DACOOPEnv:
         self._obs, _ = e._features(e._drones, e._evader, e._evader_vel, e.t, e._slots_drones, e._slots_evader)
 
 
+class DACOOPPolicy:
+    """A trained DACOOP policy as a callable obs [E, N, OBS_DIM] -> CTBR actions [E, N, 4]: the
+    categorical actor picks each drone's grid index (sampled from its softmax with its own generator
+    seeded with ``seed``, as trained; the most probable index with ``deterministic``), and
+    :func:`dacoop_actions` flies that drone's APF with those (mu, lambda)."""
+
+    def __init__(self, actor, dacoop: DACOOPConfig | None = None, apf: APFPolicy | None = None,
+                 meta: dict | None = None, deterministic: bool = False, seed: int = 0):
+        self.actor = actor.eval()
+        self.dacoop = dacoop or DACOOPConfig()
+        if actor.num_actions != self.dacoop.num_actions:
+            raise ValueError(f"dacoop: the actor has {actor.num_actions} actions, the grid "
+                             f"{len(self.dacoop.mu)} x {len(self.dacoop.lam)} = {self.dacoop.num_actions}")
+        self.apf = apf if apf is not None else make_heuristic("apf")
+        self.meta = meta or {}
+        self.device = next(actor.parameters()).device
+        self.deterministic, self.seed = deterministic, seed
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    @torch.no_grad()
+    def indices(self, obs: torch.Tensor) -> torch.Tensor:
+        """The grid index [E, N] (long) of every drone for these observations."""
+        logits = self.actor.logits(obs.to(self.device))
+        if self.deterministic:
+            return logits.argmax(-1)
+        probs = torch.softmax(logits, -1)
+        idx = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, generator=self.generator)
+        return idx.reshape(logits.shape[:-1])
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        idx = self.indices(obs).to(obs.device)
+        return dacoop_actions(obs, idx, self.dacoop, self.apf)
+
+
+def is_dacoop_meta(meta: dict) -> bool:
+    """Whether a checkpoint's metadata is a DACOOP run's (``policy: dacoop`` in its config)."""
+    return (meta.get("config") or {}).get("policy") == "dacoop"
+
+
+def policy_from_checkpoint(tensors: dict, meta: dict, device="cpu", world=None, deterministic: bool = False,
+                           seed: int = 0) -> DACOOPPolicy:
+    """The DACOOPPolicy of a DACOOP run's checkpoint (``tensors``, ``meta`` as
+    :func:`dualcl.train.checkpoint.load_checkpoint` returns them). The APF's other weights are
+    the tuned ones of ``world``'s profile (as the run's DACOOPEnv took them)."""
+    from dualcl.env.pursuit import OBS_DIM
+    from dualcl.policies.networks import CategoricalActor
+    from dualcl.train.mappo import MAPPOConfig, from_dict
+
+    cfg = meta["config"]
+    ppo = from_dict(MAPPOConfig, cfg["ppo"], "ppo.")
+    grid = cfg.get("dacoop") or {}
+    dacoop = DACOOPConfig(**{k: tuple(grid[k]) for k in ("mu", "lam") if k in grid})
+    if ppo.action_type != "categorical" or ppo.num_actions != dacoop.num_actions:
+        raise ValueError(f"checkpoint: a DACOOP run needs ppo.action_type categorical with num_actions = "
+                         f"{dacoop.num_actions}, its config has {ppo.action_type!r} / {ppo.num_actions}")
+    actor = CategoricalActor(OBS_DIM, ppo.num_actions, ppo.actor_hidden, ppo.layernorm, ppo.obs_norm)
+    try:
+        actor.load_state_dict(tensors["learner"]["actor"])
+    except (KeyError, RuntimeError) as e:
+        raise ValueError(f"checkpoint: DACOOP actor weights do not match its config: {e}") from None
+    return DACOOPPolicy(actor.to(device), dacoop, make_heuristic("apf", world=world), meta,
+                        deterministic=deterministic, seed=seed)
+
+
 def fixed_index_policy(i: int, config: DACOOPConfig | None = None, **apf_overrides) -> APFPolicy:
     """The APFPolicy that DACOOP's action ``i`` for every drone flies (tuned APF, that (mu, lambda))."""
     mu, lam = (config or DACOOPConfig()).weights(i)
     return make_heuristic("apf", **apf_overrides, mu=mu, lam=lam)
 
 
-__all__ = ["DACOOPConfig", "DACOOPEnv", "dacoop_actions", "apf_desired_velocity", "as_indices", "fixed_index_policy"]
+__all__ = ["DACOOPConfig", "DACOOPEnv", "DACOOPPolicy", "policy_from_checkpoint", "is_dacoop_meta", "dacoop_actions", "apf_desired_velocity", "as_indices", "fixed_index_policy"]

@@ -87,6 +87,22 @@ class CurriculumConfig:
 
 
 @dataclass
+class DACOOPGridConfig:
+    """DACOOP's discrete action (``policy: dacoop``, dualcl.policies.dacoop): index i ->
+    (mu[i // len(lam)], lam[i % len(lam)]) of the APF; the release's grid by default."""
+
+    mu: list[float] = field(default_factory=lambda: [0.0, 1.0])
+    lam: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.5, 0.7, 1.0, 1.5])
+
+    def grid(self):
+        from dualcl.policies.dacoop import DACOOPConfig
+        return DACOOPConfig(tuple(self.mu), tuple(self.lam))
+
+
+POLICY_KINDS = ("mappo", "dacoop")
+
+
+@dataclass
 class TrainConfig:
     seed: int = 0
     frames: int = 200_000_000  # env-steps to train for
@@ -96,6 +112,10 @@ class TrainConfig:
     episode_length: int = 800  # T
     world: WorldConfig = field(default_factory=WorldConfig)  # profile "release" (default) or "paper"
     task: TaskConfig = field(default_factory=TaskConfig)
+    # what the actor's action drives: "mappo" = CTBR commands (Gaussian head), "dacoop" = each drone's
+    # APF weights from the ``dacoop`` grid (categorical head, ppo.action_type categorical)
+    policy: str = "mappo"
+    dacoop: DACOOPGridConfig = field(default_factory=DACOOPGridConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     ppo: MAPPOConfig = field(default_factory=MAPPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -185,6 +205,30 @@ def env_config(cfg: TrainConfig) -> EnvConfig:
 
 
 # ---------------------------------------------------------------------- trainer
+def check_policy(cfg: TrainConfig) -> None:
+    """``policy`` and ``ppo.action_type`` / ``ppo.num_actions`` must agree (one line naming the values)."""
+    if cfg.policy not in POLICY_KINDS:
+        raise ValueError(f"policy = {cfg.policy!r}: expected one of {', '.join(POLICY_KINDS)}")
+    if cfg.policy == "dacoop":
+        n = cfg.dacoop.grid().num_actions
+        if cfg.ppo.action_type != "categorical" or cfg.ppo.num_actions != n:
+            raise ValueError(f"policy = dacoop needs ppo.action_type = categorical and ppo.num_actions = {n} "
+                             f"(the {len(cfg.dacoop.mu)} x {len(cfg.dacoop.lam)} grid), got "
+                             f"{cfg.ppo.action_type!r} and {cfg.ppo.num_actions}")
+    elif cfg.ppo.action_type != "gaussian":
+        raise ValueError(f"ppo.action_type = {cfg.ppo.action_type!r} needs a discrete-action env: set policy = "
+                         "dacoop (policy = mappo drives CTBR commands with the Gaussian head)")
+
+
+def make_env(cfg: TrainConfig, num_envs: int, device, sampler, seed: int):
+    """The training env: CTBR actions (policy mappo), or wrapped to take DACOOP grid indices."""
+    env = PursuitEvasionEnv(num_envs, env_config(cfg), device, sampler, seed=seed)
+    if cfg.policy == "dacoop":
+        from dualcl.policies.dacoop import DACOOPEnv
+        env = DACOOPEnv(env, cfg.dacoop.grid())
+    return env
+
+
 def check_workers(cfg: TrainConfig) -> None:
     if cfg.workers < 1 or cfg.ppo.num_envs % cfg.workers:
         raise ValueError(f"workers = {cfg.workers}: must be >= 1 and divide ppo.num_envs = {cfg.ppo.num_envs}")
@@ -214,6 +258,7 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
                  world: World = SOLO):
         check_workers(cfg)
+        check_policy(cfg)
         self.cfg, self.run_dir, self.world = cfg, Path(run_dir), world
         # one owner per run folder (dualcl.train.lock), taken before anything is written, held until run() ends
         self.lock = run_lock.acquire(self.run_dir, create=not resume) if world.is_main else None
@@ -247,14 +292,14 @@ class Trainer:
         self.num_envs = p.num_envs // world.size  # this worker's envs
         self.curriculum = make_curriculum_sampler(cfg, self.device)
         self.sampler = self.curriculum or make_sampler(cfg.task, self.device, cfg.world)
-        self.env = PursuitEvasionEnv(self.num_envs, env_config(cfg), self.device, self.sampler,
-                                     seed=cfg.seed + 104729 * world.rank)
+        self.env = make_env(cfg, self.num_envs, self.device, self.sampler, seed=cfg.seed + 104729 * world.rank)
         if cfg.compile_env:
             self.env.compile()
         self.learner = MAPPO(p, OBS_DIM, STATE_DIM, self.env.num_drones, device=self.device, seed=cfg.seed,
                              hover_thrust=self.env.dynamics.hover_thrust_action, world=world)
-        self.storage = RolloutStorage(p.rollout_steps, self.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM, 4,
-                                      self.device)
+        # one stored action per drone and step: 4 CTBR numbers, or 1 float-encoded index (categorical)
+        self.storage = RolloutStorage(p.rollout_steps, self.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM,
+                                      self.learner.act_dim, self.device)
         self.counters = {"frames": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
                          "next_eval_frames": cfg.eval_every_frames,
                          "next_curriculum_eval_frames": cfg.curriculum.eval_every_frames, "curriculum_evals": 0,
@@ -376,8 +421,7 @@ class Trainer:
 
     def evaluate(self, episodes: int, seeds, label: str = "eval") -> dict:
         from dualcl.eval.evaluate import evaluate
-        from dualcl.policies.networks import TrainedPolicy
-        policy = TrainedPolicy(self.learner.actor, deterministic=self.cfg.eval_deterministic)
+        policy = self.eval_policy(self.cfg.eval_deterministic)
         threads = torch.get_num_threads()
         if self.world.size > 1:  # the other workers wait (blocked, not spinning): use their cores
             torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
@@ -389,15 +433,23 @@ class Trainer:
         self.learner.actor.train()
         return result
 
+    def eval_policy(self, deterministic: bool, seed: int = 0):
+        """The learner's actor as an evaluation policy (CTBR actions): TrainedPolicy, or for
+        DACOOP the categorical actor flying the APF with the chosen weights."""
+        if self.cfg.policy == "dacoop":
+            from dualcl.policies.dacoop import DACOOPPolicy
+            return DACOOPPolicy(self.learner.actor, self.env.dacoop, self.env.apf, deterministic=deterministic,
+                                seed=seed)
+        from dualcl.policies.networks import TrainedPolicy
+        return TrainedPolicy(self.learner.actor, deterministic=deterministic, seed=seed)
+
     def curriculum_step(self) -> dict | None:
         """Collective: rank 0 evaluates the phase, every worker applies the same capture rate."""
         cfg, c = self.cfg, self.counters
         rate = torch.zeros(1, dtype=torch.float64)
         if self.world.is_main:
             from dualcl.eval.evaluate import evaluate
-            from dualcl.policies.networks import TrainedPolicy
-            policy = TrainedPolicy(self.learner.actor, deterministic=cfg.curriculum.eval_deterministic,
-                                   seed=cfg.curriculum.eval_seed + c["curriculum_evals"])
+            policy = self.eval_policy(cfg.curriculum.eval_deterministic, seed=cfg.curriculum.eval_seed + c["curriculum_evals"])
             sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
             threads = torch.get_num_threads()
             if self.world.size > 1:
@@ -589,5 +641,6 @@ def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress:
     """Run (or resume) a training run in ``cfg.workers`` processes; returns rank 0's result."""
     from dualcl.train.parallel import launch
     check_workers(cfg)
+    check_policy(cfg)
     capacity = MAPPO(cfg.ppo, OBS_DIM, STATE_DIM, 4).num_parameters() + 2 * max(OBS_DIM, STATE_DIM) + 64
     return launch(_train_worker, cfg.workers, (cfg, str(run_dir), resume, progress), capacity=capacity)
