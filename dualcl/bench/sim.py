@@ -19,6 +19,14 @@ Compiled rows start from ``torch._dynamo.reset()`` so each compiles afresh with 
 their compile + warm-up seconds are reported apart and are not in env-steps/s.
 The baseline is ``--loop-envs`` separate ``PursuitEvasionEnv(1)`` stepped one after another in a
 Python loop (same model, batch of one each, eager), timed over min(steps, 50) steps.
+
+``--adapters``: the ecosystem adapters' step (dualcl.adapters) against the native step under the
+same conditions, actions made beforehand in each interface's own format (numpy rows for
+Gymnasium, a dict of per-agent numpy arrays for PettingZoo, a TensorDict for TorchRL) so only the
+step is timed: the Gymnasium ``VectorEnv`` and the TorchRL ``EnvBase`` (``step_and_maybe_reset``, as
+its collectors call it) at every ``--envs`` setting, the PettingZoo ``ParallelEnv`` (one env copy
+by design) against the native env with one copy. The first profile of ``--profiles`` is used;
+an adapter whose library is not installed is reported as such.
 """
 from __future__ import annotations
 
@@ -146,6 +154,94 @@ def machine_info(device: torch.device) -> dict:
     return info
 
 
+ADAPTER_EXTRAS = {"gymnasium": "gymnasium", "torchrl": "torchrl", "pettingzoo": "pettingzoo"}
+
+
+def _time_calls(step, reset, steps: int, limit: int, device) -> list[float]:
+    """Seconds of each of ``steps`` calls of ``step(k)`` after WARMUP untimed ones; ``reset()``
+    (untimed) before a call would end an episode (``limit`` = episode length - 1 steps per episode)."""
+    reset()
+    t, times, k = 0, [], 0
+    while len(times) < steps + WARMUP:
+        if t >= limit:
+            reset()
+            t = 0
+        _sync(device)
+        t0 = time.perf_counter()
+        step(k)
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+        t, k = t + 1, k + 1
+    return times[WARMUP:]
+
+
+def bench_adapter(kind: str, num_envs: int, steps: int, device, profile: str = "release") -> dict:
+    """env-steps/s of one interface's step: "native" or an adapter (see the module docstring)."""
+    import numpy as np
+    gen = torch.Generator().manual_seed(0)
+    n_act = steps + WARMUP
+    acts = torch.rand(n_act, num_envs, 4, 4, generator=gen) * 2 - 1  # made before the timer
+    kw = dict(profile=profile, device=device, seed=0)
+    if kind == "native":
+        from dualcl.adapters.native import make_native
+        env = make_native(num_envs, **kw)
+        acts = acts.to(device)
+        step, reset = (lambda k: env.step(acts[k])), (lambda: env.reset(seed=0))
+    elif kind == "gymnasium":
+        from dualcl.adapters.gymnasium import PursuitEvasionVectorEnv
+        env = PursuitEvasionVectorEnv(num_envs, **kw)
+        rows = acts.reshape(n_act, num_envs, -1).numpy()
+        step, reset = (lambda k: env.step(rows[k])), (lambda: env.reset(seed=0))
+    elif kind == "pettingzoo":
+        from dualcl.adapters.pettingzoo import PursuitEvasionParallelEnv
+        if num_envs != 1:
+            raise ValueError("the PettingZoo adapter runs one env copy")
+        env = PursuitEvasionParallelEnv(**kw)
+        dicts = [{a: np.ascontiguousarray(acts[k, 0, i].numpy()) for i, a in enumerate(env.possible_agents)}
+                 for k in range(n_act)]
+        step, reset = (lambda k: env.step(dicts[k])), (lambda: env.reset(seed=0))
+    elif kind == "torchrl":
+        from dualcl.adapters.torchrl import GROUP, PursuitEvasionTorchRLEnv
+        env = PursuitEvasionTorchRLEnv(num_envs, **kw)
+        acts = acts.to(device)
+        state = {}
+
+        def reset():
+            state["td"] = env.reset()
+
+        def step(k):
+            td = state["td"]
+            td.set((GROUP, "action"), acts[k])
+            _, state["td"] = env.step_and_maybe_reset(td)
+    else:
+        raise ValueError(f"unknown interface {kind!r}")
+    limit = (env.env if kind != "native" else env).config.episode_length - 1
+    times = _time_calls(step, reset, steps, limit, torch.device(device))
+    return {"interface": kind, "envs": num_envs, "profile": profile, **_rates(num_envs, times)}
+
+
+def bench_adapters(envs: list[int], steps: int, device, profile: str) -> list[dict]:
+    """The native step and each installed adapter's, side by side; ``x_native`` is the adapter's
+    env-steps/s over the native env's at the same number of copies (1 = no overhead)."""
+    import importlib.util
+    rows = []
+    settings = [(1, ["native", "pettingzoo"])] + [(n, ["native", "gymnasium", "torchrl"]) for n in envs]
+    for n, kinds in settings:
+        native = None
+        for kind in kinds:
+            lib = ADAPTER_EXTRAS.get(kind)
+            if lib is not None and importlib.util.find_spec(lib) is None:
+                rows.append({"interface": kind, "envs": n, "missing": f"not installed (pip install 'dualcl[{lib}]')"})
+                continue
+            _log(f"[bench] {kind}, {n} envs, {profile} profile, {steps} steps ...")
+            row = bench_adapter(kind, n, steps, device, profile)
+            native = row if kind == "native" else native
+            row["x_native"] = row["env_steps_per_s"] / native["env_steps_per_s"]
+            row["overhead_ms_per_step"] = row["median_step_ms"] - native["median_step_ms"]
+            rows.append(row)
+    return rows
+
+
 def main(args) -> int:
     from dualcl.cli import pick_device
     device = pick_device(args.device)
@@ -185,9 +281,21 @@ def main(args) -> int:
           f"{reset['sample_and_reset_ms_median']:.1f} ms, of which sampling {reset['sample_ms_median']:.1f} ms")
     print(f"machine: {info['cpu']}; torch {info['torch']}; {info['threads']} threads; device {info['device']}"
           + (f" ({info['gpu']})" if "gpu" in info else ""))
+    adapters = None
+    if getattr(args, "adapters", False):
+        adapters = bench_adapters(list(args.envs), args.steps, device, profiles[0])
+        print(f"\nadapters ({profiles[0]} profile, {args.steps} timed steps, actions made beforehand):")
+        print("| interface | envs | env-steps/s | x native | median step ms | overhead ms/step (median) |")
+        print("|---|---:|---:|---:|---:|---:|")
+        for r in adapters:
+            if "missing" in r:
+                print(f"| {r['interface']} | {r['envs']} | {r['missing']} | | | |")
+                continue
+            print(f"| {r['interface']} | {r['envs']} | {r['env_steps_per_s']:,.0f} | {r['x_native']:.2f} "
+                  f"| {r['median_step_ms']:.3f} | {r['overhead_ms_per_step']:+.3f} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"loop_baseline": loop, "rows": rows, "reset": reset, "machine": info,
+            json.dump({"loop_baseline": loop, "rows": rows, "reset": reset, "machine": info, "adapters": adapters,
                        "warmup_steps": WARMUP, "command": sys.argv}, f, indent=2)
         _log(f"[bench] wrote {args.json}")
     return 0

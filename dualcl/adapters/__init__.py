@@ -1,0 +1,16 @@
+"""Thin adapters from the native batched env to the ecosystem's standard interfaces.
+
+Each module imports its library lazily (importing ``dualcl`` never needs them) and is an optional
+extra of the package:
+
+- :mod:`dualcl.adapters.pettingzoo` (extra ``pettingzoo``): a PettingZoo ``ParallelEnv`` over one
+  env copy, one agent per drone, with ``state()`` for a centralised critic.
+- :mod:`dualcl.adapters.gymnasium` (extra ``gymnasium``): a Gymnasium ``VectorEnv`` over the whole
+  batch and a single-env ``gymnasium.Env`` view, the team as one agent (concatenated per-drone
+  observations and actions, summed team reward), registered as ``dualcl/PursuitEvasion-v0``.
+- :mod:`dualcl.adapters.torchrl` (extra ``torchrl``): a TorchRL ``EnvBase`` over the whole batch with
+  an ``agents`` group (BenchMARL's convention) and a root ``state`` for the critic.
+
+The native :class:`~dualcl.env.pursuit.PursuitEvasionEnv` does all the work; the adapters only
+reshape, convert and rename. Shared construction lives in :mod:`dualcl.adapters.native`.
+"""

@@ -1,0 +1,129 @@
+"""PettingZoo ``ParallelEnv`` over one copy of the native env: one agent per drone.
+
+    from dualcl.adapters.pettingzoo import parallel_env
+    env = parallel_env(episode_length=800)          # keyword arguments: dualcl.adapters.native.make_native
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+
+Agents ``drone_0`` .. ``drone_3``. Observation of each: its row of the native observation
+(``OBS_LAYOUT``, 70 float32), action: (roll rate, pitch rate, yaw rate, thrust) in [-1, 1] (nominal
+in the release world, which accepts values outside it; the paper world clips). Reward: the
+drone's own native reward. ``state()`` is the native centralised state (``STATE_LAYOUT``, 124).
+Every drone finishes together: episodes end at the time limit only (truncation); a capture does
+not end one, so termination is always False. The step that ends an episode returns that step's
+observations and state (the native env's ``final_obs`` / ``final_state``) and empties
+``agents``; call ``reset()`` for the next one. The native env has by then restarted the copy
+from its sampler: ``reset()`` without a seed or tasks goes on from that restart, so a run of
+episodes is the native env's run under the same actions (a seed or tasks reset it anew).
+
+The observation and state spaces carry the native bounds widened by the float-rounding tolerance
+that the native ``Box.contains`` allows (see :func:`dualcl.adapters.native.bounds`).
+Requires the ``pettingzoo`` extra.
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from dualcl.adapters.native import bounds, check_seed, episode_stats, make_native
+
+
+class PursuitEvasionParallelEnv(ParallelEnv):
+    metadata = {"name": "dualcl_pursuit_evasion_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
+
+    def __init__(self, render_mode: str | None = None, **native_kwargs):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
+        self.render_mode = render_mode
+        self.env = make_native(1, **native_kwargs)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.env.config.dt)}
+        self.possible_agents = [f"drone_{i}" for i in range(self.env.num_drones)]
+        self.agents: list[str] = []
+        low, high = bounds(self.env.observation_space)
+        self._obs_spaces = {a: spaces.Box(low[0, i], high[0, i], dtype=np.float32)
+                            for i, a in enumerate(self.possible_agents)}
+        alow, ahigh = bounds(self.env.action_space, widen=False)
+        self._act_spaces = {a: spaces.Box(alow[0, i], ahigh[0, i], dtype=np.float32)
+                            for i, a in enumerate(self.possible_agents)}
+        slow, shigh = bounds(self.env.state_space)
+        self.state_space = spaces.Box(slow[0], shigh[0], dtype=np.float32)
+        self._state = None
+        self._restarted = None  # (obs, state) of the copy the native env restarted at an episode's end
+
+    # the same object on every call (PettingZoo's test asks for it: seeding a space must stick)
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_spaces[agent]
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._act_spaces[agent]
+
+    def _split(self, obs: torch.Tensor) -> dict[str, np.ndarray]:
+        rows = obs[0].detach().cpu().numpy()  # [N, 70]: a fresh array every step
+        return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """``options={"tasks": TaskBatch}`` starts from that task (one row); otherwise the sampler draws."""
+        tasks, seed = (options or {}).get("tasks"), check_seed(seed)
+        if tasks is None and seed is None and self._restarted is not None:
+            obs, state = self._restarted  # the native env restarted at the episode's end: go on from there
+        else:
+            obs, state = self.env.reset(tasks, seed=seed)
+        self._restarted = None
+        self.agents = list(self.possible_agents)
+        self._state = state[0].detach().cpu().numpy()
+        return self._split(obs), {a: {} for a in self.agents}
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("the episode is over (agents is empty): call reset()")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions lack {missing}: the drones act together, every live agent needs one")
+        act = np.stack([np.asarray(actions[a], dtype=np.float32) for a in self.possible_agents])[None]
+        out = self.env.step(act)  # [1, N, 4], cast and checked by the native env
+        done = bool(out.done[0])
+        obs, state = (out.info["final_obs"], out.info["final_state"]) if done else (out.obs, out.state)
+        self._state = state[0].detach().cpu().numpy()
+        rewards = out.reward[0].tolist()
+        captured, collision = bool(out.info["captured"][0]), out.info["collision"][0].tolist()
+        infos = {a: {"captured": captured, "collision": collision[i]} for i, a in enumerate(self.agents)}
+        if done:
+            stats = episode_stats(out.info["episode"], 0)
+            for a in self.agents:
+                infos[a]["episode"] = dict(stats)
+        agents = self.agents
+        terminated = {a: bool(out.terminated[0]) for a in agents}
+        truncated = {a: bool(out.truncated[0]) for a in agents}
+        result = (self._split(obs), dict(zip(agents, rewards)), terminated, truncated, infos)
+        if done:
+            self.agents = []
+            self._restarted = (out.obs, out.state)
+        return result
+
+    def state(self) -> np.ndarray:
+        if self._state is None:
+            raise RuntimeError("call reset() before state()")
+        return self._state.copy()
+
+    def render(self):
+        """Top view (RGB array) of the native env now. After the step that ended an episode the
+        native env has already restarted, so this shows the next episode's start."""
+        if self.render_mode is None:
+            return None
+        return self.env.render()
+
+    def close(self):
+        pass
+
+
+def parallel_env(**kwargs) -> PursuitEvasionParallelEnv:
+    """PettingZoo's constructor convention (``module.parallel_env(...)``)."""
+    return PursuitEvasionParallelEnv(**kwargs)
