@@ -44,3 +44,233 @@ def register(subparsers) -> None:
                                                         "(onnxruntime vs PyTorch, CPU)")
     e.add_argument("--bench-runs", type=int, default=1000, help="timed steps for --bench")
     e.set_defaults(fn=cmd_export)
+    register_fly(subparsers)
+
+
+# ---------------------------------------------------------------------- dualcl fly
+FLY_EXAMPLES = """examples:
+  # the shipped policy against a virtual evader, the simulator as the plant, in real time
+  dualcl fly --backend sim --policy docs/results/mappo-runs/fast-paper-bf16-s0 --profile paper \\
+      --scenario empty --catch-radius 0.3 --evader-speed 1.0 --log flights/sim.jsonl
+  # the same through a simulated radio and motion-capture system
+  dualcl fly --backend sim --policy deploy/policy.onnx --latency 0.01 --jitter 0.005 --drop 0.02 \\
+      --pos-noise 0.001 --log flights/sim-noisy.jsonl
+  # four Crazyflies, Vicon; first print the setpoints without sending anything
+  dualcl fly --backend crazyflie --policy deploy/policy.onnx --scenario empty \\
+      --uris radio://0/80/2M/E7E7E7E701 radio://0/80/2M/E7E7E7E702 radio://0/80/2M/E7E7E7E703 \\
+      radio://0/80/2M/E7E7E7E704 --mocap vicon --mocap-host 192.168.1.10 --log flights/cf.jsonl --dry-run
+  dualcl render --log flights/cf.jsonl --out flights/render
+"""
+
+#: Hover command assumed by a dry run of the crazyflie backend without --calibration (a
+#: Crazyflie 2.1 with motion-capture markers hovers at roughly this command)
+DRY_RUN_HOVER_CMD = 42000
+
+
+class DryRunSink:
+    """Prints what the backend would send for the first cycles and sends nothing."""
+
+    name = "dry-run"
+
+    def __init__(self, backend: str, thrust_maps=None, printer=print):
+        self.backend, self.maps, self.printer = backend, thrust_maps, printer
+        self.printed = 0
+
+    def prepare(self, spawn, source) -> None:
+        self.printer(f"dry run ({self.backend}): nothing is sent; the poses come from the simulator (hovering)")
+
+    def send(self, setpoints, active, now):
+        from dualcl.deploy.crazyflie import to_cflib
+        if self.backend == "crazyflie":
+            out = [to_cflib(sp, m) if a else None for sp, m, a in zip(setpoints, self.maps, active)]
+            text = "  ".join("-" if c is None else f"({c[0]:+.1f}, {c[1]:+.1f}, {c[2]:+.1f}, {c[3]})" for c in out)
+            self.printer(f"cycle {self.printed}: send_setpoint(roll, pitch, yawrate deg/s, thrust) {text}")
+        else:
+            out = None
+            text = "  ".join(f"({s[0]:+.3f}, {s[1]:+.3f}, {s[2]:+.3f} rad/s, {s[3]:.4f} N)" for s in setpoints)
+            self.printer(f"cycle {self.printed}: body rates, collective thrust {text}")
+        self.printed += 1
+        return out
+
+    def land(self, which, reason=""):
+        pass
+
+    def wait_landed(self, timeout=10.0):
+        return True
+
+    def battery(self):
+        return None
+
+    def close(self):
+        pass
+
+    def describe(self):
+        return {"backend": f"dry-run ({self.backend})"}
+
+
+def _task_defaults(policy, args):
+    task = policy.task or {}
+    dc = args.catch_radius if args.catch_radius is not None else float(task.get("catch_radius", 0.12))
+    ve = args.evader_speed if args.evader_speed is not None else float(task.get("evader_speed", 2.4))
+    return dc, ve
+
+
+def build_flight(args, clock=None, printer=print, policy=None):
+    """(runner, log) of ``dualcl fly``'s arguments; every check happens before anything starts."""
+    import torch
+
+    from dualcl.deploy import flightlog, observe, runner, safety, sim
+    from dualcl.deploy.policy import load_flight_policy
+    from dualcl.env.profiles import WorldConfig, check_profile_match
+    from dualcl.env.scenarios import check_plausible, get_scenario
+    from dualcl.eval.commands import check_out_file, check_seeds, check_task_values
+    from dualcl.sim.crazyflie import GRAVITY
+
+    check_out_file(args.log, "--log")
+    check_seeds([args.seed], "--seed")
+    for flag, v, lo in (("--rate", args.rate, 0.0), ("--pose-timeout", args.pose_timeout, 0.0)):
+        if not v > lo:
+            raise ValueError(f"{flag} {v}: must be > {lo}")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration}: must be > 0 s")
+    if args.backend == "crazyflie" and not args.dry_run:
+        if not args.uris:
+            raise ValueError("--backend crazyflie needs --uris (one radio URI per drone)")
+        if not (args.mocap and args.mocap_host):
+            raise ValueError("--backend crazyflie needs --mocap TYPE and --mocap-host HOST (the drones' poses)")
+    if args.backend == "sim" and (args.uris or args.mocap):
+        raise ValueError("--uris / --mocap apply to --backend crazyflie only")
+    if args.virtual_time and args.backend != "sim":
+        raise ValueError("--virtual-time applies to --backend sim only")
+    policy = policy or load_flight_policy(args.policy, deterministic=args.deterministic, seed=args.seed)
+    world = policy.world()
+    if args.profile is not None and args.profile != policy.profile:
+        check_profile_match(policy.profile, args.profile, f"policy {args.policy!r}", args.allow_profile_mismatch)
+        world = WorldConfig(args.profile)
+    dc, ve = _task_defaults(policy, args)
+    check_task_values(dc, ve)
+    sampler = get_scenario(args.scenario, catch_radius=dc, evader_speed=ve)
+    check_plausible(dc, ve, sampler)
+    task = sampler.sample(1, torch.Generator().manual_seed(args.seed))
+    n = task.num_drones
+    if args.uris and len(args.uris) != n:
+        raise ValueError(f"--uris: {len(args.uris)} given, the task flies {n} drones")
+    if args.bodies and len(args.bodies) != n:
+        raise ValueError(f"--bodies: {len(args.bodies)} given, the task flies {n} drones")
+    config = observe.flight_config(world, policy.dt, policy.episode_length)
+    period = 1.0 / args.rate
+    fworld = observe.FlightWorld(task, config, period)
+    clock = clock or (runner.VirtualClock() if args.virtual_time else runner.RealClock())
+    hover_thrust = fworld.rotors.mass * GRAVITY
+    calibration = None
+    if args.calibration:
+        import json
+        from pathlib import Path
+        try:
+            calibration = json.loads(Path(args.calibration).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"--calibration {args.calibration}: cannot read a JSON {{uri: hover command}}: {e}") from None
+
+    def sim_plant():
+        return sim.SimPlant(task, world, clock, latency=args.latency, jitter=args.jitter, drop=args.drop,
+                            pos_noise=args.pos_noise, rot_noise=args.rot_noise, gyro_noise=args.gyro_noise,
+                            mocap_latency=args.mocap_latency, seed=args.seed)
+    duration = args.duration
+    if args.dry_run:
+        from dualcl.deploy.crazyflie import ThrustMap
+        uris = args.uris or [f"drone{i}" for i in range(n)]
+        maps = [ThrustMap((calibration or {}).get(u, DRY_RUN_HOVER_CMD), hover_thrust) for u in uris]
+        source, sink = sim_plant(), DryRunSink(args.backend, maps, printer)
+        duration = args.dry_run_cycles / args.rate
+    elif args.backend == "sim":
+        source = sink = sim_plant()
+    else:
+        from dualcl.deploy.crazyflie import CrazyflieSwarm
+        from dualcl.deploy.sources import MocapSource
+        bodies = args.bodies or [f"cf{i + 1}" for i in range(n)]
+        source = MocapSource(args.mocap, args.mocap_host, bodies, clock)
+        sink = CrazyflieSwarm(args.uris, clock, hover_thrust, calibration=calibration, pose_timeout=args.pose_timeout)
+    act = task.obstacle_active[0]
+    obstacles = [[float(x), float(y), float(h), float(r)] for (x, y), h, r in
+                 zip(task.obstacle_xy[0][act].tolist(), task.obstacle_height[0][act].tolist(),
+                     task.obstacle_radius[0][act].tolist())]
+    from dualcl.deploy.export import layout_dict
+    meta = {"scenario": args.scenario, "seed": args.seed, "backend": args.backend, "dry_run": args.dry_run,
+            "rate_hz": args.rate, "policy": policy.describe(), "world": world.resolved().describe(),
+            "task": {"catch_radius": dc, "evader_speed": ve, "drone_pos": task.drone_pos[0].tolist(),
+                     "evader_pos": task.evader_pos[0].tolist(), "obstacles": obstacles},
+            "arena": {"radius": fworld.arena.radius, "height": fworld.arena.height},
+            "collision_radius": config.collision_radius, "sink": sink.describe(),
+            "safety": {"fence_margin": args.fence_margin, "pose_timeout": args.pose_timeout,
+                       "min_vbat": args.min_vbat},
+            "estimation": {"velocity": f"alpha-beta, alpha {args.alpha}", "rates": args.rates},
+            "observation": layout_dict(), "uris": args.uris, "bodies": args.bodies,
+            "units": "SI, world frame z up (arena axis on z), quaternions (w, x, y, z) body -> world, "
+                     "setpoint = body rates rad/s + collective thrust N, command = cflib send_setpoint args"}
+    log = flightlog.FlightLog(args.log, meta)
+    run = runner.Runner(fworld, policy, source, sink, clock, rate=args.rate, duration=duration, log=log,
+                        geofence=safety.Geofence(fworld.arena.radius, fworld.arena.height, args.fence_margin),
+                        watchdog=safety.Watchdog(args.pose_timeout), battery=safety.BatteryMonitor(args.min_vbat),
+                        alpha=args.alpha, rates=args.rates, stop_on_capture=args.stop_on_capture)
+    return run, log
+
+
+def cmd_fly(args) -> int:
+    import sys
+    run, _ = build_flight(args)
+    res = run.run()
+    outcome = (f"captured after {res.capture_time:.2f} s (cycle {res.capture_cycle})" if res.captured
+               else f"not captured (closest {res.min_distance:.3f} m)")
+    print(f"flight ended: {res.ended}; {outcome}; {res.cycles} cycles at {args.rate:g} Hz, "
+          f"{res.overruns} missed ticks; log: {args.log}")
+    if res.safety is not None:
+        print(f"dualcl fly: safety landing: {res.safety}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def register_fly(subparsers) -> None:
+    import argparse
+
+    from dualcl.env.profiles import PROFILE_NAMES
+    f = subparsers.add_parser("fly", help="fly a policy: simulated plant or real Crazyflies, 50 Hz, virtual evader",
+                              epilog=FLY_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("--backend", choices=["sim", "crazyflie"], default="sim")
+    f.add_argument("--policy", required=True, metavar="RUN|FILE.onnx",
+                   help="an exported policy.onnx (dualcl export) or a training run folder / checkpoint")
+    f.add_argument("--scenario", default="empty", help="scenario name or YAML file (default empty)")
+    f.add_argument("--catch-radius", type=float, help="d_c [m] (default: the policy's training task, else 0.12)")
+    f.add_argument("--evader-speed", type=float, help="v_e [m/s] (default: the policy's training task, else 2.4)")
+    f.add_argument("--seed", type=int, default=0, help="draws the task (spawns) and the policy's action noise")
+    f.add_argument("--deterministic", action="store_true", help="fly the policy's mean action (default: sampled)")
+    f.add_argument("--profile", choices=PROFILE_NAMES, help="world profile (default: the one the policy was trained in)")
+    f.add_argument("--allow-profile-mismatch", action="store_true")
+    f.add_argument("--log", required=True, metavar="FILE", help="flight log (JSON lines, one per cycle)")
+    f.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (default 50)")
+    f.add_argument("--duration", type=float, metavar="S", help="flight time (default one training episode, T dt)")
+    f.add_argument("--stop-on-capture", action="store_true", help="end the flight at the first capture")
+    f.add_argument("--dry-run", action="store_true", help="print the first setpoints, send nothing (poses from the simulator)")
+    f.add_argument("--dry-run-cycles", type=int, default=5)
+    cf = f.add_argument_group("crazyflie backend")
+    cf.add_argument("--uris", nargs="+", metavar="URI", help="one cflib radio URI per drone")
+    cf.add_argument("--mocap", metavar="TYPE", help="motioncapture type: vicon, optitrack, qualisys, vrpn, ...")
+    cf.add_argument("--mocap-host", metavar="HOST", help="the motion-capture server")
+    cf.add_argument("--bodies", nargs="+", metavar="NAME", help="rigid-body names per drone (default cf1 cf2 ...)")
+    cf.add_argument("--calibration", metavar="FILE", help="JSON {uri: hover command}: skip the hover calibration")
+    cf.add_argument("--min-vbat", type=float, default=3.3, help="land a drone below this pm.vbat for 1 s [V]")
+    s = f.add_argument_group("sim backend (radio and motion capture)")
+    s.add_argument("--latency", type=float, default=0.0, help="radio latency [s]")
+    s.add_argument("--jitter", type=float, default=0.0, help="extra radio delay, uniform in [0, jitter] [s]")
+    s.add_argument("--drop", type=float, default=0.0, help="probability that a setpoint packet is lost")
+    s.add_argument("--pos-noise", type=float, default=0.0, help="motion-capture position noise std [m]")
+    s.add_argument("--rot-noise", type=float, default=0.0, help="motion-capture orientation noise std [rad]")
+    s.add_argument("--gyro-noise", type=float, default=0.0, help="gyro noise std [rad/s]")
+    s.add_argument("--mocap-latency", type=float, default=0.0, help="motion-capture latency [s]")
+    s.add_argument("--virtual-time", action="store_true", help="run on a virtual clock (as fast as it computes)")
+    g = f.add_argument_group("estimation and safety")
+    g.add_argument("--alpha", type=float, default=0.7, help="alpha-beta velocity filter gain (beta: Benedict-Bordner)")
+    g.add_argument("--rates", choices=["gyro", "poses"], default="gyro",
+                   help="body rates from the gyro (log / simulated) or differentiated poses")
+    g.add_argument("--fence-margin", type=float, default=0.2, help="geofence beyond the arena [m]")
+    g.add_argument("--pose-timeout", type=float, default=0.1, help="watchdog: oldest allowed pose [s]")
+    f.set_defaults(fn=cmd_fly)

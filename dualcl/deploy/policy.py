@@ -1,0 +1,83 @@
+"""The policy a flight runs: an exported ONNX file (onnxruntime) or a run folder / checkpoint
+(PyTorch), the mean or sampled actions from a seeded generator, with what it was trained in."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+
+@dataclass
+class FlightPolicy:
+    act: object  # callable obs [1, N, 70] -> actions [1, N, 4]
+    kind: str  # "onnx" | "checkpoint"
+    source: str
+    profile: str
+    world_overrides: dict
+    dt: float
+    episode_length: int
+    task: dict | None
+    deterministic: bool
+    seed: int
+    extra: dict = field(default_factory=dict)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.act(obs)
+
+    def world(self):
+        """The WorldConfig the policy was trained in (profile + recorded overrides)."""
+        from dualcl.env.profiles import PROFILES, WorldConfig
+        return WorldConfig(self.profile, **{k: v for k, v in self.world_overrides.items()
+                                            if k in PROFILES[self.profile]})
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "source": self.source, "profile": self.profile,
+                "world_overrides": self.world_overrides, "dt": self.dt, "episode_length": self.episode_length,
+                "actions": "mean" if self.deterministic else "sampled", "seed": self.seed, **self.extra}
+
+
+def load_flight_policy(spec, deterministic: bool = False, seed: int = 0) -> FlightPolicy:
+    """``spec``: a ``.onnx`` file written by ``dualcl export`` or a training run folder /
+    checkpoint. ValueError naming the spec when it is neither, or when an ONNX file's
+    observation layout is not this version's."""
+    from dualcl.sim.dynamics import DT
+    p = Path(spec)
+    if not p.exists():
+        raise ValueError(f"--policy {spec}: no such file or folder")
+    if p.suffix == ".onnx":
+        try:
+            from dualcl.deploy.export import OnnxPolicy, layout_sha256
+        except ImportError as e:
+            raise ValueError(f"--policy {spec}: an ONNX policy needs the deploy extra (pip install -e '.[deploy]'): "
+                             f"{e}") from None
+        try:
+            pol = OnnxPolicy(p, deterministic=deterministic, seed=seed)
+        except ImportError as e:
+            raise ValueError(f"--policy {spec}: onnxruntime is missing (pip install -e '.[deploy]'): {e}") from None
+        md = pol.meta
+        if md["observation"]["sha256"] != layout_sha256():
+            raise ValueError(f"--policy {spec}: its observation layout (sha256 {md['observation']['sha256'][:12]}...) "
+                             f"is not this version's ({layout_sha256()[:12]}...); re-export it")
+        task = (md.get("source") or {}).get("task")
+        return FlightPolicy(pol, "onnx", str(p), md["world"]["profile"], dict(md["world"].get("overrides") or {}),
+                            float(md["dt"]), int(md.get("episode_length") or 800), task, deterministic, seed,
+                            {"layout_sha256": md["observation"]["sha256"]})
+    from dualcl.env.profiles import profile_of_meta
+    from dualcl.train.checkpoint import load_policy
+    try:
+        pol = load_policy(p, "cpu", deterministic=deterministic, seed=seed)
+    except FileNotFoundError as e:
+        raise ValueError(f"--policy {spec}: not an exported .onnx file nor a run folder / checkpoint ({e})") from None
+    meta = pol.meta
+    cfg = meta.get("config") or {}
+    world = cfg.get("world") or {}
+    profile = profile_of_meta(meta)
+    from dualcl.env.profiles import PROFILES
+    # the fields that define the world's physics and evader; training-only switches (domain
+    # randomisation, observation noise) stay out of a flight
+    overrides = {k: v for k, v in world.items() if k in PROFILES[profile] and v is not None}
+    dt = cfg.get("dt") if isinstance(cfg.get("dt"), (int, float)) else world.get("dt", DT)
+    return FlightPolicy(pol, "checkpoint", str(p), profile, overrides, float(dt or DT),
+                        int(cfg.get("episode_length") or 800), cfg.get("task"), deterministic, seed)
