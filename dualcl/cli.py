@@ -42,6 +42,24 @@ def cmd_render(args) -> int:
 
     from dualcl.eval import render as render_mod
     from dualcl.eval.commands import check_min, check_out_dir, check_seeds, check_task_values, world_config
+    if args.log is not None:  # a flight log of `dualcl fly`, drawn like a simulated episode
+        from dualcl.deploy.flightlog import log_episode, read_log
+        if args.video == "mp4":
+            try:
+                render_mod.find_ffmpeg()
+            except RuntimeError as e:
+                raise ValueError(f"--video mp4: {e}") from None
+        check_out_dir(args.out, "--out")
+        flight = read_log(args.log)
+        ep = log_episode(flight)
+        paths = render_episode(ep, args.out, name=Path(args.log).stem, video=None if args.video == "none" else args.video)
+        print(f"flight log {args.log}: {len(flight['cycles'])} cycles at {1 / ep.dt:g} Hz"
+              + (" (the last line was torn: the flight was interrupted)" if flight["torn"] else "") + "; "
+              + (f"captured at cycle {ep.capture_step} ({ep.capture_step * ep.dt:.2f} s)" if ep.captured
+                 else "not captured") + f", closest approach {ep.min_distance:.3f} m")
+        for kind, path in paths.items():
+            print(f"  {kind}: {path}")
+        return 0
     device = pick_device(args.device)
     check_min("--steps", args.steps)
     check_seeds([args.seed], "--seed")
@@ -124,11 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--video", choices=["gif", "mp4", "none"], default="gif")
     r.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     from dualcl.eval.commands import _profile_args
+    r.add_argument("--log", metavar="FILE", help="draw a flight log of `dualcl fly` instead of playing an episode")
     _profile_args(r)
     r.set_defaults(fn=cmd_render)
 
     b = sub.add_parser("bench", help="print speed figures (env-steps/s)")
-    b.add_argument("what", choices=["sim", "train"])
+    b.add_argument("what", choices=["sim", "train", "deploy"])
     b.add_argument("--envs", type=int, nargs="+", default=[256, 1024, 4096])
     b.add_argument("--compile", action="store_true", help="also time torch.compile")
     b.add_argument("--steps", type=int, default=200, help="timed steps per setting")
