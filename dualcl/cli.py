@@ -141,8 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=int, default=800, help="episode length T")
     r.add_argument("--video", choices=["gif", "mp4", "none"], default="gif")
     r.add_argument("--device", default="cpu", help="cpu, cuda or auto")
-    from dualcl.eval.commands import _profile_args
     r.add_argument("--log", metavar="FILE", help="draw a flight log of `dualcl fly` instead of playing an episode")
+    from dualcl.eval.commands import _profile_args
     _profile_args(r)
     r.set_defaults(fn=cmd_render)
 
