@@ -117,7 +117,8 @@ def cmd_bench(args) -> int:
 
 # Each later part of the system registers its subcommands from its own module with a function
 # `register(subparsers)`; list the module here.
-SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands"]
+SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands",
+                                   "dualcl.eval.replay"]
 
 
 def build_parser() -> argparse.ArgumentParser:
