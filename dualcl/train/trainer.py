@@ -6,7 +6,8 @@ them. One iteration = ``ppo.rollout_steps`` x ``ppo.num_envs`` frames followed b
 Run folder (``--run-dir``): ``config.yaml`` (resolved config), ``metrics.csv`` (one row per
 update), ``eval.csv`` (one row per periodic evaluation), ``checkpoint.pt`` / ``checkpoint.json``
 (see dualcl.train.checkpoint), ``final_eval.json``, ``train.log`` when run with nohup, and
-TensorBoard events under ``tb/`` when ``torch.utils.tensorboard`` imports.
+TensorBoard events under ``tb/`` (every CSV column, the config, hyperparameters, the learning
+curve; W&B offline with ``logging.wandb: offline``): see dualcl.train.runlog.
 
 Checkpoints are taken at iteration boundaries, every ``checkpoint_minutes`` and at the end; they
 hold everything the next iteration depends on: weights, Adam state, value / observation
@@ -44,6 +45,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import torch
 import yaml
@@ -103,6 +105,19 @@ POLICY_KINDS = ("mappo", "dacoop")
 
 
 @dataclass
+class LoggingConfig:
+    """Besides the CSVs: TensorBoard events always (dualcl.train.runlog); W&B in offline mode only."""
+
+    wandb: Literal["off", "offline"] = "off"  # offline: the `wandb` extra; nothing leaves the machine
+
+    def __post_init__(self):
+        if self.wandb is False:  # YAML reads a bare `off` as false
+            self.wandb = "off"
+        if self.wandb not in ("off", "offline"):
+            raise ValueError(f"logging.wandb must be 'off' or 'offline', got {self.wandb!r}")
+
+
+@dataclass
 class TrainConfig:
     seed: int = 0
     frames: int = 200_000_000  # env-steps to train for
@@ -131,11 +146,13 @@ class TrainConfig:
     eval_deterministic: bool = False  # evaluate the mean action instead of the sampled policy as trained
     checkpoint_minutes: float = 5.0
     max_minutes: float = 0.0  # stop after this much training wall-clock (0 = only ``frames`` stops)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
 
 
 # Keys that may change between a run and its resumption without making it another run.
 RUN_LOCAL_KEYS = ("frames", "device", "threads", "eval_every_frames", "eval_episodes", "eval_seeds",
-                  "final_eval_episodes", "final_eval_seeds", "checkpoint_minutes", "max_minutes", "eval_deterministic")
+                  "final_eval_episodes", "final_eval_seeds", "checkpoint_minutes", "max_minutes", "eval_deterministic",
+                  "logging")
 
 
 def load_config(path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
@@ -320,7 +337,7 @@ class Trainer:
         if cfg.auto_precision and world.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "precision.json").write_text(json.dumps(self.precision, indent=2) + "\n")
-        self.tb = None
+        self.runlog, self.resumed = None, resume  # (dualcl.train.runlog, opened by run() on rank 0)
 
     # -- checkpoints
     def _shard(self) -> dict:
@@ -395,10 +412,8 @@ class Trainer:
             if new:
                 w.writeheader()
             w.writerow(row)
-        if self.tb is not None:
-            for k, v in row.items():
-                if k not in ("update", "frames") and isinstance(v, (int, float)):
-                    self.tb.add_scalar(f"{name.split('.')[0]}/{k}", v, row["frames"])
+        if self.runlog is not None:
+            self.runlog.log_row(name, row)
 
     def _on_episode(self, ep: dict) -> None:
         done = ep["done"]
@@ -495,18 +510,15 @@ class Trainer:
         try:
             return self._run()
         finally:
+            if self.runlog is not None:
+                self.runlog.close()
             self.release_lock()
 
     def _run(self) -> dict:
         cfg, c, main = self.cfg, self.counters, self.world.is_main
         if main:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-                self.tb = SummaryWriter(str(self.run_dir / "tb"))
-            except ImportError:
-                self.tb = None
-                print("note: torch.utils.tensorboard does not import here (no tensorboard package); "
-                      "no TensorBoard events, metrics.csv only", file=sys.stderr)
+            from dualcl.train.runlog import RunLogger
+            self.runlog = RunLogger(self.run_dir, to_dict(cfg), c["frames"], self.resumed, cfg.logging.wandb)
         old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
         frames_per_iter = cfg.ppo.rollout_steps * cfg.ppo.num_envs  # all workers together
         bar = tqdm(total=cfg.frames, initial=min(c["frames"], cfg.frames), unit=" frames", unit_scale=True,
@@ -582,8 +594,8 @@ class Trainer:
             bar.close()
             for s, h in old.items():
                 signal.signal(s, h)
-            if self.tb is not None:
-                self.tb.close()
+            if self.runlog is not None:
+                self.runlog.flush()
         if not main:
             return {}
         result = {"frames": c["frames"], "updates": c["updates"], "wall_s": c["wall_s"], "checkpoint": str(path),
@@ -624,6 +636,7 @@ class Trainer:
             res.update(frames=c["frames"], wall_s=c["wall_s"], eval_s=time.perf_counter() - t,
                        task=to_dict(cfg.task))
             (self.run_dir / "final_eval.json").write_text(json.dumps(res, indent=2) + "\n")
+            self.runlog.log("final_eval", {k: v["mean"] for k, v in res["summary"].items()}, c["frames"])
             result["final_eval"] = res["summary"]
             print("final eval (" + f"{len(cfg.final_eval_seeds)} seeds x {cfg.final_eval_episodes} episodes): "
                   + ", ".join(f"{k} {v['text']}" for k, v in res["summary"].items()), file=sys.stderr)
