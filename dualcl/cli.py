@@ -118,7 +118,7 @@ def cmd_bench(args) -> int:
 # Each later part of the system registers its subcommands from its own module with a function
 # `register(subparsers)`; list the module here.
 SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands",
-                                   "dualcl.eval.replay"]
+                                   "dualcl.eval.replay", "dualcl.eval.behaviour"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,6 +183,14 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"dualcl {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a full, read-only or quota-bound disk while writing results
+        import errno
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS):
+            raise
+        print(f"dualcl {args.command}: error: {e.strerror} while writing {e.filename or 'the results'}; "
+              "the previous output files are kept (outputs are written to a temporary file, then renamed)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

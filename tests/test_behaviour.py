@@ -1,0 +1,143 @@
+"""Fig. 6 behaviour measures: analytic cases for roles, enclosure gap, distances and directness; the
+pooled summary on a hand-made record; a small batched play and the `dualcl behaviour` command."""
+import json
+import math
+
+import pytest
+import torch
+
+from dualcl.eval.behaviour import (directness, distances, largest_azimuth_gap, largest_gap, play, roles, summarise,
+                                   team_split)
+
+
+def _ring(angles_deg, radius=0.5, centre=(0.2, -0.1, 0.6), z=None):
+    """Drones [1, N, 3] at bearings ``angles_deg`` around ``centre``; evader [1, 3] at the centre."""
+    c = torch.tensor(centre)
+    a = torch.tensor(angles_deg, dtype=torch.float64) * math.pi / 180
+    zs = torch.full_like(a, c[2].item()) if z is None else torch.tensor(z, dtype=torch.float64)
+    p = torch.stack([c[0] + radius * torch.cos(a), c[1] + radius * torch.sin(a), zs], -1)
+    return p.unsqueeze(0), c.double().unsqueeze(0)
+
+
+@pytest.mark.parametrize("angles,gap", [
+    ([0, 90, 180, 270], math.pi / 2),  # four drones evenly around: pi/2
+    ([45, 135, 225, 315], math.pi / 2),
+    ([0, 0, 0, 0], 2 * math.pi),  # all on one bearing: the whole circle is open
+    ([0, 10, 20, 30], 2 * math.pi - math.radians(30)),
+    ([170, -170, 175, -175], 2 * math.pi - math.radians(20)),  # a cluster across the +-180 deg seam
+    ([0, 180, 90, 91], math.pi),  # gaps 90, 1, 89 deg and 180 deg from 180 back to 360: pi
+])
+def test_largest_gap_analytic(angles, gap):
+    d, e = _ring(angles)
+    assert largest_azimuth_gap(d, e).item() == pytest.approx(gap, abs=1e-9)
+
+
+def test_gap_ignores_height_and_distance_and_marks_enclosure():
+    # the same bearings at other heights and radii: the horizontal bearings alone count
+    d, e = _ring([0, 90, 180, 270], z=[0.1, 1.1, 0.5, 0.9])
+    assert largest_azimuth_gap(d, e).item() == pytest.approx(math.pi / 2)
+    # three drones in a half-plane: the evader is outside their hull, gap >= pi
+    d, e = _ring([0, 60, 120])
+    assert largest_azimuth_gap(d, e).item() == pytest.approx(2 * math.pi - 2 * math.pi / 3) and \
+        largest_azimuth_gap(d, e).item() > math.pi
+    assert largest_gap(torch.tensor([[0.3]])).item() == pytest.approx(2 * math.pi)  # one drone
+
+
+def test_roles_behind_and_ahead_along_the_evader_velocity():
+    e = torch.zeros(1, 3)
+    v = torch.tensor([[2.4, 0.0, 0.0]])
+    d = torch.tensor([[[-1.0, 0.0, 0.0],  # exactly behind along -v: chasing
+                       [1.0, 0.0, 0.0],  # exactly ahead: intercepting
+                       [0.0, 1.0, 0.0],  # abreast: neither
+                       [-0.1, -5.0, 3.0]]])  # a little behind, far to the side and above: chasing
+    ch, ic, valid = roles(d, e, v)
+    assert ch.tolist() == [[True, False, False, True]] and ic.tolist() == [[False, True, False, False]]
+    assert valid.tolist() == [True] and team_split(ch, ic).tolist() == [True]
+    ch, ic, _ = roles(d[:, [0, 3]], e, v)
+    assert team_split(ch, ic).tolist() == [False]  # all chasing: no split
+    # the evader's frame matters, not the world's: the same geometry turned by 90 deg, and shifted
+    R = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    shift = torch.tensor([0.3, -0.2, 0.5])
+    ch2, ic2, _ = roles(d @ R.T + shift, e + shift, v @ R.T)
+    assert torch.equal(ch2, roles(d, e, v)[0]) and torch.equal(ic2, roles(d, e, v)[1])
+    # a standing evader has no roles
+    ch, ic, valid = roles(d, e, torch.zeros(1, 3))
+    assert valid.tolist() == [False] and not ch.any() and not ic.any()
+
+
+def test_distances_and_directness():
+    e = torch.tensor([[0.0, 0.0, 0.5]])
+    d = torch.tensor([[[3.0, 4.0, 0.5], [0.0, 0.0, 1.5], [-1.0, 0.0, 0.5], [-1.0, 0.0, 0.5]]])
+    assert distances(d, e).tolist() == [[5.0, 1.0, 1.0, 1.0]]
+    vel = torch.tensor([[[-0.6, -0.8, 0.0],  # straight at the evader: 1
+                         [0.0, 0.0, 0.0],  # standing: 0
+                         [0.0, 2.0, 0.0],  # sideways: 0
+                         [-1.0, 0.0, 0.0]]])  # straight away: -1
+    assert directness(d, vel, e)[0].tolist() == pytest.approx([1.0, 0.0, 0.0, -1.0])
+
+
+def _record(T=10):
+    """Two episodes: env 0 captured at step 4 (split every step, gap 1.0), env 1 never (no split, gap 4.0)."""
+    E = 2
+    return {"n_chasing": torch.tensor([[2, 4]] * T), "n_intercepting": torch.tensor([[2, 0]] * T),
+            "split": torch.tensor([[True, False]] * T), "valid": torch.ones(T, E, dtype=torch.bool),
+            "gap": torch.tensor([[1.0, 4.0]] * T), "d_min": torch.linspace(1.05, 0.15, T).unsqueeze(-1).repeat(1, E),
+            "d_mean": torch.ones(T, E), "directness": torch.tensor([[0.5, 1.0]] * T),
+            "capture_step": torch.tensor([4, T]), "captured": torch.tensor([True, False]), "dt": 0.5, "T": T}
+
+
+def test_summary_counts_pursuit_steps_and_the_final_approach():
+    s = summarise(_record(), window_s=1.0, curve_every=1)  # window: 2 steps of 0.5 s
+    p = s["pursuit"]
+    assert p["steps"] == 4 + 10  # env 0 before its capture, env 1 all its steps
+    assert p["split_share"] == pytest.approx(4 / 14)
+    assert p["mean_intercepting"] == pytest.approx(2 * 4 / 14)
+    assert p["intercepting_count_share"] == pytest.approx([10 / 14, 0, 4 / 14, 0, 0])
+    assert p["mean_largest_gap_rad"] == pytest.approx((4 * 1.0 + 10 * 4.0) / 14)
+    assert p["enclosed_share"] == pytest.approx(4 / 14)  # gap 1.0 < pi; 4.0 is not
+    f = s["final_approach"]
+    assert f["steps"] == 2 and f["split_share"] == 1.0 and f["mean_largest_gap_rad"] == 1.0
+    assert s["captured_enclosed_at_capture_share"] == 1.0
+    assert s["capture_rate"] == 0.5 and s["capture_timestep"] == 7.0
+    c = s["curves"]
+    assert c["split_share"][:4] == [0.5] * 4 and c["split_share"][4:] == [0.0] * 6  # env 0 stops pursuing at 4
+    assert c["pursuing_share"][3] == 1.0 and c["pursuing_share"][4] == 0.5
+    # d_min goes 1.05 -> 0.15 by 0.1 per step of 0.5 s: below 0.3 m first at step 8 (0.25) -> 4.0 s
+    assert s["time_to_0.3m_median_s"] == pytest.approx(4.0) and s["reached_0.3m_share"] == 1.0
+    assert s["d_min_at_s"]["0"] == pytest.approx(1.05) and s["d_min_at_s"]["1"] == pytest.approx(0.85)
+    assert s["d_min_closing_speed_first_1s"] == pytest.approx(0.2)
+
+
+def test_batched_play_measures_the_env_state():
+    from dualcl.env.pursuit import EnvConfig
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.policies.registry import resolve_policy
+    tasks = get_scenario("empty", 0.12, 2.4).sample(8, torch.Generator().manual_seed(3))
+    rec = play(resolve_policy("chase"), tasks, EnvConfig(episode_length=30))
+    assert rec["gap"].shape == (30, 8) and rec["capture_step"].shape == (8,)
+    # step 0 is the reset state: the spawn distances and bearings of the tasks themselves
+    assert torch.allclose(rec["d_min"][0], distances(tasks.drone_pos, tasks.evader_pos).min(-1).values, atol=1e-5)
+    assert torch.allclose(rec["gap"][0], largest_azimuth_gap(tasks.drone_pos, tasks.evader_pos), atol=1e-5)
+    assert not rec["valid"][0].any() and rec["valid"][5:].all()  # the evader starts at rest, then flees at v_e
+    assert (rec["n_chasing"] + rec["n_intercepting"] <= 4).all()
+
+
+def test_behaviour_command_writes_json_png_md(tmp_path, capsys):
+    from dualcl.cli import main
+    assert main(["behaviour", "--policy", "chase", "--episodes", "6", "--steps", "40", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    data = json.loads((tmp_path / "behaviour-chase.json").read_text())
+    assert data["params"]["episodes"] == 6 and data["summary"]["episodes"] == 6
+    assert data["command"].startswith("dualcl behaviour --policy chase --episodes 6 --steps 40")
+    assert (tmp_path / "behaviour-chase.png").stat().st_size > 10_000
+    md = (tmp_path / "behaviour-chase.md").read_text()
+    assert data["command"] in md
+    # a hand-written reading after the notes marker survives a rerun; --compare draws another result beside it
+    (tmp_path / "behaviour-chase.md").write_text(md + "\n<!-- notes -->\nWhat it shows.\n")
+    assert main(["behaviour", "--policy", "hover", "--episodes", "4", "--steps", "40", "--out", str(tmp_path),
+                 "--no-progress", "--compare", str(tmp_path / "behaviour-chase.json")]) == 0
+    assert main(["behaviour", "--policy", "chase", "--episodes", "4", "--steps", "40", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    assert (tmp_path / "behaviour-chase.md").read_text().endswith("<!-- notes -->\nWhat it shows.\n")
+    assert main(["behaviour", "--policy", "chase", "--episodes", "0", "--out", str(tmp_path)]) == 2
+    assert "--episodes 0: must be >= 1" in capsys.readouterr().err
