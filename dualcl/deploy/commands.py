@@ -174,7 +174,7 @@ def build_flight(args, clock=None, printer=print, policy=None):
     def sim_plant():
         return sim.SimPlant(task, world, clock, latency=args.latency, jitter=args.jitter, drop=args.drop,
                             pos_noise=args.pos_noise, rot_noise=args.rot_noise, gyro_noise=args.gyro_noise,
-                            mocap_latency=args.mocap_latency, seed=args.seed)
+                            mocap_latency=args.mocap_latency, seed=args.seed, plant_dt=args.plant_dt)
     duration = args.duration
     if args.dry_run:
         from dualcl.deploy.crazyflie import ThrustMap
@@ -267,6 +267,8 @@ def register_fly(subparsers) -> None:
     s.add_argument("--gyro-noise", type=float, default=0.0, help="gyro noise std [rad/s]")
     s.add_argument("--mocap-latency", type=float, default=0.0, help="motion-capture latency [s]")
     s.add_argument("--virtual-time", action="store_true", help="run on a virtual clock (as fast as it computes)")
+    s.add_argument("--plant-dt", type=float, help="physics step of the simulated plant [s] (default: the world's "
+                                                  "substep, 8 ms in paper, 16 ms in release)")
     g = f.add_argument_group("estimation and safety")
     g.add_argument("--alpha", type=float, default=0.7, help="alpha-beta velocity filter gain (beta: Benedict-Bordner)")
     g.add_argument("--rates", choices=["gyro", "poses"], default="gyro",

@@ -23,6 +23,10 @@ FORMAT, VERSION = "dualcl-flight-log", 1
 
 def _plain(x):
     if isinstance(x, np.ndarray):
+        if x.dtype.kind == "f":  # vectorised rounding: the log is written every cycle
+            x = np.round(x.astype(np.float64), 7)
+            if np.isfinite(x).all():
+                return x.tolist()
         return _plain(x.tolist())
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]

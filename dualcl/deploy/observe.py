@@ -54,7 +54,8 @@ class FlightWorld:
                                         clip_actions=w.clip_actions, downwash=0.0)
         self.evader = tuple(c.clone() for c in self.env._evader)  # components [1]
         self.evader_vel = tuple(torch.zeros_like(c) for c in self.evader)
-        self.throttle = np.full((task.num_drones, 4), self.env.dynamics.hover_throttle)
+        # hovering at the hand-over, as the env's reset state
+        self.throttle = self.env.drones.throttle[0].numpy().astype(np.float64)
 
     # ------------------------------------------------------------------ evader
     @property

@@ -40,7 +40,7 @@ class RealClock:
 
 
 class VirtualClock:
-    """Time moves only when slept (plus ``work`` per call of :meth:`now`, to model compute)."""
+    """Time moves only when slept or :meth:`advance`d (tests model compute time with it)."""
 
     def __init__(self, start: float = 0.0, overshoot=None):
         self.t = float(start)
@@ -83,9 +83,13 @@ class Runner:
     def __init__(self, world, policy, source, sink, clock, rate: float = 50.0, duration: float | None = None,
                  log=None, geofence: Geofence | None = None, watchdog: Watchdog | None = None,
                  battery: BatteryMonitor | None = None, alpha: float = 0.7, rates: str = "gyro",
-                 rate_smoothing: float = 0.5, stop_on_capture: bool = False, keep_setpoints: int = 5):
+                 rate_smoothing: float = 0.5, stop_on_capture: bool = False, keep_setpoints: int = 5,
+                 velocity: str = "filter"):
         if not (math.isfinite(rate) and rate > 0):
             raise ValueError(f"--rate {rate}: must be a positive number of Hz")
+        if velocity not in ("filter", "source"):  # "source": the simulator's true velocity (tests)
+            raise ValueError(f"velocity must be 'filter' or 'source', got {velocity!r}")
+        self.velocity_from = velocity
         if rates not in ("gyro", "poses"):
             raise ValueError(f"rates must be 'gyro' or 'poses', got {rates!r}")
         self.world, self.policy, self.source, self.sink, self.clock = world, policy, source, sink, clock
@@ -181,6 +185,8 @@ class Runner:
             last_stamp = frame.stamp.copy()
             pos, quat = frame.pos, frame.quat
             _, vel = self.velocity.update(pos, dt)
+            if self.velocity_from == "source":
+                vel = frame.vel
             rates_pose = self.body_rates.update(quat, dt)
             gyro = frame.gyro
             if gyro is None and self.rates == "gyro" and hasattr(self.sink, "gyro"):

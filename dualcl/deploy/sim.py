@@ -85,7 +85,8 @@ class SimPlant:
     def _record(self) -> None:
         d = self.env.drones
         self.history.append((self.time, d.pos[0].numpy().astype(np.float64).copy(),
-                             d.quat[0].numpy().astype(np.float64).copy(), d.ang_vel[0].numpy().astype(np.float64).copy()))
+                             d.quat[0].numpy().astype(np.float64).copy(), d.ang_vel[0].numpy().astype(np.float64).copy(),
+                             d.vel[0].numpy().astype(np.float64).copy()))
 
     def advance_to(self, now: float) -> None:
         while self.time + self.h <= now + 1e-9:
@@ -130,12 +131,12 @@ class SimPlant:
         for s in self.history:
             if s[0] + self.mocap_latency <= now + 1e-9:
                 sample = s
-        t, pos, quat, rate = sample
+        t, pos, quat, rate, vel = sample
         pos = pos + self.rng.normal(0.0, self.pos_noise, pos.shape) if self.pos_noise else pos.copy()
         if self.rot_noise:
             quat = _perturb(quat, self.rng.normal(0.0, self.rot_noise, (len(quat), 3)))
         gyro = rate + self.rng.normal(0.0, self.gyro_noise, rate.shape) if self.gyro_noise else rate.copy()
-        return PoseFrame(pos, quat, np.full(self.num_drones, t + self.mocap_latency), gyro)
+        return PoseFrame(pos, quat, np.full(self.num_drones, t + self.mocap_latency), gyro, vel.copy())
 
     # ------------------------------------------------------------------ sink
     def prepare(self, spawn, source=None) -> None:

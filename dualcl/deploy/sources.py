@@ -22,6 +22,7 @@ class PoseFrame:
     quat: np.ndarray  # [N, 4] (w, x, y, z), body -> world
     stamp: np.ndarray  # [N] s, when each drone's pose was taken / received (the runner's clock)
     gyro: np.ndarray | None = None  # [N, 3] rad/s body rates when the source measures them
+    vel: np.ndarray | None = None  # [N, 3] m/s true velocities (the simulated source only: for tests)
 
 
 def import_motioncapture():
@@ -58,11 +59,13 @@ class MocapSource:
     def add_listener(self, fn) -> None:
         self._listeners.append(fn)
 
-    def start(self) -> None:
+    def start(self, thread: bool = True) -> None:
+        """Connect; with ``thread`` (default) a daemon thread then polls frames (tests poll by hand)."""
         connect = self._connect or import_motioncapture().connect
         self.mc = connect(self.kind, {"hostname": self.host})
-        self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
-        self._thread.start()
+        if thread:
+            self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
+            self._thread.start()
 
     def poll_once(self) -> None:
         """Wait for one frame and take its poses (the thread's body; tests call it directly)."""
