@@ -24,6 +24,22 @@ the profile's, :data:`PROFILE_REWARDS`).
 | rewards: speed_penalty, out_of_arena_penalty | True (-100 per step each; the speed penalty reads the speed after the clamp to v_p, as the release's does after its physics engine's clamp) | False |
 | layout_weighting | "joint": layout and spawn redrawn together on rejection | "uniform" within a count |
 
+Besides the profile fields, :class:`WorldConfig` holds the control period ``dt`` and the
+sim-to-real switches (domain randomisation, action latency, observation noise), the same in
+every profile and all off by default (:data:`WORLD_EXTRAS`): with their defaults every run,
+checkpoint and the paper profile's reference stay bit for bit what they were.
+
+| field | default | meaning |
+| --- | --- | --- |
+| dt | 0.016 | s, control period: one policy action per dt (62.5 Hz); the physics substeps divide it |
+| mass_scale | [1, 1] | body mass x U(lo, hi), drawn per drone at every reset |
+| thrust_scale | [1, 1] | rotor thrust coefficient the physics realises x U(lo, hi), per drone (the controller keeps the nominal one) |
+| rotor_tau_scale | [1, 1] | rotor time constant (28.5 ms nominal) x U(lo, hi), per drone |
+| action_latency | [0, 0] | steps between an action and its effect, integer U{lo..hi} per env (ring buffer of commands) |
+| pos_noise, vel_noise | 0, 0 | std of Gaussian noise on the observed drone positions [m] / velocities [m/s], fresh every step; the critic's state stays exact |
+
+A number for a [lo, hi] field means [v, v] (a fixed perturbation, nothing drawn).
+
 Sources: ``shared/reference-notes.md`` (Crazyflie model, evader, arena) and the release's
 ``hideandseek_circle_cl.py`` (evader ``_get_dummy_policy_prey`` / ``obs_repel``, rewards),
 ``multirotor.py`` (downwash, damping), ``lee_position_controller.py`` (RateController),
@@ -32,7 +48,10 @@ Sources: ``shared/reference-notes.md`` (Crazyflie model, evader, arena) and the 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
+
+from dualcl.sim.dynamics import DT
 
 PROFILE_NAMES = ("release", "paper")
 EVADER_LAWS = ("release", "paper", "baseline")  # baseline: the release's heuristic-baseline env (2fe06e3)
@@ -54,6 +73,11 @@ PROFILE_REWARDS: dict[str, dict] = {
     "release": dict(speed_penalty=True, speed_penalty_reads="measured", out_of_arena_penalty=True),
     "paper": dict(speed_penalty=False, speed_penalty_reads="asked", out_of_arena_penalty=False),
 }
+#: Fields of WorldConfig that no profile sets, with their defaults (off): the control period and
+#: the sim-to-real switches (see the module docstring).
+WORLD_EXTRAS: dict = dict(dt=DT, mass_scale=[1.0, 1.0], thrust_scale=[1.0, 1.0], rotor_tau_scale=[1.0, 1.0],
+                          action_latency=[0, 0], pos_noise=0.0, vel_noise=0.0)
+MAX_ACTION_LATENCY = 10  # steps; a larger value is surely a typo (10 steps = 160 ms)
 
 
 @dataclass
@@ -74,6 +98,14 @@ class WorldConfig:
     downwash: float | None = None  # kz of the downwash model (0 = off)
     solid_arena: bool | None = None  # wall and ceiling solid (True) or open and penalised (False)
     layout_weighting: str | None = None  # training layouts: "joint" rejection or "uniform"
+    # the control period and the sim-to-real switches, all off by default (WORLD_EXTRAS)
+    dt: float = DT  # s per step and action (0.016 = 62.5 Hz)
+    mass_scale: list[float] = field(default_factory=lambda: [1.0, 1.0])  # body mass x U(lo, hi), per drone
+    thrust_scale: list[float] = field(default_factory=lambda: [1.0, 1.0])  # rotor thrust coefficient x U(lo, hi)
+    rotor_tau_scale: list[float] = field(default_factory=lambda: [1.0, 1.0])  # rotor time constant x U(lo, hi)
+    action_latency: list[int] = field(default_factory=lambda: [0, 0])  # steps, integer U{lo..hi} per env
+    pos_noise: float = 0.0  # m, std of the observed positions' noise
+    vel_noise: float = 0.0  # m/s, std of the observed velocities' noise
 
     def __post_init__(self):
         if self.profile not in PROFILES:
@@ -94,6 +126,22 @@ class WorldConfig:
             value = getattr(self, name)
             if value is not None and not value >= 0:
                 raise ValueError(f"world.{name} must be >= 0, got {value}")
+        if isinstance(self.dt, bool) or not isinstance(self.dt, (int, float)) or not math.isfinite(self.dt) \
+                or not self.dt > 0:
+            raise ValueError(f"world.dt must be a number > 0 (seconds per control step), got {self.dt!r}")
+        for name in ("mass_scale", "thrust_scale", "rotor_tau_scale", "action_latency"):
+            integer = name == "action_latency"
+            lo_hi = _range(getattr(self, name), name, integer)
+            low = 0 if integer else 0.0
+            if lo_hi[0] < low or (not integer and lo_hi[0] == 0) or (integer and lo_hi[1] > MAX_ACTION_LATENCY):
+                what = f"in 0 .. {MAX_ACTION_LATENCY} steps" if integer else "> 0"
+                raise ValueError(f"world.{name} = {getattr(self, name)!r}: values must be {what}")
+            setattr(self, name, lo_hi)
+        for name in ("pos_noise", "vel_noise"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+                raise ValueError(f"world.{name} must be a number >= 0 (a standard deviation), got {value!r}")
+            setattr(self, name, float(value))
 
     def resolved(self) -> "WorldConfig":
         """A copy with every None field set to the profile's value."""
@@ -101,13 +149,33 @@ class WorldConfig:
         return dataclasses.replace(self, **{k: v for k, v in base.items() if getattr(self, k) is None})
 
     def overrides(self) -> dict:
-        """Fields set to something else than the profile's value (what makes it a mix)."""
+        """Fields set to something else than the profile's value (what makes it a mix), and the
+        control period / sim-to-real switches set to something else than their defaults."""
         base = PROFILES[self.profile]
-        return {k: getattr(self, k) for k in base if getattr(self, k) is not None and getattr(self, k) != base[k]}
+        out = {k: getattr(self, k) for k in base if getattr(self, k) is not None and getattr(self, k) != base[k]}
+        return out | {k: getattr(self, k) for k, v in WORLD_EXTRAS.items() if getattr(self, k) != v}
+
+    @property
+    def randomises_body(self) -> bool:
+        """Any of mass, thrust coefficient or rotor time constant differs from the nominal model."""
+        return any(getattr(self, k) != [1.0, 1.0] for k in ("mass_scale", "thrust_scale", "rotor_tau_scale"))
 
     def describe(self) -> str:
         extra = self.overrides()
         return self.profile + ("" if not extra else " + " + ", ".join(f"{k}={v}" for k, v in extra.items()))
+
+
+def _range(value, name: str, integer: bool) -> list:
+    """[lo, hi] of a range field given as [lo, hi] or one number (= [v, v]), checked."""
+    kind = int if integer else (int, float)
+    items = list(value) if isinstance(value, (list, tuple)) else [value, value]
+    if len(items) != 2 or any(isinstance(v, bool) or not isinstance(v, kind) or
+                              (not integer and not math.isfinite(v)) for v in items):
+        what = "integers" if integer else "numbers"
+        raise ValueError(f"world.{name} = {value!r}: expected [lo, hi] ({what}) or one {what[:-1]}")
+    if items[0] > items[1]:
+        raise ValueError(f"world.{name} = {value!r}: lo > hi")
+    return [int(v) for v in items] if integer else [float(v) for v in items]
 
 
 def profile_of_meta(meta: dict) -> str:

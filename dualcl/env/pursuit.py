@@ -14,9 +14,19 @@ are judged on the new positions. The world profile (dualcl.env.profiles) sets ev
 
 Units and frames: SI, world frame z up, arena axis on z; quaternions (w, x, y, z) body -> world;
 angular velocity in the body frame. Observation layouts: :data:`OBS_LAYOUT`, :data:`STATE_LAYOUT`.
+
+Sim-to-real switches (``WorldConfig`` mass_scale, thrust_scale, rotor_tau_scale, action_latency,
+pos_noise, vel_noise; all off by default, and then nothing below draws or costs anything): the
+body perturbations are drawn per drone, the latency per env, at every reset from the env's
+generator (so ``reset(seed=...)`` replays them); a drone starts trimmed for the nominal body
+(hover throttle of the nominal mass). With latency k the action of step t acts at step t + k; the
+first k steps of an episode apply the nominal hover command (zero rates, hover thrust). The noise
+is drawn every step and enters the observation only (every column derived from the drones'
+positions / velocities, through the same feature function); the critic's state stays exact.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 
@@ -71,7 +81,13 @@ class EnvConfig:
         # every field the profile sets is filled in here, so the config says what ran
         if isinstance(self.world, str):
             self.world = WorldConfig(self.world)
-        self.world = self.world.resolved()
+        # the control period is EnvConfig.dt or world.dt (reachable from training configs and
+        # --world), whichever was set away from the default; both set, they must agree
+        if self.world.dt != DT and self.dt != DT and self.world.dt != self.dt:
+            raise ValueError(f"dt = {self.dt} and world.dt = {self.world.dt} disagree: set one")
+        dt = self.world.dt if self.world.dt != DT else self.dt
+        self.world = dataclasses.replace(self.world, dt=dt).resolved()
+        self.dt = dt
         switches = PROFILE_REWARDS[self.world.profile]
         if self.rewards.speed_penalty_reads not in (None, "asked", "measured"):
             raise ValueError(f"rewards.speed_penalty_reads must be 'asked' or 'measured', "
@@ -159,6 +175,12 @@ class PursuitEvasionEnv:
         self._others = torch.tensor([[j for j in range(N) if j != i] for i in range(N)], device=self.device)
         self.tasks: TaskBatch | None = None
         self._step_fn = self._advance  # replaced by a compiled version in compile()
+        # sim-to-real switches (module docstring); each adds its per-env state only when on
+        self._perturb = None  # (mass scale, thrust scale, rotor lag per substep) [E, N] each
+        self._latency_max = w.action_latency[1]
+        self._noisy = w.pos_noise > 0 or w.vel_noise > 0
+        self._dr_fields = (("_perturb",) if w.randomises_body else ()) + (
+            ("_cmd_buf", "_latency") if self._latency_max else ())
 
     # ------------------------------------------------------------------ public API
     @property
@@ -338,8 +360,9 @@ class PursuitEvasionEnv:
             tasks.drone_pos - tasks.evader_pos[:, None], dim=-1).min(-1).values.float()
         self.ep_out_of_arena = torch.zeros(E, dtype=torch.bool, device=self.device)
         self.ep_drone_contacts = torch.zeros(E, device=self.device)
-        return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
-                              self._slots_evader)
+        if self._dr_fields:
+            self._draw_randomisation()
+        return self._observe()
 
     def step(self, actions) -> StepOutput:
         """Advance every copy by one step with CTBR actions [num_envs, num_drones, 4] in [-1, 1]
@@ -348,13 +371,17 @@ class PursuitEvasionEnv:
         if self.tasks is None:
             raise RuntimeError("call reset() before step()")
         actions = self._check_actions(actions)
+        if self._latency_max:
+            actions = self._delay(actions)
         counters = tuple(getattr(self, k) for k in self._EPISODE_FIELDS)
         (self._drones, self._evader, self._evader_vel, self.t, counters, reward, captured, collision,
          hit, contacts, min_dist, obs, state) = self._step_fn(
             self._drones, self._evader, self.t, counters, actions, self.tasks.catch_radius,
-            self.tasks.evader_speed, self._slots_drones, self._slots_solid, self._slots_evader)
+            self.tasks.evader_speed, self._slots_drones, self._slots_solid, self._slots_evader, self._perturb)
         for k, v in zip(self._EPISODE_FIELDS, counters):
             setattr(self, k, v)
+        if self._noisy:
+            obs, state = self._observe((obs, state))
         done = self.t >= self.config.episode_length
         info = {"captured": captured, "collision": collision, "hit_boundary": hit, "drone_contacts": contacts,
                 "min_distance": min_dist}
@@ -385,6 +412,8 @@ class PursuitEvasionEnv:
         d = {k: plain(getattr(self, k)) for k in self._STATE_FIELDS}
         d["tasks"] = {f.name: getattr(self.tasks, f.name) for f in fields(TaskBatch)}
         d["generator"] = self.generator.get_state()
+        for k in self._dr_fields:  # the sim-to-real draws and the command buffer, when on
+            d[k] = plain(getattr(self, k))
         return d
 
     def load_state_dict(self, d: dict) -> None:
@@ -395,6 +424,9 @@ class PursuitEvasionEnv:
         for k in self._STATE_FIELDS[3:]:
             if k in d:  # (counters added later default to their reset values)
                 setattr(self, k, d[k])
+        for k in self._dr_fields:
+            if k in d:
+                setattr(self, k, tuple(d[k]) if isinstance(d[k], list) else d[k])
         self.generator.set_state(d["generator"])
 
     # ------------------------------------------------------------------ internals
@@ -428,7 +460,7 @@ class PursuitEvasionEnv:
         new = self.task_sampler.sample(self.num_envs, self.generator) if self.task_sampler else self.tasks
         if bool(done.all()):
             return self.reset(new)
-        running = {k: getattr(self, k) for k in self._STATE_FIELDS}
+        running = {k: getattr(self, k) for k in self._STATE_FIELDS + self._dr_fields}
         self.reset(self.tasks.where(done, new.to(self.device)))
 
         def merge(fresh, old):
@@ -439,17 +471,68 @@ class PursuitEvasionEnv:
             return type(fresh)(*merged) if hasattr(fresh, "_fields") else tuple(merged)
         for k, old in running.items():
             setattr(self, k, merge(getattr(self, k), old))
-        return self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
-                              self._slots_evader)
+        return self._observe()
+
+    # ------------------------------------------------------------------ sim-to-real switches
+    def _uniform(self, lo_hi: list, shape: tuple) -> torch.Tensor:
+        """U(lo, hi) of ``shape`` from the env's generator; a fixed value (lo = hi) draws nothing."""
+        lo, hi = lo_hi
+        if lo == hi:
+            return torch.full(shape, float(lo), device=self.device, dtype=self.dtype)
+        return lo + (hi - lo) * torch.rand(shape, generator=self.generator, device=self.device, dtype=self.dtype)
+
+    def _draw_randomisation(self) -> None:
+        """New draws for every copy (the automatic reset keeps the running copies' ones)."""
+        w, E, N = self.world, self.num_envs, self.num_drones
+        if w.randomises_body:
+            mass = self._uniform(w.mass_scale, (E, N))
+            thrust = self._uniform(w.thrust_scale, (E, N))
+            alpha = self.dynamics.rotor_alpha_for(self._uniform(w.rotor_tau_scale, (E, N)))
+            self._perturb = (mass, thrust, alpha)
+        if self._latency_max:
+            lo, hi = w.action_latency
+            self._latency = (torch.randint(lo, hi + 1, (E,), generator=self.generator, device=self.device)
+                             if lo < hi else torch.full((E,), lo, dtype=torch.long, device=self.device))
+            # the commands of the last k steps, newest first; before any action: the hover command
+            hover = torch.zeros(4, device=self.device, dtype=self.dtype)
+            hover[3] = self.dynamics.hover_thrust_action
+            self._cmd_buf = hover.expand(E, self._latency_max + 1, N, 4).clone()
+
+    def _delay(self, actions: torch.Tensor) -> torch.Tensor:
+        """Push this step's actions into each copy's command buffer; return the ones k steps old."""
+        self._cmd_buf = torch.cat([actions[:, None], self._cmd_buf[:, :-1]], 1)
+        return self._cmd_buf[torch.arange(self.num_envs, device=self.device), self._latency]
+
+    def _observe(self, obs_state: tuple | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(obs, state) now: the observation as measured (with the world's pose / velocity noise,
+        through the same feature function), the critic's state exact. ``obs_state``: the exact
+        pair when already computed."""
+        if obs_state is None:
+            obs_state = self._features(self._drones, self._evader, self._evader_vel, self.t, self._slots_drones,
+                                       self._slots_evader)
+        if not self._noisy:
+            return obs_state
+        w, d = self.world, self._drones
+        shape = (3,) + tuple(d.pos[0].shape)
+
+        def noisy(comps, std):
+            if not std:
+                return comps
+            n = torch.randn(shape, generator=self.generator, device=self.device, dtype=self.dtype)
+            return tuple(c + std * n[k] for k, c in enumerate(comps))
+        measured = d._replace(pos=noisy(d.pos, w.pos_noise), vel=noisy(d.vel, w.vel_noise))
+        obs, _ = self._features(measured, self._evader, self._evader_vel, self.t, self._slots_drones,
+                                self._slots_evader)
+        return obs, obs_state[1]
 
     def _advance(self, drones: DroneComponents, evader, t, counters, actions, catch_radius, evader_speed,
-                 slots_d, slots_solid, slots_e):
+                 slots_d, slots_solid, slots_e, perturb=None):
         """The tensor part of a step: physics, contacts, evader, rewards, bookkeeping, observations."""
         cfg, arena, w = self.config, self.arena, self.world
         (ep_captured, ep_capture_step, ep_collisions, ep_return, ep_min_distance, ep_out, ep_contacts) = counters
         if w.evader_sees_drones == "before":  # the release reads the poses before the physics step
             direction = self._evader_law(evader, drones.pos, arena, slots_e)
-        d, asked = self.dynamics.step_components(drones, actions)
+        d, asked = self.dynamics.step_components(drones, actions, perturb)
         # The floor holds a landed drone still (its collision cylinder resting on it).
         (px, py, pz), (vx, vy, vz) = d.pos, d.vel
         floor = w.drone_half_height

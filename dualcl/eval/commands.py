@@ -340,6 +340,8 @@ def _command(sub: str, args, *parts) -> str:
 def _check_experiment(args, device, config, weights) -> None:
     """Everything `dualcl experiment` is given, before the first episode."""
     from dualcl.eval.experiments import TABLE_SCENARIOS, load_policy_spec, make_sampler
+    if args.catch_radius is not None or args.evader_speed is not None:
+        raise ValueError("--catch-radius / --evader-speed apply to `experiment robustness` only")
     if args.what == "table":
         if args.values:
             raise ValueError("--values applies to `experiment sweep-radius` / `sweep-speed` only")
@@ -368,6 +370,9 @@ def _check_experiment(args, device, config, weights) -> None:
 
 
 def cmd_experiment(args) -> int:
+    if args.what == "robustness":  # one policy against one sim-to-real perturbation at a time
+        from dualcl.eval.robustness import cmd_robustness
+        return cmd_robustness(args)
     from dualcl.eval.experiments import run_sweep, run_table, sweep_markdown, table_markdown
     from dualcl.eval.plots import plot_sweep
 
@@ -468,12 +473,15 @@ def register(sub) -> None:
 
     x = sub.add_parser("experiment", help="Table I rows or a Fig. 4 sweep; results, plots and the command "
                                           "go to --out")
-    x.add_argument("what", choices=["table", "sweep-radius", "sweep-speed"])
+    x.add_argument("what", choices=["table", "sweep-radius", "sweep-speed", "robustness"])
     x.add_argument("--methods", nargs="+", default=list(HEURISTIC_METHODS),
                    help="policy specs, one row / line each (default: %(default)s)")
     x.add_argument("--scenarios", nargs="+", help="table only: scenarios (default: the six test scenarios)")
     x.add_argument("--values", type=float, nargs="+", help="sweeps only: the swept values (default: the paper's points, "
                                                            "d_c 0.5 0.4 0.3 0.2 0.12 at v_e 2.4; v_e 1.2 1.6 2.0 2.4 at d_c 0.2)")
+    x.add_argument("--catch-radius", type=float, help="robustness only: d_c [m] (default: the first method's "
+                                                      "training task; --scenarios NAME likewise)")
+    x.add_argument("--evader-speed", type=float, help="robustness only: v_e [m/s] (default: likewise)")
     x.add_argument("--out", default=DEFAULT_RESULTS, help="output folder (default %(default)s)")
     _common(x)
     _weights_arg(x)

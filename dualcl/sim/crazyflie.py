@@ -30,6 +30,11 @@ class CrazyflieParams:
         return self.force_constant * self.max_rotor_speed ** 2
 
     @property
+    def rotor_time_constant(self) -> float:
+        """Seconds of the rotors' first-order lag: exp(-0.016 / tau) = 1 - 0.43, tau = 28.5 ms."""
+        return -0.016 / math.log(1.0 - self.rotor_lag_per_step)
+
+    @property
     def max_total_thrust(self) -> float:
         return 4 * self.max_rotor_thrust
 

@@ -15,6 +15,11 @@ The controller and the physics may disagree about the body, as in the release: t
 the mixer use :class:`CrazyflieParams` (arm 0.043 m), the physics integrates ``body_mass`` and
 applies the thrusts at ``body_arm_length`` (release: 0.0274 kg, 0.0396 m, so the realised torque
 is 0.92x the commanded one).
+
+Domain randomisation (``perturb`` of :meth:`CrazyflieDynamics.step_components`, per drone
+[E, N]): the body's mass, the thrust coefficient the rotors realise and the rotor lag differ from
+what the controller assumes; the rate loop and the mixer keep the nominal model, as a deployed
+policy's controller would. Without ``perturb`` the arithmetic is exactly the nominal one.
 """
 from __future__ import annotations
 
@@ -126,14 +131,28 @@ class CrazyflieDynamics:
         c, asked = self.step_components(DroneComponents.of(s), action)
         return c.packed(), asked
 
-    def step_components(self, s: DroneComponents, action: torch.Tensor) -> tuple[DroneComponents, torch.Tensor]:
+    def rotor_alpha_for(self, tau_scale: torch.Tensor) -> torch.Tensor:
+        """Per-substep rotor lag for a rotor time constant ``tau_scale`` x the nominal one:
+        1 - exp(-h / (s tau)) = 1 - (1 - alpha)^(1 / s)."""
+        return 1.0 - (1.0 - self.rotor_alpha) ** (1.0 / tau_scale)
+
+    def step_components(self, s: DroneComponents, action: torch.Tensor,
+                        perturb: tuple | None = None) -> tuple[DroneComponents, torch.Tensor]:
         """Advance one policy step. Returns the new state and, per drone, the largest speed the
-        dynamics asked for before the speed limit ([E, N] m/s; what a speed penalty looks at)."""
+        dynamics asked for before the speed limit ([E, N] m/s; what a speed penalty looks at).
+
+        ``perturb``: None (the nominal body) or (mass scale, thrust coefficient scale, rotor lag
+        per substep), each [E, N]: the physics integrates mass x scale, the rotors give scale x
+        the thrust the controller expects of their throttle and follow their own lag."""
         rate_cmd, thrust_cmd = self.action_to_command(action)
         (px, py, pz), quat, (vx, vy, vz), (wx, wy, wz), thr = s
         h, (Ix, Iy, Iz), (gx, gy, gz) = self.h, self.inertia, self.rate_gain
         A, Minv, f_max, alpha = self.allocation, self.mixer, self.f_max, self.rotor_alpha
         m, c_drag, c_ang = self.mass, self.params.drag_coefficient, self.angular_damping
+        f_real = f_max  # thrust of a rotor at full throttle, as the physics realises it
+        if perturb is not None:
+            mass_scale, thrust_scale, alpha = perturb
+            m, f_real = m * mass_scale, f_max * thrust_scale
         asked = torch.zeros_like(px)
         for _ in range(self.substeps):
             # Body-rate P loop: desired torque = gain * (rate_cmd - rate); the mixer solves for the
@@ -147,7 +166,7 @@ class CrazyflieDynamics:
                 target = torch.sqrt(f_des.clamp(0.0, f_max) / f_max)
                 t_i = thr[i] + alpha * (target - thr[i])
                 new_thr.append(t_i)
-                f.append(f_max * t_i * t_i)
+                f.append(f_real * t_i * t_i)
             thr = tuple(new_thr)
             torque = [A[k][0] * f[0] + A[k][1] * f[1] + A[k][2] * f[2] + A[k][3] * f[3] for k in range(3)]
             collective = f[0] + f[1] + f[2] + f[3]
