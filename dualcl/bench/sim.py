@@ -22,11 +22,13 @@ Python loop (same model, batch of one each, eager), timed over min(steps, 50) st
 
 ``--adapters``: the ecosystem adapters' step (dualcl.adapters) against the native step under the
 same conditions, actions made beforehand in each interface's own format (numpy rows for
-Gymnasium, a dict of per-agent numpy arrays for PettingZoo, a TensorDict for TorchRL) so only the
-step is timed: the Gymnasium ``VectorEnv`` and the TorchRL ``EnvBase`` (``step_and_maybe_reset``, as
-its collectors call it) at every ``--envs`` setting, the PettingZoo ``ParallelEnv`` (one env copy
-by design) against the native env with one copy. The first profile of ``--profiles`` is used;
-an adapter whose library is not installed is reported as such.
+Gymnasium, a dict of per-agent numpy arrays for PettingZoo, a tensor set into the TensorDict for
+TorchRL) so only the step is timed: the Gymnasium ``VectorEnv`` and the TorchRL ``EnvBase``
+(``step_and_maybe_reset``, as its collectors call it) at every ``--envs`` setting, the PettingZoo
+``ParallelEnv`` (one env copy by design) against the native env with one copy. The interfaces
+of a setting are stepped in turn, one step each, so a busy machine's load falls on all alike.
+The first profile of ``--profiles`` is used; an adapter whose library is not installed is
+reported as such.
 """
 from __future__ import annotations
 
@@ -157,50 +159,56 @@ def machine_info(device: torch.device) -> dict:
 ADAPTER_EXTRAS = {"gymnasium": "gymnasium", "torchrl": "torchrl", "pettingzoo": "pettingzoo"}
 
 
-def _time_calls(step, reset, steps: int, limit: int, device) -> list[float]:
-    """Seconds of each of ``steps`` calls of ``step(k)`` after WARMUP untimed ones; ``reset()``
-    (untimed) before a call would end an episode (``limit`` = episode length - 1 steps per episode)."""
-    reset()
-    t, times, k = 0, [], 0
-    while len(times) < steps + WARMUP:
+def _time_interleaved(calls: list, steps: int, limit: int, device) -> list[list[float]]:
+    """Seconds of each of ``steps`` calls of every ``step(k)`` of ``calls`` [(step, reset), ...],
+    taken in turn (one step of each, then the next step of each), so that a busy machine's load
+    falls on all of them alike; WARMUP untimed rounds first, and ``reset()`` (untimed) of all
+    before a round would end an episode (``limit`` = episode length - 1 steps per episode)."""
+    for _, reset in calls:
+        reset()
+    t, times, k = 0, [[] for _ in calls], 0
+    while k < steps + WARMUP:
         if t >= limit:
-            reset()
+            for _, reset in calls:
+                reset()
             t = 0
-        _sync(device)
-        t0 = time.perf_counter()
-        step(k)
-        _sync(device)
-        times.append(time.perf_counter() - t0)
+        for (step, _), out in zip(calls, times):
+            _sync(device)
+            t0 = time.perf_counter()
+            step(k)
+            _sync(device)
+            out.append(time.perf_counter() - t0)
         t, k = t + 1, k + 1
-    return times[WARMUP:]
+    return [x[WARMUP:] for x in times]
 
 
-def bench_adapter(kind: str, num_envs: int, steps: int, device, profile: str = "release") -> dict:
-    """env-steps/s of one interface's step: "native" or an adapter (see the module docstring)."""
+def adapter_calls(kind: str, num_envs: int, steps: int, device, profile: str = "release"):
+    """(step(k), reset(), episode length) of one interface: "native" or an adapter (see the module
+    docstring), with its ``steps + WARMUP`` actions made here, in its own format."""
     import numpy as np
     gen = torch.Generator().manual_seed(0)
     n_act = steps + WARMUP
-    acts = torch.rand(n_act, num_envs, 4, 4, generator=gen) * 2 - 1  # made before the timer
+    acts = torch.rand(n_act, num_envs, 4, 4, generator=gen) * 2 - 1
     kw = dict(profile=profile, device=device, seed=0)
     if kind == "native":
         from dualcl.adapters.native import make_native
         env = make_native(num_envs, **kw)
         acts = acts.to(device)
-        step, reset = (lambda k: env.step(acts[k])), (lambda: env.reset(seed=0))
-    elif kind == "gymnasium":
+        return (lambda k: env.step(acts[k])), (lambda: env.reset(seed=0)), env.config.episode_length
+    if kind == "gymnasium":
         from dualcl.adapters.gymnasium import PursuitEvasionVectorEnv
         env = PursuitEvasionVectorEnv(num_envs, **kw)
         rows = acts.reshape(n_act, num_envs, -1).numpy()
-        step, reset = (lambda k: env.step(rows[k])), (lambda: env.reset(seed=0))
-    elif kind == "pettingzoo":
+        return (lambda k: env.step(rows[k])), (lambda: env.reset(seed=0)), env.env.config.episode_length
+    if kind == "pettingzoo":
         from dualcl.adapters.pettingzoo import PursuitEvasionParallelEnv
         if num_envs != 1:
             raise ValueError("the PettingZoo adapter runs one env copy")
         env = PursuitEvasionParallelEnv(**kw)
         dicts = [{a: np.ascontiguousarray(acts[k, 0, i].numpy()) for i, a in enumerate(env.possible_agents)}
                  for k in range(n_act)]
-        step, reset = (lambda k: env.step(dicts[k])), (lambda: env.reset(seed=0))
-    elif kind == "torchrl":
+        return (lambda k: env.step(dicts[k])), (lambda: env.reset(seed=0)), env.env.config.episode_length
+    if kind == "torchrl":
         from dualcl.adapters.torchrl import GROUP, PursuitEvasionTorchRLEnv
         env = PursuitEvasionTorchRLEnv(num_envs, **kw)
         acts = acts.to(device)
@@ -212,29 +220,32 @@ def bench_adapter(kind: str, num_envs: int, steps: int, device, profile: str = "
         def step(k):
             td = state["td"]
             td.set((GROUP, "action"), acts[k])
-            _, state["td"] = env.step_and_maybe_reset(td)
-    else:
-        raise ValueError(f"unknown interface {kind!r}")
-    limit = (env.env if kind != "native" else env).config.episode_length - 1
-    times = _time_calls(step, reset, steps, limit, torch.device(device))
-    return {"interface": kind, "envs": num_envs, "profile": profile, **_rates(num_envs, times)}
+            _, state["td"] = env.step_and_maybe_reset(td)  # what TorchRL's collectors call
+        return step, reset, env.env.config.episode_length
+    raise ValueError(f"unknown interface {kind!r}")
 
 
 def bench_adapters(envs: list[int], steps: int, device, profile: str) -> list[dict]:
-    """The native step and each installed adapter's, side by side; ``x_native`` is the adapter's
-    env-steps/s over the native env's at the same number of copies (1 = no overhead)."""
+    """The native step and each installed adapter's, timed in turn step by step (see
+    _time_interleaved); ``x_native`` is the adapter's env-steps/s over the native env's at the same
+    number of copies (1 = no overhead), ``overhead_ms_per_step`` the difference of median steps."""
     import importlib.util
     rows = []
     settings = [(1, ["native", "pettingzoo"])] + [(n, ["native", "gymnasium", "torchrl"]) for n in envs]
     for n, kinds in settings:
-        native = None
+        present = []
         for kind in kinds:
             lib = ADAPTER_EXTRAS.get(kind)
             if lib is not None and importlib.util.find_spec(lib) is None:
                 rows.append({"interface": kind, "envs": n, "missing": f"not installed (pip install 'dualcl[{lib}]')"})
-                continue
-            _log(f"[bench] {kind}, {n} envs, {profile} profile, {steps} steps ...")
-            row = bench_adapter(kind, n, steps, device, profile)
+            else:
+                present.append(kind)
+        _log(f"[bench] {', '.join(present)} in turn, {n} envs, {profile} profile, {steps} steps ...")
+        calls = [adapter_calls(kind, n, steps, device, profile) for kind in present]
+        times = _time_interleaved([c[:2] for c in calls], steps, calls[0][2] - 1, torch.device(device))
+        native = None
+        for kind, ts in zip(present, times):
+            row = {"interface": kind, "envs": n, "profile": profile, **_rates(n, ts)}
             native = row if kind == "native" else native
             row["x_native"] = row["env_steps_per_s"] / native["env_steps_per_s"]
             row["overhead_ms_per_step"] = row["median_step_ms"] - native["median_step_ms"]
