@@ -81,7 +81,7 @@ def test_pettingzoo_rollout_is_the_native_rollout():
         if end:  # the last step's observation, not the restarted copy's; the team is done
             ref_obs, ref_state = out.info["final_obs"], out.info["final_state"]
             assert env.agents == []
-            assert infos["drone_0"]["episode"]["return"] == pytest.approx(float(out.info["episode"]["return"][0]))
+            assert infos["drone_0"]["episode_stats"]["return"] == pytest.approx(float(out.info["episode"]["return"][0]))
             for i, a in enumerate(agents):
                 assert np.array_equal(obs[a], ref_obs[0, i].numpy())
             assert obs["drone_0"][TIME] == 1.0
@@ -111,6 +111,17 @@ def test_gymnasium_single_env_passes_check_env():
     other = [str(w.message) for w in caught if "infinity" not in str(w.message)]
     assert other == []
     assert env.observation_space.shape == (280,) and env.action_space.shape == (16,)
+    # the single-env RecordEpisodeStatistics over one episode: length T, return the team rewards' sum
+    env = gym.wrappers.RecordEpisodeStatistics(gym.make(G.ENV_ID, episode_length=5, **KW))
+    env.reset(seed=1)
+    env.action_space.seed(1)
+    total, trunc = 0.0, False
+    for _ in range(5):
+        _, r, term, trunc, info = env.step(env.action_space.sample())
+        total += r
+        assert not term
+    assert trunc and info["episode"]["l"] == 5 and info["episode"]["r"] == pytest.approx(total)
+    assert info["episode"]["r"] == pytest.approx(4 * info["episode_stats"]["return"], rel=1e-5)
 
 
 def test_gymnasium_vector_env_with_record_episode_statistics_is_the_native_rollout():

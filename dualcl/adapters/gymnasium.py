@@ -143,7 +143,8 @@ class PursuitEvasionGymEnv(gym.Env):
         obs = out.info["final_obs"] if done else out.obs
         info = {"captured": bool(out.info["captured"][0])}
         if done:
-            info["episode"] = episode_stats(out.info["episode"], 0)
+            # not "episode": Gymnasium's RecordEpisodeStatistics writes that key and refuses a taken one
+            info["episode_stats"] = episode_stats(out.info["episode"], 0)
             self._restarted = out.obs
         return (_numpy(obs.reshape(-1)), float(out.reward.sum()), bool(out.terminated[0]),
                 bool(out.truncated[0]), info)

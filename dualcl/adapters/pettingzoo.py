@@ -98,7 +98,7 @@ class PursuitEvasionParallelEnv(ParallelEnv):
         if done:
             stats = episode_stats(out.info["episode"], 0)
             for a in self.agents:
-                infos[a]["episode"] = dict(stats)
+                infos[a]["episode_stats"] = dict(stats)  # (the name Gymnasium's wrappers leave free)
         agents = self.agents
         terminated = {a: bool(out.terminated[0]) for a in agents}
         truncated = {a: bool(out.truncated[0]) for a in agents}
