@@ -388,3 +388,24 @@ def test_real_import_paths_resolve():
         assert hasattr(motioncapture.RigidBody, a)
     for a in "wxyz":
         assert hasattr(motioncapture.Quaternion, a)
+
+
+def test_fly_command_builds_the_crazyflie_flight_without_connecting(tmp_path):
+    import argparse
+
+    from dualcl.deploy import commands
+    from dualcl.deploy.sources import MocapSource
+    shipped = "docs/results/mappo-runs/fast-paper-bf16-s0"
+    p = argparse.ArgumentParser(prog="dualcl")
+    commands.register(p.add_subparsers(dest="command", required=True))
+    base = ["fly", "--backend", "crazyflie", "--policy", shipped, "--uris", *URIS, "--mocap-host", "10.0.0.1",
+            "--log", str(tmp_path / "f.jsonl")]
+    run, log = commands.build_flight(p.parse_args(base + ["--mocap", "vicon", "--bodies", "a", "b", "c", "d"]))
+    log.close()
+    assert isinstance(run.source, MocapSource) and run.source.bodies == ["a", "b", "c", "d"]
+    assert isinstance(run.sink, CrazyflieSwarm) and run.sink.uris == URIS and run.sink.api is None  # not connected
+    assert run.sink.hover_thrust == pytest.approx(HOVER_N)  # the paper body the policy was trained on
+    with pytest.raises(ValueError, match="unknown motion-capture type"):
+        commands.build_flight(p.parse_args(base + ["--mocap", "kinect"]))
+    with pytest.raises(ValueError, match="--uris: 3 given"):
+        commands.build_flight(p.parse_args(base[:6] + URIS[:3] + base[10:] + ["--mocap", "vicon"]))

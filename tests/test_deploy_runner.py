@@ -373,3 +373,24 @@ def test_render_draws_a_flight_log(tmp_path, capsys):
     assert "25 cycles" in out and "torn" in out
     assert (tmp_path / "r" / "f.png").stat().st_size > 10000
     assert cli.main(["render", "--log", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path / "r")]) == 2
+
+
+def test_fly_an_exported_onnx_policy(tmp_path):
+    pytest.importorskip("onnxruntime", reason="the deploy extra (onnxruntime) is not installed")
+    from dualcl.deploy import export as ex
+    from dualcl.deploy.policy import load_flight_policy
+    ex.export_run(SHIPPED, tmp_path / "exp")
+    onnx_file = tmp_path / "exp" / ex.ONNX_NAME
+    pol = load_flight_policy(onnx_file, deterministic=True)
+    assert pol.kind == "onnx" and pol.profile == "paper" and pol.dt == 0.016 and pol.episode_length == 800
+    assert pol.task == {"scenario": "empty", "catch_radius": 0.3, "evader_speed": 1.0}
+    log = tmp_path / "f.jsonl"
+    args = fly_args("--policy", str(onnx_file), "--log", str(log), "--virtual-time", "--duration", "0.1",
+                    "--deterministic")
+    assert args.fn(args) == 0
+    flight = read_log(log)
+    assert flight["meta"]["task"]["catch_radius"] == 0.3  # the policy's training task by default
+    ref = load_flight_policy(SHIPPED, deterministic=True)
+    obs = torch.tensor(flight["cycles"][0]["obs"], dtype=torch.float32)[None]
+    got = torch.tensor(flight["cycles"][0]["action"])
+    assert torch.allclose(got, ref(obs)[0], atol=1e-5)  # the ONNX graph is the checkpoint's actor

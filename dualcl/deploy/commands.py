@@ -133,6 +133,19 @@ def build_flight(args, clock=None, printer=print, policy=None):
             raise ValueError(f"{flag} {v}: must be > {lo}")
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: must be > 0 s")
+    if args.dry_run_cycles < 1:
+        raise ValueError(f"--dry-run-cycles {args.dry_run_cycles}: must be >= 1")
+    if not args.fence_margin >= 0:
+        raise ValueError(f"--fence-margin {args.fence_margin}: must be >= 0 m")
+    if not 0 < args.min_vbat < 5:
+        raise ValueError(f"--min-vbat {args.min_vbat}: a single-cell LiPo voltage is between 0 and 5 V")
+    if args.plant_dt is not None and not args.plant_dt > 0:
+        raise ValueError(f"--plant-dt {args.plant_dt}: must be > 0 s")
+    from dualcl.deploy.estimate import AlphaBetaFilter
+    try:
+        AlphaBetaFilter(args.alpha)
+    except ValueError as e:
+        raise ValueError(f"--alpha {args.alpha}: {e}") from None
     if args.backend == "crazyflie" and not args.dry_run:
         if not args.uris:
             raise ValueError("--backend crazyflie needs --uris (one radio URI per drone)")
@@ -160,7 +173,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
     config = observe.flight_config(world, policy.dt, policy.episode_length)
     period = 1.0 / args.rate
     fworld = observe.FlightWorld(task, config, period)
-    clock = clock or (runner.VirtualClock() if args.virtual_time else runner.RealClock())
+    # a dry run sends nothing, so it need not keep time: the virtual clock gives exactly its cycles
+    clock = clock or (runner.VirtualClock() if args.virtual_time or args.dry_run else runner.RealClock())
     hover_thrust = fworld.rotors.mass * GRAVITY
     calibration = None
     if args.calibration:
@@ -181,7 +195,7 @@ def build_flight(args, clock=None, printer=print, policy=None):
         uris = args.uris or [f"drone{i}" for i in range(n)]
         maps = [ThrustMap((calibration or {}).get(u, DRY_RUN_HOVER_CMD), hover_thrust) for u in uris]
         source, sink = sim_plant(), DryRunSink(args.backend, maps, printer)
-        duration = args.dry_run_cycles / args.rate
+        duration = (args.dry_run_cycles - 0.5) / args.rate
     elif args.backend == "sim":
         source = sink = sim_plant()
     else:

@@ -167,10 +167,10 @@ class SimPlant:
         return self.motors_off.copy()
 
     def wait_landed(self, timeout: float = 10.0) -> bool:
-        end = self.clock.now() + timeout
-        while not self.motors_off[self.landing].all() and self.clock.now() < end:
-            self.clock.sleep_until(self.clock.now() + 0.02)
-            self.advance_to(self.clock.now())
+        """Fly the landing to the floor in plant time (nothing watches it in real time any more)."""
+        end = self.time + timeout
+        while not self.motors_off[self.landing].all() and self.time < end:
+            self.advance_to(self.time + 0.02)
         return bool(self.motors_off[self.landing].all())
 
     def battery(self):
