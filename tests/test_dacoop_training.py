@@ -133,3 +133,15 @@ def test_trainer_evaluates_dacoop_through_its_policy(tmp_path):
     assert 0 <= res["final_eval"]["capture_rate"]["mean"] <= 1
     assert json.loads((tmp_path / "r" / "final_eval.json").read_text())["summary"]["capture_rate"]["mean"] == \
         res["final_eval"]["capture_rate"]["mean"]
+
+
+def test_two_worker_dacoop_run_resumes_bitwise(tmp_path):
+    """workers: 2 (as configs/dacoop.yaml): each worker wraps its own envs; resume is bitwise too."""
+    from dualcl.train.trainer import train
+    train(_cfg(frames=2 * PER_ITER, workers=2), tmp_path / "a", progress=False)
+    train(_cfg(frames=PER_ITER, workers=2), tmp_path / "b", progress=False)
+    train(_cfg(frames=2 * PER_ITER, workers=2), tmp_path / "b", resume=True, progress=False)
+    (ta, ma), (tb, mb) = load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b")
+    assert len(ta["workers"]) == 2 and ma["counters"]["updates"] == mb["counters"]["updates"] == 2
+    assert same_tree(ta, tb)
+    assert not torch.equal(ta["workers"][0]["obs"], ta["workers"][1]["obs"])  # the workers' own envs
