@@ -145,8 +145,8 @@ def test_failed_rerender_keeps_the_previous_files(tmp_path, monkeypatch, capsys)
             f.write(b"GIF89a truncated")
         raise OSError(errno.ENOSPC, "No space left on device")
     monkeypatch.setattr(render, "save_gif", full_disk)
-    with pytest.raises(OSError, match="No space left"):
-        main(argv[:-2] + ["--seed", "1", "--out", str(out)])
+    assert main(argv[:-2] + ["--seed", "1", "--out", str(out)]) == 1
+    assert "error: No space left on device while writing" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == files  # no temporary file left behind
     assert {name: (out / name).read_bytes() for name in files} == old
 

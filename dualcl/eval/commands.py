@@ -69,8 +69,15 @@ def check_out_dir(path, flag: str) -> None:
     _check_writable_dir(p, flag, path)
 
 
+#: An output folder with less free space than this is refused before the work starts (results are
+#: JSON, PNG, GIF: well under this for a table; a long GIF can exceed it, and then the write fails
+#: with one line and the previous files are kept, see atomic_write_text / render_episode).
+MIN_FREE_BYTES = 1 << 20
+
+
 def _check_writable_dir(folder: Path, flag: str, path) -> None:
     import os
+    import shutil
     import tempfile
     missing = []
     d = folder
@@ -82,6 +89,7 @@ def _check_writable_dir(folder: Path, flag: str, path) -> None:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".dualcl-check-", suffix=".tmp")
         os.close(fd)
         os.unlink(tmp)
+        free = shutil.disk_usage(folder).free
     except OSError as e:
         raise ValueError(f"{flag} {path}: cannot write there ({e.strerror or e})") from None
     finally:
@@ -90,6 +98,9 @@ def _check_writable_dir(folder: Path, flag: str, path) -> None:
                 m.rmdir()
             except OSError:
                 pass
+    if free < MIN_FREE_BYTES:
+        raise ValueError(f"{flag} {path}: only {free / 1024:.0f} KiB free there (need at least "
+                         f"{MIN_FREE_BYTES >> 10} KiB for the results); free some space or write elsewhere")
 
 
 def check_common(args) -> None:
@@ -224,10 +235,32 @@ def cmd_eval(args) -> int:
         played[s] = (float(sampler.catch_radius), float(sampler.evader_speed))
     if args.json:
         check_out_file(args.json, "--json")
-    record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
-                           args.seeds, device, config, _weights_file(args.weights), _parse_params(args.param),
-                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch,
-                           deterministic=args.deterministic)
+    finished: dict = {}
+
+    def keep(partial: dict) -> None:  # after each scenario: the record so far, on disk when --json is given
+        finished.update(partial)
+        if args.json:
+            _write_json({**partial, "complete": False,
+                         "missing": [s for s in scenarios if s not in partial["results"]]}, args.json)
+    try:
+        with signals_raise() as stop:
+            record = evaluate_spec(args.policy, scenarios, args.catch_radius, args.evader_speed, args.episodes,
+                                   args.seeds, device, config, _weights_file(args.weights),
+                                   _parse_params(args.param), progress=not args.no_progress,
+                                   allow_profile_mismatch=args.allow_profile_mismatch,
+                                   deterministic=args.deterministic, on_scenario=keep)
+    except Interrupted:
+        import sys
+        done = list(finished.get("results", {}))
+        missing = [s for s in scenarios if s not in done]
+        if done:
+            _print_results(finished["results"])
+        where = (f"the finished ones are in {args.json}" if args.json and done else
+                 "nothing was finished" if not done else "give --json FILE to keep them on disk")
+        print(f"{stop.name}: evaluation interrupted; finished: {', '.join(done) or 'none'}; "
+              f"missing: {', '.join(missing)}; {where}", file=sys.stderr)
+        return 128 + stop.signum
+    record["complete"] = True
     info = record["policy"]
     src = ""
     if info["kind"] == "heuristic":
@@ -248,17 +281,46 @@ def cmd_eval(args) -> int:
           f"{task_text}; "
           f"{len(args.seeds)} seed(s) x {args.episodes} episodes x {args.steps} steps; "
           "mean (std) over seeds")
-    w = max(16, *(len(s) for s in scenarios))
-    print(f"{'scenario':<{w}}  {'capture rate':>14}  {'capture timestep':>16}  {'collision rate':>14}  "
-          f"{'left arena':>14}  {'wall':>7}")
-    for s, r in record["results"].items():
-        m = r["summary"]
-        print(f"{s:<{w}}  {m['capture_rate']['text']:>14}  {m['capture_timestep']['text']:>16}  "
-              f"{m['collision_rate']['text']:>14}  {m['out_of_arena_rate']['text']:>14}  {r['wall_s']:6.1f}s")
+    _print_results(record["results"])
     print(f"total {record['wall_s']:.1f} s on {record['device']} ({record['device_name']})")
     if args.json:
         print(f"wrote {_write_json(record, args.json)}")
     return 0
+
+
+def _print_results(results: dict) -> None:
+    w = max(16, *(len(s) for s in results))
+    print(f"{'scenario':<{w}}  {'capture rate':>14}  {'capture timestep':>16}  {'collision rate':>14}  "
+          f"{'left arena':>14}  {'wall':>7}")
+    for s, r in results.items():
+        m = r["summary"]
+        print(f"{s:<{w}}  {m['capture_rate']['text']:>14}  {m['capture_timestep']['text']:>16}  "
+              f"{m['collision_rate']['text']:>14}  {m['out_of_arena_rate']['text']:>14}  {r['wall_s']:6.1f}s")
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived inside ``signals_raise()``."""
+
+
+class signals_raise:
+    """Context manager: SIGINT and SIGTERM raise Interrupted (``.name``, ``.signum`` say which), so a
+    long evaluation can keep what it finished; the previous handlers come back on exit."""
+
+    def __enter__(self):
+        import signal
+        self.name, self.signum = None, 0
+
+        def handler(signum, frame):
+            self.signum, self.name = signum, signal.Signals(signum).name
+            raise Interrupted(self.name)
+        self._old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        return False
 
 
 # ---------------------------------------------------------------------- tune

@@ -204,14 +204,23 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
                   device: torch.device | str = "cpu", config: EnvConfig | None = None,
                   weights_file="default", params: dict | None = None, progress: bool = True,
                   policy=None, policy_info: dict | None = None, allow_profile_mismatch: bool = False,
-                  deterministic: bool = False) -> dict:
-    """``dualcl eval``: one policy on one or more scenarios; the full JSON record."""
+                  deterministic: bool = False, on_scenario=None) -> dict:
+    """``dualcl eval``: one policy on one or more scenarios; the full JSON record. ``on_scenario``
+    (optional) is called with the record so far after each finished scenario (the CLI writes it to
+    disk there, so an interrupted evaluation keeps what it finished)."""
     config = config or EnvConfig()
     start = time.perf_counter()
     if policy is None:
         policy, policy_info = load_policy_spec(spec, device, weights_file, params, config, allow_profile_mismatch,
                                                deterministic)
     results = {}
+
+    def record() -> dict:
+        return {"policy": policy_info, "scenarios": [str(s) for s in scenarios],
+                "params": {"catch_radius": catch_radius, "evader_speed": evader_speed, "episodes": episodes,
+                           "seeds": list(seeds), "episode_length": config.episode_length,
+                           "profile": config.world.profile, "env_config": env_config_dict(config)},
+                "results": results, "wall_s": time.perf_counter() - start, **run_metadata(device)}
     for name in scenarios:
         sampler = make_sampler(name, catch_radius, evader_speed, device, config)
         t0 = time.perf_counter()
@@ -221,11 +230,9 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
         # what was played: a scenario file's catch_radius / evader_speed win over the arguments
         r["catch_radius"], r["evader_speed"] = float(sampler.catch_radius), float(sampler.evader_speed)
         results[str(name)] = r
-    return {"policy": policy_info, "scenarios": [str(s) for s in scenarios],
-            "params": {"catch_radius": catch_radius, "evader_speed": evader_speed, "episodes": episodes,
-                       "seeds": list(seeds), "episode_length": config.episode_length,
-                       "profile": config.world.profile, "env_config": env_config_dict(config)},
-            "results": results, "wall_s": time.perf_counter() - start, **run_metadata(device)}
+        if on_scenario is not None:
+            on_scenario(record())
+    return record()
 
 
 # ---------------------------------------------------------------------- Table I

@@ -38,6 +38,9 @@ def cmd_train(args) -> int:
     from dualcl.train.mappo import to_dict
 
     over = _overrides(args)
+    if args.resume and args.run_dir and Path(args.resume).resolve() != Path(args.run_dir).resolve():
+        raise ValueError(f"--resume {args.resume} --run-dir {args.run_dir}: a resumed run stays in its own folder; "
+                         f"give --resume {args.resume} alone (or copy the folder first and resume the copy)")
     if args.resume:
         run_dir = Path(args.resume)
         _, meta = ckpt.load_checkpoint(run_dir)
@@ -70,9 +73,60 @@ def cmd_train(args) -> int:
             raise ValueError(f"run directory {run_dir} already holds this run at {meta['counters']['frames']:,} "
                              f"frames; continue it with --resume {run_dir} or pick a new --run-dir")
         resume = False
+    check_train_config(cfg)
     result = train(cfg, run_dir, resume=resume, progress=not args.no_progress)
     print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
     return 0
+
+
+def check_train_config(cfg) -> None:
+    """Every value a run needs, checked before the first env-step (one line naming the value; the
+    CLI exits 2). Options are named by their config keys (--set KEY=VALUE), flags where one exists."""
+    import math
+    from dualcl.cli import pick_device
+    from dualcl.env.scenarios import check_plausible
+    from dualcl.eval.commands import SEED_MAX, check_seeds, check_task_values
+    from dualcl.train.trainer import make_sampler
+
+    def at_least(key, value, minimum, what=""):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or value < minimum:
+            raise ValueError(f"{key} = {value!r}: must be a number >= {minimum}{what}")
+
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed <= SEED_MAX:
+        raise ValueError(f"seed = {cfg.seed!r}: a seed must be an integer in 0 .. 2**63-1 ({SEED_MAX})")
+    pick_device(cfg.device)
+    at_least("threads", cfg.threads, 0, " (0 = torch's default)")
+    at_least("frames", cfg.frames, 1)
+    at_least("episode_length", cfg.episode_length, 1)
+    at_least("eval_every_frames", cfg.eval_every_frames, 0, " (0 = no periodic evaluation)")
+    at_least("final_eval_episodes", cfg.final_eval_episodes, 0, " (0 = no final evaluation)")
+    at_least("checkpoint_minutes", cfg.checkpoint_minutes, 0, " (0 = after every update)")
+    at_least("max_minutes", cfg.max_minutes, 0, " (0 = only frames stops the run)")
+    if cfg.eval_every_frames > 0:
+        at_least("eval_episodes", cfg.eval_episodes, 1, " while eval_every_frames > 0")
+        if not cfg.eval_seeds:
+            raise ValueError("eval_seeds = []: periodic evaluations need at least one seed "
+                             "(or set eval_every_frames=0)")
+        check_seeds(cfg.eval_seeds, "eval_seeds")
+    if cfg.final_eval_episodes > 0:
+        if not cfg.final_eval_seeds:
+            raise ValueError("final_eval_seeds = []: the final evaluation needs at least one seed "
+                             "(or set final_eval_episodes=0)")
+        check_seeds(cfg.final_eval_seeds, "final_eval_seeds")
+    check_task_values(cfg.task.catch_radius, cfg.task.evader_speed)  # task.catch_radius / evader_speed
+    check_plausible(cfg.task.catch_radius, cfg.task.evader_speed, make_sampler(cfg.task, "cpu", cfg.world),
+                    flag="--evader-speed")
+    cc = cfg.curriculum
+    if cc.kind != "none":
+        if not 0 < cc.threshold <= 1:
+            raise ValueError(f"curriculum.threshold = {cc.threshold!r}: a capture rate in (0, 1]")
+        if not 0 <= cc.p <= 1:
+            raise ValueError(f"curriculum.p = {cc.p!r}: a share of tasks in [0, 1]")
+        at_least("curriculum.capacity", cc.capacity, 1)
+        at_least("curriculum.eval_every_frames", cc.eval_every_frames, 1)
+        at_least("curriculum.eval_episodes", cc.eval_episodes, 1)
+        at_least("curriculum.start_phase", cc.start_phase, 0)
 
 
 def _check_scenario_digest(run_dir: Path, scenario: str, allow: bool) -> None:
