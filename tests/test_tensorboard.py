@@ -84,7 +84,8 @@ def test_every_csv_column_the_config_hparams_and_final_eval_are_in_the_events(tm
         ea.SummaryMetadata("_hparams_/session_start_info").plugin_data.content)
     hp = data.session_start_info.hparams
     assert hp["ppo.num_envs"].number_value == 6 and hp["task.scenario"].string_value == "empty"
-    assert hp["world.profile"].string_value == "release" and hp["ppo.obs_norm"].number_value == 1  # (torch logs bools as numbers)
+    assert hp["world.profile"].string_value == "release"
+    assert hp["ppo.obs_norm"].number_value == 1  # (torch logs bools as numbers)
     assert hp["ppo.actor_hidden"].string_value == "[32, 32]"
     experiment = plugin_data_pb2.HParamsPluginData.FromString(
         ea.SummaryMetadata("_hparams_/experiment").plugin_data.content).experiment
@@ -176,6 +177,7 @@ def test_wandb_offline_without_the_package_is_refused_by_name(tmp_path, monkeypa
     monkeypatch.setitem(sys.modules, "wandb", None)  # as where the extra is not installed
     t = Trainer(cfg(frames=PER_ITER, eval_every_frames=0, final_eval_episodes=0, logging={"wandb": "offline"}),
                 tmp_path / "run", progress=False)
-    with pytest.raises(ValueError, match=r"logging.wandb = offline needs the wandb package: pip install 'dualcl\[wandb\]'"):
+    with pytest.raises(ValueError, match=r"logging.wandb = offline needs the wandb package: "
+                                         r"pip install 'dualcl\[wandb\]'"):
         t.run()
     assert not (tmp_path / "run" / "tb").exists() and not (tmp_path / "run" / "metrics.csv").exists()

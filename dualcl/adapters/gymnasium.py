@@ -2,7 +2,7 @@
 and a single-env ``gymnasium.Env`` view; both registered as ``dualcl/PursuitEvasion-v0``.
 
     import gymnasium as gym
-    import dualcl.adapters.gymnasium  # registers the id (or name it "dualcl.adapters.gymnasium:dualcl/PursuitEvasion-v0")
+    import dualcl.adapters.gymnasium  # registers the id (or: "dualcl.adapters.gymnasium:dualcl/PursuitEvasion-v0")
     envs = gym.make_vec("dualcl/PursuitEvasion-v0", num_envs=1024)     # the batched VectorEnv
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
     env = gym.make("dualcl/PursuitEvasion-v0", episode_length=800)      # one copy, for check_env

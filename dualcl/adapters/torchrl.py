@@ -96,7 +96,8 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         out = self.env.step(tensordict.get((GROUP, "action")))
         self._obs, self._state = out.obs, out.state  # the restarted copies' first obs, for _reset
         self._restarted = out.done.clone()
-        obs, state = (out.info["final_obs"], out.info["final_state"]) if "final_obs" in out.info else (out.obs, out.state)
+        final = "final_obs" in out.info  # some copies ended: TorchRL wants their last step as "next"
+        obs, state = (out.info["final_obs"], out.info["final_state"]) if final else (out.obs, out.state)
         return self._out(obs, state, out.done, out.terminated, out.truncated, out.reward)
 
     def _set_seed(self, seed: int | None) -> None:
