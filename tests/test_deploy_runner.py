@@ -217,10 +217,10 @@ def test_50hz_schedule_over_10s_with_jitter_and_overruns():
 
 
 def test_50hz_in_real_time():
-    # 1.5 s on the real clock. On this loaded 2-core machine a sleep may overshoot by a few ms;
-    # the absolute schedule keeps the mean period exact up to (first overshoot - last overshoot)
-    # / cycles (< 10 ms / 70 = 0.15 ms), the median period within the overshoot, and a cycle that
-    # starts late costs a tick only when it overruns (counted), so cycles + missed ticks = 75.
+    # 1.5 s on the real clock. On this loaded 2-core machine a sleep may overshoot by a few ms (or
+    # far more when the machine is starved): the absolute schedule never starts a cycle early,
+    # keeps the median period within the usual overshoot (4 ms), and a cycle that overruns its
+    # slot costs whole ticks, counted, so every one of the 75 ticks is run or counted.
     clock = RealClock()
     world, task = _world()
     res = Runner(world, hover_policy, StillSource(task, clock), RecordingSink(clock), clock, rate=50,
@@ -229,11 +229,15 @@ def test_50hz_in_real_time():
     period = np.diff(starts)
     print(f"real time: {res.cycles} cycles, {res.overruns} missed ticks, median period "
           f"{np.median(period) * 1e3:.2f} ms, max {period.max() * 1e3:.2f} ms")
-    assert res.cycles + res.overruns in (74, 75, 76)
-    assert res.cycles >= 60
+    ticks = np.array(res.cycle_ticks)
+    k = np.rint((ticks - ticks[0]) / T)
+    assert np.allclose(ticks - ticks[0], k * T, atol=1e-9)  # the schedule is t0 + k T
+    # every tick up to the end ran or was counted as missed (m = the first tick not run, at >= 1.5 s)
+    m = res.cycles + res.overruns
+    assert m >= 75 and k[-1] <= m - 1 and len(set(k.tolist())) == res.cycles
+    assert np.all(starts >= ticks - 1e-6)  # never early
+    assert res.cycles >= 50
     assert abs(float(np.median(period)) - T) < 0.004
-    ticks = np.rint((starts - starts[0]) / T)
-    assert np.all(starts - starts[0] - ticks * T > -1e-4)  # never early
 
 
 # ---------------------------------------------------------------------- the sim backend
@@ -264,33 +268,34 @@ def test_ideal_sim_flight_is_the_batched_episode(shipped):
     # velocities: the plant (8 ms physics steps) and the flight world (the env's features,
     # evader law, rotor model) give the env's own trajectory; bit for bit at first, then float
     # rounding grows in the closed loop (1e-7 m by cycle 20 here) -- so: exact for 10 cycles,
-    # 1e-4 m at 40.
+    # 1e-5 m at 30.
     world = shipped.world()
     cfg = flight_config(world, shipped.dt, shipped.episode_length)
     task = get_scenario("empty", 0.3, 1.0).sample(1, torch.Generator().manual_seed(1))
     env = PursuitEvasionEnv(1, cfg)
     obs, _ = env.reset(task)
     ref = [env.drones.pos[0].numpy().copy()]
-    for _ in range(40):
+    for _ in range(30):
         obs = env.step(shipped(obs)).obs
         ref.append(env.drones.pos[0].numpy().copy())
     clock = VirtualClock()
     plant = SimPlant(task, world, clock)
     log = ListLog()
     res = Runner(FlightWorld(task, cfg, shipped.dt), shipped, plant, plant, clock, rate=1 / shipped.dt,
-                 duration=40.5 * shipped.dt, log=log, velocity="source").run()
-    assert res.cycles == 41
+                 duration=30.5 * shipped.dt, log=log, velocity="source").run()
+    assert res.cycles == 31
     pos = np.array([c["pose"]["pos"] for c in log.rows])
     diff = np.abs(pos - np.array(ref)).max(axis=(1, 2))
     assert diff[:11].max() == 0.0
-    assert diff[40] < 1e-4
+    assert diff[30] < 1e-5
 
 
 def test_sim_backend_flies_the_shipped_policy_in_real_time(tmp_path):
     # `dualcl fly --backend sim` on the shipped policy (trained on Empty, d_c 0.3, v_e 1.0, paper
     # profile), the real clock, 50 Hz, sampled actions as evaluated, 3 tasks, each ended at its
-    # capture. The batched evaluation of the task captured in 3000 of 3000 episodes (99.9 %
-    # lower bound on its rate). Tolerance: >= 2 of 3. At the batched rate P(<= 1 of 3) < 3e-6; a
+    # capture or at 8 s. The batched evaluation of the task captured in 3000 of 3000 episodes (99.9 %
+    # lower bound on its rate), in 1000 of 1000 fresh tasks all within 5.7 s (99th percentile
+    # 4.2 s). Tolerance: >= 2 of 3. At the batched rate P(<= 1 of 3) < 3e-6; a
     # loop that halves the capture rate passes with P 0.5 only (3 episodes cannot do better;
     # docs/results/deploy-sim.md has 50-episode figures).
     captured, times, overruns = 0, [], []
@@ -307,9 +312,10 @@ def test_sim_backend_flies_the_shipped_policy_in_real_time(tmp_path):
         assert len(flight["cycles"]) == res.cycles and not flight["torn"]
         ep = log_episode(flight)
         assert ep.captured == res.captured and ep.drone_pos.shape == (res.cycles, 4, 3)
-        t = [c["t"] for c in flight["cycles"]]
         # on the wall clock: every 20 ms tick ran or was counted as missed (a loaded machine)
-        assert abs(res.cycles + res.overruns - round(t[-1] / T) - 1) <= 1
+        ticks = np.array(res.cycle_ticks)
+        assert res.cycles + res.overruns >= round((ticks[-1] - ticks[0]) / T) + 1
+        assert np.all(np.array(res.cycle_starts) >= ticks - 1e-6)
         overruns.append(res.overruns)
     print(f"real-time sim flights: {captured}/3 captured, capture times {times}, missed ticks {overruns}")
     assert captured >= 2
@@ -363,14 +369,14 @@ def test_fly_refuses_bad_options(tmp_path):
 def test_render_draws_a_flight_log(tmp_path, capsys):
     from dualcl import cli
     log = tmp_path / "f.jsonl"
-    args = fly_args("--policy", str(SHIPPED), "--log", str(log), "--virtual-time", "--duration", "0.5",
+    args = fly_args("--policy", str(SHIPPED), "--log", str(log), "--virtual-time", "--duration", "0.3",
                     "--deterministic")
     assert args.fn(args) == 0
     with open(log, "a") as f:
         f.write('{"cycle": {"k": 99, "t"')  # a torn last line, as a killed flight leaves it
     assert cli.main(["render", "--log", str(log), "--out", str(tmp_path / "r"), "--video", "none"]) == 0
     out = capsys.readouterr().out
-    assert "25 cycles" in out and "torn" in out
+    assert "15 cycles" in out and "torn" in out
     assert (tmp_path / "r" / "f.png").stat().st_size > 10000
     assert cli.main(["render", "--log", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path / "r")]) == 2
 

@@ -71,7 +71,8 @@ class FlightResult:
     ended: str = ""  # why the loop stopped
     safety: str | None = None  # the safety landing's reason, None for a normal end
     overruns: int = 0
-    cycle_starts: list = field(default_factory=list)
+    cycle_starts: list = field(default_factory=list)  # clock time each cycle started
+    cycle_ticks: list = field(default_factory=list)  # the tick it was scheduled for (t0 + k T)
     first_setpoints: list = field(default_factory=list)
 
     @property
@@ -177,6 +178,7 @@ class Runner:
                 res.ended = "duration"
                 return
             res.cycle_starts.append(now)
+            res.cycle_ticks.append(next_t)
             frame = self.source.read(now)
             bad = self.watchdog.violation(now, frame.stamp)
             if bad:
