@@ -259,6 +259,11 @@ def test_nothing_streams_before_parameters_and_arming_are_confirmed():
                         "supervisor.send_arming_request"]
         assert mine[-1][2] == (False,) or [c for c in mine if c[1] == "supervisor.send_arming_request"][-1][2] == (False,)
     assert api.closed
+    # poses to the estimators at 50 Hz although the (fake) motion capture runs at 100 Hz
+    t_end = runner.clock.now()
+    first = [k for k, c in enumerate(calls) if c[1] == "extpos.send_extpose"][0]
+    n = sum(1 for c in calls if c[0] == 0 and c[1] == "extpos.send_extpose")
+    assert abs(n - t_end / 0.02) < 0.2 * t_end / 0.02 and first > 0
 
 
 def test_a_parameter_without_echo_means_no_setpoint_and_no_take_off():

@@ -18,8 +18,8 @@ Sequence per drone, before anything is streamed: connect, check the protocol ver
 confirm (the firmware's echo of each write) ``stabilizer.estimator = 2`` (Kalman),
 ``stabilizer.controller = 1`` (PID), ``commander.enHighLevel = 1``, ``flightmode.althold /
 poshold / posSet = 0`` and ``flightmode.stabModeRoll / Pitch / Yaw = 0`` (rate); start the
-``pm.vbat``, gyro and ``controller.actuatorThrust`` logs; forward every motion-capture pose with
-``extpos.send_extpose``; reset the Kalman filter; arm through ``supervisor.send_arming_request``
+``pm.vbat``, gyro and ``controller.actuatorThrust`` logs; forward the motion-capture poses (at most every 20 ms per
+drone: the radio's budget) with ``extpos.send_extpose``; reset the Kalman filter; arm through ``supervisor.send_arming_request``
 and wait for ``supervisor.is_armed``; unlock the RPYT thrust lock with one zero setpoint while
 still on the floor and hand priority back (``send_notify_setpoint_stop``); take off with the
 high-level commander and ``go_to`` the spawn; hover and calibrate (below); only then stream.
@@ -122,7 +122,7 @@ class CrazyflieSwarm:
     def __init__(self, uris, clock, hover_thrust: float, api=None, calibration: dict | None = None,
                  confirm_timeout: float = 5.0, takeoff_duration: float = 2.5, goto_duration: float = 3.0,
                  calibrate_s: float = 2.0, land_speed: float = 0.25, min_height: float = 0.3,
-                 pose_timeout: float = 0.1, estimator_settle: float = 2.0):
+                 pose_timeout: float = 0.1, estimator_settle: float = 2.0, extpose_period: float = 0.02):
         if not uris:
             raise ValueError("--backend crazyflie needs --uris (one radio URI per drone)")
         self.uris, self.clock = list(uris), clock
@@ -133,6 +133,10 @@ class CrazyflieSwarm:
         self.confirm_timeout, self.takeoff_duration, self.goto_duration = confirm_timeout, takeoff_duration, goto_duration
         self.calibrate_s, self.land_speed, self.min_height = calibrate_s, land_speed, min_height
         self.pose_timeout, self.estimator_settle = pose_timeout, estimator_settle
+        # the radio's budget: poses go out at most every extpose_period s per drone (a mocap at
+        # 300 Hz would otherwise send 1200 packets/s for four drones on one radio)
+        self.extpose_period = extpose_period
+        self._last_extpose = np.full(len(self.uris), -np.inf)
         n = self.num_drones
         self.cfs = [None] * n
         self.confirmed = np.zeros(n, bool)  # rate-mode etc. parameters echoed back
@@ -196,7 +200,7 @@ class CrazyflieSwarm:
         batt = LogConfig(name="dualcl_vbat", period_in_ms=100)
         batt.add_variable("pm.vbat", "float")
         batt.data_received_cb.add_callback(lambda ts, data, lc, i=i: self._on_vbat(i, data))
-        gyro = LogConfig(name="dualcl_gyro", period_in_ms=10)
+        gyro = LogConfig(name="dualcl_gyro", period_in_ms=20)  # the loop's rate
         for axis in "xyz":
             gyro.add_variable(f"gyro.{axis}", "float")
         gyro.add_variable("controller.actuatorThrust", "float")
@@ -219,6 +223,9 @@ class CrazyflieSwarm:
         for i, cf in enumerate(self.cfs):
             if cf is None or not np.isfinite(frame.stamp[i]):
                 continue
+            if frame.stamp[i] - self._last_extpose[i] < self.extpose_period - 1e-6:
+                continue
+            self._last_extpose[i] = frame.stamp[i]
             (x, y, z), (qw, qx, qy, qz) = frame.pos[i], frame.quat[i]
             cf.extpos.send_extpose(float(x), float(y), float(z), float(qx), float(qy), float(qz), float(qw))
 
