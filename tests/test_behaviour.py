@@ -95,6 +95,8 @@ def test_summary_counts_pursuit_steps_and_the_final_approach():
     assert p["intercepting_count_share"] == pytest.approx([10 / 14, 0, 4 / 14, 0, 0])
     assert p["mean_largest_gap_rad"] == pytest.approx((4 * 1.0 + 10 * 4.0) / 14)
     assert p["enclosed_share"] == pytest.approx(4 / 14)  # gap 1.0 < pi; 4.0 is not
+    assert p["mean_largest_gap_split_rad"] == 1.0 and p["mean_largest_gap_unsplit_rad"] == 4.0
+    assert p["enclosed_share_split"] == 1.0
     f = s["final_approach"]
     assert f["steps"] == 2 and f["split_share"] == 1.0 and f["mean_largest_gap_rad"] == 1.0
     assert s["captured_enclosed_at_capture_share"] == 1.0

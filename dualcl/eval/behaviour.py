@@ -151,7 +151,11 @@ def summarise(rec: dict, window_s: float = 1.0, curve_every: int = 8) -> dict:
                 "intercepting_count_share": [_mean((n_int == k).float(), mask) for k in range(5)],
                 "mean_largest_gap_rad": _mean(rec["gap"], mask),
                 "enclosed_share": _mean((rec["gap"] < math.pi).float(), mask),
-                "mean_directness": _mean(rec["directness"], mask)}
+                "mean_directness": _mean(rec["directness"], mask),
+                # does a split team enclose? (a pincer) or is one drone merely passed by the evader?
+                "mean_largest_gap_split_rad": _mean(rec["gap"], mask & rec["split"]),
+                "mean_largest_gap_unsplit_rad": _mean(rec["gap"], mask & ~rec["split"]),
+                "enclosed_share_split": _mean((rec["gap"] < math.pi).float(), mask & rec["split"])}
     d_min = rec["d_min"]
     reach = (d_min < 0.3)
     first = torch.where(reach.any(0), reach.float().argmax(0), torch.full_like(rec["capture_step"], T))
@@ -247,6 +251,9 @@ def markdown(label: str, s: dict, command: str, meta: dict) -> str:
              "| steps | count | split share | chasers | interceptors | share with 0/1/2/3/4 interceptors | "
              "largest gap [rad] | enclosed share | directness |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |", *_block_rows(s), "",
+             "Largest gap on split / unsplit pursuit steps: " + " / ".join(
+                 f"{s['pursuit'][k]:.2f} rad" for k in ("mean_largest_gap_split_rad", "mean_largest_gap_unsplit_rad"))
+             + f"; enclosed share of split steps {s['pursuit']['enclosed_share_split']:.3f}.", "",
              f"Captured episodes enclosed (gap < pi) on the step before capture: "
              f"{s['captured_enclosed_at_capture_share']:.3f}.", "",
              "Closest drone's distance to the evader (mean over all episodes): " + ", ".join(
