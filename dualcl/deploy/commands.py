@@ -211,7 +211,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
     from dualcl.deploy.export import layout_dict
     meta = {"scenario": args.scenario, "seed": args.seed, "backend": args.backend, "dry_run": args.dry_run,
             "rate_hz": args.rate, "policy": policy.describe(), "world": world.resolved().describe(),
-            "task": {"catch_radius": dc, "evader_speed": ve, "drone_pos": task.drone_pos[0].tolist(),
+            "task": {"catch_radius": float(task.catch_radius[0]), "evader_speed": float(task.evader_speed[0]),
+                     "drone_pos": task.drone_pos[0].tolist(),
                      "evader_pos": task.evader_pos[0].tolist(), "obstacles": obstacles},
             "arena": {"radius": fworld.arena.radius, "height": fworld.arena.height},
             "collision_radius": config.collision_radius, "sink": sink.describe(),
