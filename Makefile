@@ -6,13 +6,16 @@ BIN    := $(VENV)/bin
 # elsewhere plain PyPI serves the CUDA build for Linux. Override e.g. TORCH="torch==2.13.0+cpu".
 TORCH  ?= torch==2.13.0
 STAMP  := $(VENV)/.installed
+# Optional extras the test suite exercises (see pyproject.toml); `fly` (cflib, motioncapture) is left
+# out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
+EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
 .PHONY: setup run test bench clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --disable-pip-version-check "$(TORCH)"
-	$(BIN)/pip install -q --disable-pip-version-check -e '.[test,deploy]'
+	$(BIN)/pip install -q --disable-pip-version-check -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 setup: $(STAMP)
