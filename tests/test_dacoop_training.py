@@ -145,3 +145,20 @@ def test_two_worker_dacoop_run_resumes_bitwise(tmp_path):
     assert len(ta["workers"]) == 2 and ma["counters"]["updates"] == mb["counters"]["updates"] == 2
     assert same_tree(ta, tb)
     assert not torch.equal(ta["workers"][0]["obs"], ta["workers"][1]["obs"])  # the workers' own envs
+
+
+def test_direct_loaders_take_a_dacoop_run_and_export_refuses_it(dacoop_run, tmp_path):
+    """checkpoint.load_policy / registry.resolve_policy give the same DACOOPPolicy as the CLI's loader;
+    `dualcl export` (CTBR actors only) refuses the run with one line naming it."""
+    from dualcl.cli import main
+    from dualcl.env.pursuit import EnvConfig
+    from dualcl.eval.experiments import load_policy_spec
+    from dualcl.policies.registry import resolve_policy
+    from dualcl.train.checkpoint import load_policy
+    ref, _ = load_policy_spec(str(dacoop_run), config=EnvConfig(), deterministic=True)
+    obs = torch.randn(5, 4, OBS_DIM)
+    for policy in (load_policy(dacoop_run, deterministic=True), resolve_policy(str(dacoop_run), deterministic=True)):
+        assert isinstance(policy, DACOOPPolicy)
+        assert torch.equal(policy(obs), ref(obs))
+    assert main(["export", str(dacoop_run), "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x" / "policy.onnx").exists()

@@ -88,6 +88,9 @@ def _load_run(run):
         policy = ckpt.load_policy(p, "cpu", deterministic=True)
     except FileNotFoundError as e:
         raise ValueError(str(e)) from None
+    if hasattr(policy, "dacoop"):
+        raise ValueError(f"run {run} is a DACOOP run: its policy is the APF with weights picked by a categorical "
+                         "actor, which export does not write (it exports the CTBR actor of MAPPO / DualCL runs)")
     return policy, policy.meta, hashlib.sha256(data).hexdigest(), file
 
 

@@ -240,6 +240,11 @@ def load_policy(path, device="cpu", deterministic: bool = False, seed: int = 0):
     from dualcl.train.mappo import MAPPOConfig, from_dict
 
     tensors, meta = load_checkpoint(Path(path), device)
+    from dualcl.policies.dacoop import is_dacoop_meta, policy_from_checkpoint
+    if is_dacoop_meta(meta):  # an APF whose weights a categorical actor picks (dualcl.policies.dacoop)
+        from dualcl.env.profiles import WorldConfig
+        world = WorldConfig(**(meta["config"].get("world") or {"profile": "paper"}))
+        return policy_from_checkpoint(tensors, meta, device, world, deterministic=deterministic, seed=seed)
     ppo = from_dict(MAPPOConfig, meta["config"]["ppo"], "ppo.")
     actor = Actor(OBS_DIM, 4, ppo.actor_hidden, ppo.layernorm, ppo.init_log_std, None, ppo.obs_norm)
     try:
