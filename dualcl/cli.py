@@ -118,7 +118,7 @@ def cmd_bench(args) -> int:
 # Each later part of the system registers its subcommands from its own module with a function
 # `register(subparsers)`; list the module here.
 SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands",
-                                   "dualcl.eval.replay", "dualcl.eval.behaviour"]
+                                   "dualcl.eval.replay", "dualcl.eval.behaviour", "dualcl.train.sweep"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -231,7 +231,7 @@ def cmd_eval(args) -> int:
     played = {}  # scenario -> (d_c, v_e) it actually plays (a scenario file's values win)
     for s in scenarios:  # fail on a bad name or an implausible speed before any episode is played
         sampler = make_sampler(s, args.catch_radius, args.evader_speed, device, config)
-        check_plausible(args.catch_radius, args.evader_speed, sampler)
+        check_plausible(args.catch_radius, args.evader_speed, sampler, dt=config.dt)
         played[s] = (float(sampler.catch_radius), float(sampler.evader_speed))
     if args.json:
         check_out_file(args.json, "--json")
@@ -440,6 +440,15 @@ def cmd_experiment(args) -> int:
 
     device, config = _setup(args)
     weights = _weights_file(args.weights)
+    if getattr(args, "runs_from", None):  # a `dualcl sweep` folder: its trained runs become rows too
+        from dualcl.train.sweep import run_folders
+        runs, missing = run_folders(args.runs_from)
+        if missing:
+            import sys
+            print(f"note: --runs-from {args.runs_from}: no checkpoint yet in {', '.join(missing)}", file=sys.stderr)
+        if not runs:
+            raise ValueError(f"--runs-from {args.runs_from}: no run of the sweep has a checkpoint yet")
+        args.methods = [m for m in args.methods if m not in runs] + runs
     _check_experiment(args, device, config, weights)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -539,6 +548,8 @@ def register(sub) -> None:
     x.add_argument("--methods", nargs="+", default=list(HEURISTIC_METHODS),
                    help="policy specs, one row / line each (default: %(default)s)")
     x.add_argument("--scenarios", nargs="+", help="table only: scenarios (default: the six test scenarios)")
+    x.add_argument("--runs-from", metavar="SWEEP_DIR", help="add the trained runs of a `dualcl sweep` folder "
+                   "(those with a checkpoint, from its sweep.json) to --methods")
     x.add_argument("--values", type=float, nargs="+", help="sweeps only: the swept values (default: the paper's points, "
                                                            "d_c 0.5 0.4 0.3 0.2 0.12 at v_e 2.4; v_e 1.2 1.6 2.0 2.4 at d_c 0.2)")
     x.add_argument("--catch-radius", type=float, help="robustness only: d_c [m] (default: the first method's "

@@ -11,6 +11,7 @@ EXAMPLES = """examples:
   dualcl train --config configs/mappo.yaml --task 3-central-tower --frames 50000000 --run-dir runs/t3
   dualcl train --resume runs/empty-easy                 # after Ctrl-C / SIGTERM / a crash
   dualcl train --resume runs/empty-easy --frames 30000000   # train on for longer
+  torchrun --standalone --nproc-per-node 2 -m dualcl.cli train --config configs/mappo.yaml --run-dir runs/ddp
 """
 
 
@@ -74,8 +75,15 @@ def cmd_train(args) -> int:
                              f"frames; continue it with --resume {run_dir} or pick a new --run-dir")
         resume = False
     check_train_config(cfg)
-    result = train(cfg, run_dir, resume=resume, progress=not args.no_progress)
-    print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
+    from dualcl.train.world import WorkerFailed
+    try:
+        result = train(cfg, run_dir, resume=resume, progress=not args.no_progress, launcher=args.launcher)
+    except WorkerFailed as e:  # one line, not a traceback per rank (the failing rank printed its own)
+        import sys
+        print(f"dualcl train: error: {e}", file=sys.stderr)
+        return 1
+    if result:  # ({} on ranks other than 0)
+        print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
     return 0
 
 
@@ -116,7 +124,7 @@ def check_train_config(cfg) -> None:
         check_seeds(cfg.final_eval_seeds, "final_eval_seeds")
     check_task_values(cfg.task.catch_radius, cfg.task.evader_speed)  # task.catch_radius / evader_speed
     check_plausible(cfg.task.catch_radius, cfg.task.evader_speed, make_sampler(cfg.task, "cpu", cfg.world),
-                    flag="--evader-speed")
+                    flag="--evader-speed", dt=cfg.world.dt)
     cc = cfg.curriculum
     if cc.kind != "none":
         if not 0 < cc.threshold <= 1:
@@ -179,6 +187,10 @@ def register(subparsers) -> None:
     t.add_argument("--bf16", action="store_true", help="bf16 autocast in the PPO update (ppo.bf16)")
     t.add_argument("--workers", type=int, help="data-parallel training processes, one per core (workers)")
     t.add_argument("--device", help="cpu or cuda")
+    t.add_argument("--launcher", choices=["auto", "local", "torchrun"], default="auto",
+                   help="local: --workers N processes on this machine (gloo over loopback); torchrun: each "
+                        "torchrun process is one rank, on one or many machines (gloo on CPU, NCCL on CUDA); "
+                        "auto (default): torchrun when its RANK / WORLD_SIZE / LOCAL_RANK are set")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override any config key, e.g. --set ppo.lr=3e-4 --set rewards.distance_shaping=true")
     t.add_argument("--allow-changed-scenario", action="store_true",

@@ -16,8 +16,9 @@ state and generator (the sampler draws from it), the torch global RNG, counters 
 So a resumed run's next update is the uninterrupted run's next update, bit for bit.
 SIGINT / SIGTERM: the current iteration finishes, a checkpoint is written, the run exits 0.
 
-Data parallelism (``workers: N``, dualcl.train.parallel): N processes, each with num_envs / N envs
-and one torch thread; gradients averaged before every optimiser step. Rank 0 (the process you
+Data parallelism (``workers: N``, dualcl.train.world: torch.distributed, gloo over loopback; or one
+rank per torchrun process with ``--launcher torchrun``, one or many machines): N processes, each with
+num_envs / N envs and one torch thread; gradients averaged before every optimiser step. Rank 0 (the process you
 started) writes the run folder, evaluates, takes the signals and tells the others, through one
 small reduction per iteration, when to checkpoint and stop; a checkpoint then holds every worker's
 environments and generators ("workers" list), so resuming is bitwise too.
@@ -650,10 +651,48 @@ def _train_worker(world: World, cfg: TrainConfig, run_dir: str, resume: bool, pr
     return trainer.run()
 
 
-def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
-    """Run (or resume) a training run in ``cfg.workers`` processes; returns rank 0's result."""
-    from dualcl.train.parallel import launch
+LAUNCHERS = ("auto", "local", "torchrun")
+
+
+def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
+          launcher: str = "auto") -> dict:
+    """Run (or resume) a training run; returns rank 0's result ({} on the other ranks).
+
+    ``launcher`` (dualcl.train.world): "local" = ``cfg.workers`` processes started here (one: no
+    process group at all), "torchrun" = this process is one rank of torchrun's group (``workers``
+    becomes its WORLD_SIZE), "auto" = torchrun when its RANK / WORLD_SIZE / LOCAL_RANK are set."""
+    from dualcl.train import world as W
+    if launcher not in LAUNCHERS:
+        raise ValueError(f"--launcher {launcher!r}: expected one of {', '.join(LAUNCHERS)}")
+    if launcher == "torchrun" or (launcher == "auto" and W.under_torchrun()):
+        return _train_torchrun(cfg, str(run_dir), resume, progress)
     check_workers(cfg)
     check_policy(cfg)
-    capacity = MAPPO(cfg.ppo, OBS_DIM, STATE_DIM, 4).num_parameters() + 2 * max(OBS_DIM, STATE_DIM) + 64
-    return launch(_train_worker, cfg.workers, (cfg, str(run_dir), resume, progress), capacity=capacity)
+    return W.launch(_train_worker, cfg.workers, (cfg, str(run_dir), resume, progress))
+
+
+def _train_torchrun(cfg: TrainConfig, run_dir: str, resume: bool, progress: bool) -> dict:
+    from dualcl.train import world as W
+    missing = [k for k in W.TORCHRUN_VARS if k not in os.environ]
+    if missing:
+        raise ValueError(f"--launcher torchrun: {', '.join(missing)} not set; start it as torchrun "
+                         f"--nproc-per-node N -m dualcl.cli train ...")
+    size, local = int(os.environ["WORLD_SIZE"]), int(os.environ["LOCAL_RANK"])
+    if cfg.workers not in (1, size):
+        raise ValueError(f"workers = {cfg.workers} but torchrun started {size} processes (WORLD_SIZE); "
+                         f"leave workers at 1 or set it to {size} (torchrun's process count is the number of workers)")
+    cfg = dataclasses.replace(cfg, workers=size)  # (a resumed run's saved workers must match: _restore)
+    if str(cfg.device).startswith("cuda"):
+        cfg = dataclasses.replace(cfg, device=f"cuda:{local}")  # one device per rank
+    check_workers(cfg)
+    check_policy(cfg)
+    if size == 1:
+        return _train_worker(SOLO, cfg, run_dir, resume, progress)
+    world = W.from_torchrun(cfg.device)
+    if not world.is_main:  # rank 0 takes the signals and stops the group at an iteration boundary
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, signal.SIG_IGN)
+    try:
+        return _train_worker(world, cfg, run_dir, resume, progress and world.is_main)
+    finally:
+        world.close()
