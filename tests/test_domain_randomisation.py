@@ -261,3 +261,19 @@ def test_dt_is_reachable_from_env_config_world_training_config_and_the_world_fla
     w = world_config(argparse.Namespace(profile="paper", world=["dt=0.02", "action_latency=[1, 3]",
                                                                 "rotor_tau_scale=2"]))
     assert (w.dt, w.action_latency, w.rotor_tau_scale) == (0.02, [1, 3], [2.0, 2.0])
+
+
+def test_other_control_periods_reach_the_plausibility_check_and_the_heuristics():
+    """v_e * dt > the thinnest obstacle's radius is refused at the world's dt, not the 16 ms default:
+    1-central-tower's tower has radius 0.3 m (OBSTACLE_RADIUS), so v_e 16 m/s steps 0.256 m at
+    16 ms (accepted) and 0.32 m at 20 ms (refused)."""
+    from dualcl.env.profiles import WorldConfig
+    from dualcl.env.scenarios import check_plausible, get_scenario
+    from dualcl.policies.heuristics import make_heuristic
+    s = get_scenario("1-central-tower", 0.12, 16.0)
+    check_plausible(0.12, 16.0, s)
+    check_plausible(0.12, 16.0, s, dt=0.016)
+    with pytest.raises(ValueError, match=r"16 \* 0.02 s = 0.32 m"):
+        check_plausible(0.12, 16.0, s, dt=0.02)
+    assert make_heuristic("angelani", world=WorldConfig(dt=0.02)).dt == 0.02
+    assert make_heuristic("angelani").dt == 0.016

@@ -118,6 +118,7 @@ def test_checkpoint_with_another_observation_layout_is_refused(tmp_path, capsys,
         raise ValueError(f"{path}: checkpoint observation layout (obs_dim 64) does not match the "
                          "environment's OBS_LAYOUT (obs_dim 70)")
     fake.load_policy = load_policy
+    fake.load_checkpoint = lambda path, device="cpu": ({}, {"config": {}})  # read first: not a DACOOP run
     monkeypatch.setitem(sys.modules, "dualcl.train.checkpoint", fake)
     ckpt = tmp_path / "old.pt"
     ckpt.write_bytes(b"x")

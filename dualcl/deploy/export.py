@@ -128,7 +128,7 @@ def build_metadata(actor, meta: dict, run_dir, checkpoint_sha256: str) -> dict:
                     "obs_norm_eps": None if actor.obs_norm is None else float(actor.obs_norm.eps)},
         "observation": {**layout, "sha256": layout_sha256(layout),
                         "per": "drone: one row per drone; the env's [E, N, 70] reshaped to [E * N, 70]"},
-        "dt": float(cfg["dt"]) if isinstance(cfg.get("dt"), (int, float)) else float(DT),
+        "dt": float((cfg.get("world") or {}).get("dt") or DT),  # world.dt (runs before it: the 16 ms default)
         "episode_length": cfg.get("episode_length"),
         "world": {"profile": profile, "overrides": world.overrides(), "description": world.describe()},
         "action": {

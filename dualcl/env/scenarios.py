@@ -550,13 +550,15 @@ def check_evader_step(evader_speed: float, min_radius: float | None, dt: float |
 
 
 def check_plausible(catch_radius, evader_speed, sampler, where: str | None = None,
-                    flag: str = "--evader-speed") -> None:
+                    flag: str = "--evader-speed", dt: float | None = None) -> None:
     """Refuse an evader speed (the one the sampler plays when it has one: a scenario file's wins)
-    at which one step crosses an obstacle of the sampler's scenario (see check_evader_step)."""
+    at which one step (``dt``, default the 16 ms control period) crosses an obstacle of the
+    sampler's scenario (see check_evader_step)."""
     v_e = getattr(sampler, "evader_speed", None)
     v_e = evader_speed if v_e is None else v_e
     try:
         v_e = float(v_e)
     except (TypeError, ValueError):
         return  # a per-task tensor (curricula): nothing single to check
-    check_evader_step(v_e, _min_active_radius(sampler), where=where or getattr(sampler, "name", ""), flag=flag)
+    check_evader_step(v_e, _min_active_radius(sampler), dt=dt, where=where or getattr(sampler, "name", ""),
+                      flag=flag)

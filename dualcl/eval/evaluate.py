@@ -45,7 +45,8 @@ def run_seed(policy, sampler, episodes: int, seed: int, device: torch.device | s
     start = time.perf_counter()
     device = torch.device(device)
     generator = torch.Generator(device=device).manual_seed(seed)
-    env = PursuitEvasionEnv(episodes, config, device=device)
+    # the env's own generator (domain-randomisation draws, observation noise) is seeded per seed too
+    env = PursuitEvasionEnv(episodes, config, device=device, seed=seed)
     obs, _ = env.reset(sampler.sample(episodes, generator))
     with torch.no_grad():
         for _ in range(env.config.episode_length):

@@ -290,6 +290,7 @@ class AngelaniPolicy(HeuristicPolicy):
         if self.sigma <= 0:
             raise ValueError(f"angelani: sigma must be > 0, got {self.sigma}")
         self._prev = None  # (others rel. positions [3, 3, E, N], time fraction [E, N]) for alignment
+        self.dt = DT  # s between two calls (the world's control period; make_heuristic sets it)
 
     def interaction(self, o, pos, others):
         zero = torch.zeros_like(pos[0])
@@ -311,7 +312,7 @@ class AngelaniPolicy(HeuristicPolicy):
         prev = self._prev
         if prev is not None and prev[0].shape == rel.shape:
             fresh = (t > prev[1]).to(rel.dtype)  # same episode as the previous call
-            rel_vel = (rel - prev[0]) / DT * fresh
+            rel_vel = (rel - prev[0]) / self.dt * fresh
         else:
             rel_vel = torch.zeros_like(rel)
         self._prev = (rel, t)
@@ -410,7 +411,9 @@ def make_heuristic(name: str, weights_file: str | os.PathLike | None = "default"
                                                                          mass=world.body_mass)
     _check_names(name, overrides, "overrides")
     weights.update(overrides)
-    return HEURISTIC_CLASSES[name](**weights, controller=controller)
+    policy = HEURISTIC_CLASSES[name](**weights, controller=controller)
+    policy.dt = world.dt  # the control period (Angelani's alignment differentiates positions over it)
+    return policy
 
 
 def _factory(name: str):
