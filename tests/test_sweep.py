@@ -117,3 +117,22 @@ def test_sweep_file_errors_name_the_value(tmp_path):
         bad.write_text(yaml.safe_dump(spec))
         with pytest.raises(ValueError, match=msg):
             load_sweep(bad)
+
+
+def test_dry_run_names_a_run_it_cannot_take_and_a_run_that_cannot_be_scheduled(tmp_path, capsys):
+    from dualcl.cli import main
+    (tmp_path / "two.yaml").write_text(yaml.safe_dump({**TINY, "workers": 2}))
+    spec = {"out": str(tmp_path / "sw"), "methods": {"two": str(tmp_path / "two.yaml")}, "seeds": [0, 1],
+            "num_cpus": 1}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(spec))
+    assert main(["sweep", "--config", str(tmp_path / "s.yaml"), "--dry-run"]) == 2  # workers 2 > num_cpus 1
+    assert "two-s0 asks for 2 CPUs (cpus_per_run, or its workers) but the local Ray instance gets num_cpus = 1" \
+        in capsys.readouterr().err
+    spec["num_cpus"] = 2
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(spec))
+    (tmp_path / "sw" / "two-s1").mkdir(parents=True)
+    (tmp_path / "sw" / "two-s1" / "config.yaml").write_text("seed: 1\n")  # killed before its first checkpoint
+    assert main(["sweep", "--config", str(tmp_path / "s.yaml"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "two-s0: start -> " in out and "--set seed=0" in out
+    assert "two-s1: not run:" in out and "holds config.yaml but no checkpoint" in out

@@ -10,10 +10,15 @@ single learner would take on the union of the shares (a stratified random miniba
 
 The collectives live in dualcl.train.world (gloo over loopback for local processes, torchrun for
 one or many machines). This module keeps the names the rest of the code imports. The hand-written
-shared-memory world it held before was measured against gloo side by side (2 processes, the
-paper's 152,713-number gradient, a loaded 2-core Xeon): all-reduce 0.80 vs 0.75 ms, end-to-end
-training 1541 vs 1159 env-steps/s (gloo / shared memory), so it was removed; runs it started
-resume on gloo bit for bit (2 workers: a float32 sum of two numbers is correctly rounded either way).
+shared-memory world it held before (commit 0ceff13) was measured against gloo side by side, 2
+processes on a 2-core Xeon shared with a training run, interleaved rounds: the all-reduce of the
+paper's 152,713-number gradient took 0.79 / 0.68 ms (gloo / shared memory, median of medians;
+back-to-back 1.41 / 0.88 ms), i.e. gloo costs up to ~0.5 ms more per all-reduce, 64 all-reduces
+= ~30 ms of a ~5 s iteration; end-to-end training (configs/mappo.yaml, 256 envs) ran at 3159 / 3212
+env-steps/s (0.98x, round-to-round spread +-4 %; an earlier, more loaded run gave 1541 / 1159). So
+one implementation is kept, the one that also leaves the machine. Runs the old world started
+resume on gloo bit for bit (2 workers: a float32 sum of two numbers is correctly rounded either way;
+checked on configs/mappo.yaml).
 """
 from dualcl.train.world import SOLO, DistWorld, WorkerFailed, World, launch
 

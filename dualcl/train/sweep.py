@@ -11,8 +11,8 @@ A sweep file (YAML)::
       ppo.lr: [0.0003, 0.0005]
     set:                           # --set keys for every run
       frames: 20000000
-    num_cpus: 2                    # the local Ray instance's CPUs (ignored with --address)
-    cpus_per_run: 1                # Ray CPUs one run holds (a run with workers: 2 wants 2)
+    num_cpus: 2                    # the local Ray instance's CPUs (default: all; ignored with --address)
+    cpus_per_run: 1                # Ray CPUs one run holds (default: the run's `workers`)
 
 Each grid point is one run folder, ``OUT/<method>-s<seed>[-<key>=<value>...]``, trained by the
 project's own entry point (a subprocess ``python -m dualcl.cli train``, its output in
@@ -56,8 +56,9 @@ class Point:
     overrides: dict  # --set keys of this run, seed included
     run_dir: Path
     frames: int = 0  # the run's target
+    workers: int = 1  # its data-parallel processes (the Ray CPUs it asks for by default)
     done_frames: int = 0  # in its checkpoint
-    status: str = "new"  # new | resume | done
+    status: str = "new"  # new | resume | done | stale (run files but no checkpoint)
     args: list = field(default_factory=list)  # `dualcl train` arguments
 
 
@@ -99,8 +100,8 @@ def load_sweep(path: str | Path) -> dict:
     if "seed" in grid or "seed" in fixed:
         raise ValueError(f"sweep file {path}: give seeds with `seeds:`, not as an override")
     for key in ("num_cpus", "cpus_per_run"):
-        v = data.get(key, 1 if key == "cpus_per_run" else os.cpu_count() or 1)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0:
+        v = data.get(key, None if key == "cpus_per_run" else os.cpu_count() or 1)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0):
             raise ValueError(f"sweep file {path}: {key} = {v!r}: must be a number > 0")
         data[key] = v
     data.update(methods=methods, seeds=seeds, overrides=grid, set=fixed)
@@ -127,7 +128,7 @@ def plan(sweep: dict) -> list[Point]:
                 except (ValueError, TypeError) as e:
                     raise ValueError(f"sweep point {method} seed {seed} {grid}: {e}") from None
                 p = Point(point_name(method, seed, grid), method, str(Path(cfg_path).resolve()), seed, over,
-                          out / point_name(method, seed, grid), frames=cfg.frames)
+                          out / point_name(method, seed, grid), frames=cfg.frames, workers=cfg.workers)
                 if (p.run_dir / ckpt.CHECKPOINT_NAME).exists():
                     _, meta = ckpt.load_checkpoint(p.run_dir)
                     diff = config_diff(meta["config"], to_dict(cfg))
@@ -142,9 +143,11 @@ def plan(sweep: dict) -> list[Point]:
                 else:
                     from dualcl.train.lock import RUN_FILES
                     found = [n for n in RUN_FILES if (p.run_dir / n).exists()]
-                    if found:
-                        raise ValueError(f"run folder {p.run_dir} holds a run without a checkpoint ({', '.join(found)}:"
-                                         f" stopped before its first checkpoint); delete it to start that run anew")
+                    if found:  # stopped before its first checkpoint: nothing to resume, and not ours to delete
+                        p.status = "stale"
+                        p.args = [", ".join(found)]
+                        points.append(p)
+                        continue
                     p.args = ["--config", p.config, "--run-dir", str(p.run_dir)] + [
                         a for k, v in over.items() for a in ("--set", f"{k}={json.dumps(v)}")]
                 points.append(p)
@@ -204,19 +207,31 @@ def _train_task(args: list, cwd: str, log: str, stop_file: str) -> dict:
 def cmd_sweep(args) -> int:
     sweep = load_sweep(args.config)
     points = plan(sweep)
-    todo = [p for p in points if p.status != "done"]
+    todo = [p for p in points if p.status in ("new", "resume")]
+    stale = [p.name for p in points if p.status == "stale"]
     for p in points:
+        if p.status == "stale":
+            print(f"{p.name}: not run: {p.run_dir} holds {p.args[0]} but no checkpoint (stopped before its first "
+                  f"one); delete the folder to start that run anew")
+            continue
         what = {"new": "start", "resume": f"resume at {p.done_frames:,} frames",
                 "done": f"finished ({p.done_frames:,} frames), skipped"}[p.status]
         print(f"{p.name}: {what}" + (f" -> {p.frames:,} frames" if p.status != "done" else ""))
         if args.dry_run and p.status != "done":
             print("    dualcl train " + " ".join(p.args))
+    if not args.address:
+        for p in todo:
+            need = sweep["cpus_per_run"] or p.workers
+            if need > sweep["num_cpus"]:
+                raise ValueError(f"{p.name} asks for {need:g} CPUs (cpus_per_run, or its workers) but the local Ray "
+                                 f"instance gets num_cpus = {sweep['num_cpus']:g}: it would never be scheduled")
     if args.dry_run:
         return 0
     _write_manifest(sweep, points)
     if not todo:
-        print(f"sweep {sweep['out']}: all {len(points)} runs finished")
-        return 0
+        print(f"sweep {sweep['out']}: all {len(points) - len(stale)} runs finished"
+              + (f"; {len(stale)} not run (above)" if stale else ""))
+        return 1 if stale else 0
     try:
         import ray
     except ImportError:
@@ -228,17 +243,18 @@ def cmd_sweep(args) -> int:
         ray.init(num_cpus=sweep["num_cpus"], include_dashboard=False, logging_level=logging.WARNING,
                  log_to_driver=False)
     logs = Path(sweep["out"]).resolve() / "logs"
-    task = ray.remote(num_cpus=sweep["cpus_per_run"], max_retries=0)(_train_task)
+    task = ray.remote(max_retries=0)(_train_task)
     logs.mkdir(parents=True, exist_ok=True)
     stop_file = logs / f"stop-{os.getpid()}-{time.time_ns()}"  # this invocation's; a stale one stops nothing
-    refs = {task.remote(p.args, os.getcwd(), str(logs / f"{p.name}.log"), str(stop_file)): p for p in todo}
+    refs = {task.options(num_cpus=sweep["cpus_per_run"] or p.workers).remote(
+        p.args, os.getcwd(), str(logs / f"{p.name}.log"), str(stop_file)): p for p in todo}
     print(f"sweep {sweep['out']}: {len(todo)} of {len(points)} runs on Ray "
           f"({args.address or 'local, ' + str(sweep['num_cpus']) + ' CPUs'}); logs in {logs}", flush=True)
 
     def _stop(signum, frame):
         raise KeyboardInterrupt
     prev = signal.signal(signal.SIGTERM, _stop)
-    failed, interrupted, pending = [], False, list(refs)
+    failed, interrupted, pending = list(stale), False, list(refs)
     try:
         while pending:
             try:
@@ -274,16 +290,21 @@ def cmd_sweep(args) -> int:
               + (f" --address {args.address}" if args.address else ""), file=sys.stderr)
         return 0 if not failed else 1
     if failed:
-        print(f"sweep {sweep['out']}: {len(failed)} run(s) failed: {', '.join(failed)}", file=sys.stderr)
+        print(f"sweep {sweep['out']}: {len(failed)} run(s) did not finish: {', '.join(failed)}", file=sys.stderr)
         return 1
     print(f"sweep {sweep['out']}: all {len(points)} runs finished")
     return 0
 
 
 def register(subparsers) -> None:
+    import argparse
     s = subparsers.add_parser("sweep", help="a grid of training runs (methods x seeds x overrides) on Ray",
-                              description=__doc__.split("\n\n")[0])
-    s.add_argument("--config", required=True, metavar="SWEEP.yaml", help="the sweep file (see `dualcl sweep --help`)")
+                              description=__doc__.split("\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter,
+                              epilog="examples:\n  dualcl sweep --config sweep.yaml --dry-run\n"
+                                     "  dualcl sweep --config sweep.yaml                  # local Ray; again to resume\n"
+                                     "  dualcl sweep --config sweep.yaml --address auto   # the Ray cluster of `ray start`\n"
+                                     "  dualcl experiment table --runs-from runs/sweep-lr")
+    s.add_argument("--config", required=True, metavar="SWEEP.yaml", help="the sweep file (format above)")
     s.add_argument("--address", help="a running Ray cluster (e.g. HEAD:6379, or auto); default: a local instance")
     s.add_argument("--dry-run", action="store_true", help="print every run's status and command; run nothing")
     s.set_defaults(fn=cmd_sweep)
