@@ -251,22 +251,23 @@ def cmd_sweep(args) -> int:
     print(f"sweep {sweep['out']}: {len(todo)} of {len(points)} runs on Ray "
           f"({args.address or 'local, ' + str(sweep['num_cpus']) + ' CPUs'}); logs in {logs}", flush=True)
 
+    signals = []  # a handler that only counts: the loop acts on it between two waits
+
     def _stop(signum, frame):
-        raise KeyboardInterrupt
-    prev = signal.signal(signal.SIGTERM, _stop)
+        signals.append(signum)
+    prev = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)
+            if signal.getsignal(s) is not signal.SIG_IGN}
     failed, interrupted, pending = list(stale), False, list(refs)
     try:
         while pending:
-            try:
-                ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
-            except KeyboardInterrupt:
-                if interrupted:  # a second signal: leave now (the runs got their SIGTERM already)
-                    print("stopping without waiting for the runs", file=sys.stderr)
-                    break
+            if len(signals) > 1:  # a second signal: leave now (the runs got their SIGTERM already)
+                print("stopping without waiting for the runs", file=sys.stderr)
+                break
+            if signals and not interrupted:
                 interrupted = True
                 stop_file.touch()
                 print("stopping: every run checkpoints at its next iteration ...", file=sys.stderr, flush=True)
-                continue
+            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
             for r in ready:
                 p = refs[r]
                 try:
@@ -282,7 +283,8 @@ def cmd_sweep(args) -> int:
                     print(f"{p.name}: {'stopped at a checkpoint' if res['stopped'] else 'finished'} "
                           f"({res['wall_s']:.0f} s on {res['host']})", flush=True)
     finally:
-        signal.signal(signal.SIGTERM, prev)
+        for sig, handler in prev.items():
+            signal.signal(sig, handler)
         ray.shutdown()
         stop_file.unlink(missing_ok=True)
     if interrupted:
