@@ -94,7 +94,8 @@ def test_sweep_runs_stops_resumes_and_skips_on_local_ray(tmp_path):
 
     # 4. `dualcl experiment table --runs-from` takes the sweep's runs as rows
     res = subprocess.run([sys.executable, "-m", "dualcl.cli", "experiment", "table", "--runs-from", str(out),
-                          "--methods", "chase", "--scenarios", "empty", "--episodes", "2", "--seeds", "0", "--steps", "24", "--threads", "1",
+                          "--methods", "chase", "--scenarios", "empty", "--episodes", "2", "--seeds", "0",
+                          "--steps", "24", "--threads", "1",
                           "--out", str(tmp_path / "table"), "--no-progress"], cwd=ROOT, capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr

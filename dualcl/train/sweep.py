@@ -300,12 +300,13 @@ def cmd_sweep(args) -> int:
 
 def register(subparsers) -> None:
     import argparse
+    epilog = ("examples:\n  dualcl sweep --config sweep.yaml --dry-run\n"
+              "  dualcl sweep --config sweep.yaml                  # local Ray; again to resume\n"
+              "  dualcl sweep --config sweep.yaml --address auto   # the Ray cluster of `ray start`\n"
+              "  dualcl experiment table --runs-from runs/sweep-lr")
     s = subparsers.add_parser("sweep", help="a grid of training runs (methods x seeds x overrides) on Ray",
-                              description=__doc__.split("\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter,
-                              epilog="examples:\n  dualcl sweep --config sweep.yaml --dry-run\n"
-                                     "  dualcl sweep --config sweep.yaml                  # local Ray; again to resume\n"
-                                     "  dualcl sweep --config sweep.yaml --address auto   # the Ray cluster of `ray start`\n"
-                                     "  dualcl experiment table --runs-from runs/sweep-lr")
+                              description=__doc__.split("\n", 1)[1], epilog=epilog,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("--config", required=True, metavar="SWEEP.yaml", help="the sweep file (format above)")
     s.add_argument("--address", help="a running Ray cluster (e.g. HEAD:6379, or auto); default: a local instance")
     s.add_argument("--dry-run", action="store_true", help="print every run's status and command; run nothing")
