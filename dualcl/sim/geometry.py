@@ -164,28 +164,18 @@ def separate_drones(pos: tuple, vel: tuple, radius: float, half_height: float,
     again. Returns (pos, vel, touching) where touching [E] counts the pairs that overlapped
     before the first pass.
     """
-    if CONTACT_ON_TOUCHING_ENVS_ONLY or not torch.compiler.is_compiling():
-        return _separate_touching(pos, vel, radius, half_height, passes, floor)
+    if not torch.compiler.is_compiling():
+        # eager: resolve only the envs where some pair touches (few); the passes change nothing
+        # elsewhere (compiled code runs them on every env, fused, which is cheaper there)
+        rows = _overlapping_envs(pos, radius, half_height).nonzero().squeeze(1)
+        touching = torch.zeros_like(pos[0][:, 0])
+        if len(rows) == 0:
+            return pos, vel, touching
+        sub = lambda cs: tuple(c.index_select(0, rows) for c in cs)  # noqa: E731
+        p_sub, v_sub, t_sub = _separate(sub(pos), sub(vel), radius, half_height, passes, floor)
+        put = lambda cs, new: tuple(c.index_copy(0, rows, n) for c, n in zip(cs, new))  # noqa: E731
+        return put(pos, p_sub), put(vel, v_sub), touching.index_copy(0, rows, t_sub)
     return _separate(pos, vel, radius, half_height, passes, floor)
-
-
-#: Resolve contacts only in the envs where some pair touches (few): the passes change nothing
-#: elsewhere. Eager code always does; compiled code does too when this is True (the subset runs
-#: outside the compiled graph, a graph break), or runs the passes on every env, fused, when False
-#: (the default until the graph-break version is measured faster on an idle machine).
-CONTACT_ON_TOUCHING_ENVS_ONLY = False
-
-
-@torch.compiler.disable
-def _separate_touching(pos, vel, radius, half_height, passes, floor):
-    rows = _overlapping_envs(pos, radius, half_height).nonzero().squeeze(1)
-    touching = torch.zeros_like(pos[0][:, 0])
-    if len(rows) == 0:
-        return pos, vel, touching
-    sub = lambda cs: tuple(c.index_select(0, rows) for c in cs)  # noqa: E731
-    p_sub, v_sub, t_sub = _separate(sub(pos), sub(vel), radius, half_height, passes, floor)
-    put = lambda cs, new: tuple(c.index_copy(0, rows, n) for c, n in zip(cs, new))  # noqa: E731
-    return put(pos, p_sub), put(vel, v_sub), touching.index_copy(0, rows, t_sub)
 
 
 def _separate(pos: tuple, vel: tuple, radius: float, half_height: float, passes: int, floor: float | None):
