@@ -158,8 +158,12 @@ def test_gymnasium_vector_env_with_record_episode_statistics_is_the_native_rollo
     assert nonzero  # the comparison saw real rewards
     assert finished == steps // T
     assert envs.unwrapped.render() is None  # no render_mode asked
-    with pytest.raises(TypeError, match="one seed for the whole batch"):
-        envs.reset(seed=[1, 2, 3, 4])
+    # per-copy seeds, as Gymnasium's vector envs take them: copy i's start depends on seed i alone
+    a, _ = envs.reset(seed=[1, 2, 3, 4][:E] + [5] * (E - 4))
+    b, _ = envs.reset(seed=[9, 2, 8, 7][:E] + [6] * (E - 4))
+    assert np.array_equal(a[1], b[1]) and not np.array_equal(a[0], b[0])
+    with pytest.raises(ValueError, match="per-env seeds for"):
+        envs.reset(seed=[1, 2])
 
 
 def test_gymnasium_vector_render_gives_one_frame_per_copy():

@@ -161,3 +161,32 @@ def test_render_is_a_top_view_image_that_follows_the_state(profile):
         env.render(mode="human")
     with pytest.raises(IndexError):
         env.render(env_index=2)
+
+
+def test_per_env_seeds_seed_each_copy_on_its_own():
+    """reset(seed=[s_0, ..., s_{E-1}]): copy i's task is the sampler's draw from seed s_i alone (the
+    other copies' seeds do not matter), the whole reset is reproducible, bad lists are refused."""
+    from dualcl.env.task import TaskBatch
+    a, b = make_env(4), make_env(4)
+    a.reset(seed=[11, 12, 13, 14])
+    b.reset(seed=[21, 12, 23, 14])
+    for name in ("drone_pos", "evader_pos", "obstacle_xy", "obstacle_active"):
+        x, y = getattr(a.tasks, name), getattr(b.tasks, name)
+        assert torch.equal(x[1], y[1]) and torch.equal(x[3], y[3]), name
+    assert not torch.equal(a.tasks.drone_pos[0], b.tasks.drone_pos[0])
+    one = TrainingTaskSampler().sample(1, torch.Generator().manual_seed(12))
+    assert torch.equal(a.tasks.drone_pos[1:2], one.drone_pos) and torch.equal(a.tasks.evader_pos[1:2], one.evader_pos)
+    # the same list replays the same run, automatic resets included (the env's generator is seeded too)
+    c, d = make_env(4, EnvConfig(episode_length=3)), make_env(4, EnvConfig(episode_length=3), seed=99)
+    outs = []
+    for env in (c, d):
+        env.reset(seed=[1, 2, 3, 4])
+        for _ in range(7):
+            out = env.step(torch.zeros(4, 4, 4))
+        outs.append(out.obs)
+    assert torch.equal(outs[0], outs[1])
+    for bad, err, msg in (([1, 2], ValueError, "2 per-env seeds for 4 envs"), ([1, 2, 3, -4], ValueError, "-4"),
+                          ([1, 2, 3, 4.5], ValueError, "4.5"), ("7", TypeError, "seed must be an int"),
+                          (-3, ValueError, "seed must be >= 0")):
+        with pytest.raises(err, match=msg):
+            c.reset(seed=bad)

@@ -76,11 +76,15 @@ class PursuitEvasionVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """``options={"tasks": TaskBatch}`` starts every copy from those tasks. ``seed`` (one int)
-        reseeds the whole batch (the native env has one generator)."""
-        seed = check_seed(seed)
-        super().reset(seed=seed)
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """``options={"tasks": TaskBatch}`` starts every copy from those tasks. ``seed``: one int
+        reseeds the whole batch; a list of ``num_envs`` ints seeds each copy's task on its own (the
+        native env's per-env seeds)."""
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            super().reset(seed=[int(s) for s in seed][0] if len(seed) else None)  # Gymnasium's np_random
+        else:
+            seed = check_seed(seed)
+            super().reset(seed=seed)
         obs, _ = self.env.reset((options or {}).get("tasks"), seed=seed)
         return _numpy(obs.reshape(self.num_envs, -1)), {}
 

@@ -315,22 +315,36 @@ class PursuitEvasionEnv:
         t = int(self.t[i])
         return top_view_image(ep, title=f"env {i}  |  t = {t * self.config.dt:.2f} s (step {t})")
 
-    def reset(self, tasks: TaskBatch | None = None, seed: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def reset(self, tasks: TaskBatch | None = None, seed=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Start every copy from ``tasks`` (or from the sampler). Returns (obs, state).
 
         ``seed`` (an int) first reseeds the env's generator, from which the task sampler and the
         automatic resets draw: as the physics is deterministic, that reseeds the whole env (the same
         seed and actions replay the same run). A sampler's own random state, if it keeps one (a
         curriculum's archive), is not the env's and is not reseeded.
+
+        ``seed`` as a list of ``num_envs`` ints (per-env seeds, as Gymnasium's vector envs take
+        them): copy i's task is drawn by the sampler from a generator seeded with seed[i] alone (so
+        it does not depend on the other copies' seeds); the env's generator (automatic resets,
+        randomisation draws) is seeded from the whole list. This draws one task at a time: meant
+        for small batches and adapters, not the training loop.
         """
+        per_env = None
         if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-                raise TypeError(f"seed must be an int, got {type(seed).__name__}")
-            self.generator.manual_seed(int(seed))
+            per_env = self._per_env_seeds(seed)
+            if per_env is None:
+                self.generator.manual_seed(int(seed))
+            else:
+                mixed = np.random.SeedSequence(per_env).generate_state(2, np.uint32)
+                self.generator.manual_seed(int(mixed[0]) << 31 ^ int(mixed[1]))
         if tasks is None:
             if self.task_sampler is None:
                 raise ValueError("reset() needs a TaskBatch when the env has no task_sampler")
-            tasks = self.task_sampler.sample(self.num_envs, self.generator)
+            if per_env is None:
+                tasks = self.task_sampler.sample(self.num_envs, self.generator)
+            else:
+                tasks = TaskBatch.cat([self.task_sampler.sample(1, torch.Generator(self.device).manual_seed(s))
+                                       for s in per_env])
         if not isinstance(tasks, TaskBatch):
             raise TypeError(f"reset() takes a TaskBatch, got {type(tasks).__name__}")
         if tasks.num_envs != self.num_envs:
@@ -363,6 +377,25 @@ class PursuitEvasionEnv:
         if self._dr_fields:
             self._draw_randomisation()
         return self._observe()
+
+    def _per_env_seeds(self, seed) -> list[int] | None:
+        """None for one int seed; the list of per-env seeds for a sequence; TypeError / ValueError
+        (naming the value) otherwise."""
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            if seed < 0:
+                raise ValueError(f"seed must be >= 0, got {seed}")
+            return None
+        if isinstance(seed, torch.Tensor):
+            seed = seed.tolist()
+        if not isinstance(seed, (list, tuple, np.ndarray)):
+            raise TypeError(f"seed must be an int or a list of {self.num_envs} ints, got {type(seed).__name__}")
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed: {len(seeds)} per-env seeds for {self.num_envs} envs")
+        for s in seeds:
+            if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+                raise ValueError(f"seed: per-env seeds must be ints >= 0, got {s!r}")
+        return [int(s) for s in seeds]
 
     def step(self, actions) -> StepOutput:
         """Advance every copy by one step with CTBR actions [num_envs, num_drones, 4] in [-1, 1]
