@@ -31,6 +31,7 @@ from __future__ import annotations
 import datetime
 import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -174,6 +175,11 @@ def _child(rank, size, port, parent, fn, args):
         world = _init_gloo(rank, size, store)
         fn(world, *args)
         world.close()
+        # skip interpreter finalisation: destructors of the store / process-group threads running there
+        # aborted a child now and then ("terminate called without an active exception", exit -6)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     except WorkerFailed:
         os._exit(1)
     except BaseException:
