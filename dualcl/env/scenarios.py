@@ -346,9 +346,15 @@ class TrainingTaskSampler:
     """
 
     def __init__(self, catch_radius=0.12, evader_speed=2.4, num_drones: int = NUM_DRONES,
-                 device: torch.device | str = "cpu", layout_weighting: str = "joint"):
+                 device: torch.device | str = "cpu", layout_weighting: str = "joint",
+                 obstacle_count: int | None = None):
         if layout_weighting not in ("joint", "uniform"):
             raise ValueError(f"layout_weighting must be 'joint' or 'uniform', got {layout_weighting!r}")
+        if obstacle_count is not None and obstacle_count not in (0, 1, 2, 3):
+            raise ValueError(f"obstacle_count must be 0, 1, 2 or 3 (the training layouts' counts), got {obstacle_count!r}")
+        # None: the count uniform in 0..3 (training); k: only the layouts with k obstacles, weighted
+        # within the count as usual (Fig. 5's capture rate by obstacle count)
+        self.obstacle_count = obstacle_count
         self.catch_radius, self.evader_speed = catch_radius, evader_speed
         self.num_drones, self.device = num_drones, torch.device(device)
         self.layout_weighting = layout_weighting
@@ -381,6 +387,8 @@ class TrainingTaskSampler:
     def sample_layout_indices(self, num_envs: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Layout indices [E] into ``self.layouts``: count uniform in 0..3, then by layout_weighting."""
         count = torch.randint(4, (num_envs,), generator=generator, device=self.device)
+        if self.obstacle_count is not None:  # (the draw above keeps the generator's stream as in training)
+            count = torch.full_like(count, self.obstacle_count)
         size = self._group_size[count]
         if self.layout_weighting == "uniform":
             offset = (torch.rand(num_envs, generator=generator, device=self.device) * size).long()

@@ -404,7 +404,11 @@ def _check_experiment(args, device, config, weights) -> None:
     from dualcl.eval.experiments import TABLE_SCENARIOS, load_policy_spec, make_sampler
     if args.catch_radius is not None or args.evader_speed is not None:
         raise ValueError("--catch-radius / --evader-speed apply to `experiment robustness` only")
-    if args.what == "table":
+    if args.what == "obstacles":
+        if args.values or args.scenarios:
+            raise ValueError("--values / --scenarios do not apply to `experiment obstacles` (it plays the "
+                             "training distribution's layouts with 0, 1, 2 and 3 obstacles)")
+    elif args.what == "table":
         if args.values:
             raise ValueError("--values applies to `experiment sweep-radius` / `sweep-speed` only")
         from dualcl.env.scenarios import check_plausible
@@ -454,7 +458,25 @@ def cmd_experiment(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     name = args.what
     parts = [name, "--methods " + " ".join(args.methods)]
-    if args.what == "table":
+    if args.what == "obstacles":  # Fig. 5: capture rate by obstacle count at the target, learning curves
+        from dualcl.eval.experiments import OBSTACLE_SCENARIOS, obstacles_markdown
+        from dualcl.eval.plots import plot_learning_curves, plot_obstacles
+        if args.out != DEFAULT_RESULTS:
+            parts.append(f"--out {args.out}")
+        command = _command("experiment", args, *parts)
+        result = run_table(args.methods, OBSTACLE_SCENARIOS, args.episodes, args.seeds, device, config, weights,
+                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch)
+        from dualcl.eval.experiments import PAPER_FIG5
+        result["experiment"], result["paper"] = "obstacles", {m: list(v) for m, v in PAPER_FIG5.items()}
+        png = plot_obstacles(result, out / f"{name}.png")
+        body = obstacles_markdown(result) + f"\n![{name}]({png.name})\n"
+        curves = plot_learning_curves({Path(m).name: m for m in args.methods if Path(m).is_dir()},
+                                      out / f"{name}-curves.png")
+        if curves is not None:
+            body += (f"\nLearning curves (capture rate at each run's target task, its periodic "
+                     f"evaluations, RUN/eval.csv):\n\n![curves]({curves.name})\n")
+        title = "Fig. 5: capture rate by obstacle count, training distribution, d_c = 0.12, v_e = 2.4"
+    elif args.what == "table":
         if args.scenarios:
             parts.append("--scenarios " + " ".join(args.scenarios))
         if args.out != DEFAULT_RESULTS:
@@ -542,9 +564,10 @@ def register(sub) -> None:
     _common(t, episodes=500, seeds=(100,))
     t.set_defaults(fn=cmd_tune)
 
-    x = sub.add_parser("experiment", help="Table I rows or a Fig. 4 sweep; results, plots and the command "
+    x = sub.add_parser("experiment", help="Table I rows, a Fig. 4 sweep, Fig. 5 by obstacle count, robustness; "
+                                          "results, plots and the command "
                                           "go to --out")
-    x.add_argument("what", choices=["table", "sweep-radius", "sweep-speed", "robustness"])
+    x.add_argument("what", choices=["table", "sweep-radius", "sweep-speed", "robustness", "obstacles"])
     x.add_argument("--methods", nargs="+", default=list(HEURISTIC_METHODS),
                    help="policy specs, one row / line each (default: %(default)s)")
     x.add_argument("--scenarios", nargs="+", help="table only: scenarios (default: the six test scenarios)")

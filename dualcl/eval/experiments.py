@@ -72,12 +72,20 @@ def make_sampler(name: str, catch_radius: float = TARGET_CATCH_RADIUS, evader_sp
     """A sampler for a named test scenario, ``training`` (the training distribution, weighted as
     the world profile of ``config`` says) or a YAML file."""
     text = str(name)
-    if text == TRAINING:
+    if text == TRAINING or text.startswith(TRAINING + ":"):
+        count = None
+        if text != TRAINING:  # training:K, the training distribution's layouts with K obstacles only
+            k = text.split(":", 1)[1]
+            if k not in ("0", "1", "2", "3"):
+                raise ValueError(f"scenario {text!r}: {TRAINING}:K takes K = 0, 1, 2 or 3 obstacles")
+            count = int(k)
         weighting = (config or EnvConfig()).world.layout_weighting
-        return TrainingTaskSampler(catch_radius, evader_speed, device=device, layout_weighting=weighting)
+        return TrainingTaskSampler(catch_radius, evader_speed, device=device, layout_weighting=weighting,
+                                   obstacle_count=count)
     if not text.lower().endswith((".yaml", ".yml")) and text not in SCENARIO_NAMES:
         raise ValueError(f"unknown scenario {text!r}; valid names: {', '.join(SCENARIO_NAMES)}, "
-                         f"{TRAINING} (the training distribution), or a path to a .yaml/.yml scenario file")
+                         f"{TRAINING} (the training distribution; {TRAINING}:K its layouts with K obstacles), "
+                         "or a path to a .yaml/.yml scenario file")
     return get_scenario(text, catch_radius=catch_radius, evader_speed=evader_speed, device=device)
 
 
@@ -233,6 +241,26 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
         if on_scenario is not None:
             on_scenario(record())
     return record()
+
+
+# ---------------------------------------------------------------------- Fig. 5: by obstacle count
+OBSTACLE_SCENARIOS = tuple(f"{TRAINING}:{k}" for k in range(4))
+#: The paper's Fig. 5 (capture rate at d_c = 0.12, v_e = 2.4 on the training distribution, 0-3 obstacles).
+PAPER_FIG5 = {"MAPPO": (0.003, 0.004, 0.006, 0.008), "MAPPO+External": (0.001, 0.003, 0.003, 0.005),
+              "MAPPO+Intrinsic": (0.937, 0.843, 0.719, 0.649), "DualCL": (0.989, 0.976, 0.962, 0.965)}
+
+
+def obstacles_markdown(result: dict) -> str:
+    """Rows: obstacle count; columns: each method's capture rate (ours), then the paper's four learners."""
+    methods = result["methods"]
+    head = "| obstacles | " + " | ".join(f"{m} (ours)" for m in methods) + " | " + \
+        " | ".join(f"{k} (paper)" for k in PAPER_FIG5) + " |"
+    lines = [head, "|" + " --- |" * (1 + len(methods) + len(PAPER_FIG5))]
+    for k, s in enumerate(result["scenarios"]):
+        ours = [result["results"][m][s]["capture_rate"]["text"] for m in methods]
+        paper = [f"{v[k]:.3f}" for v in PAPER_FIG5.values()]
+        lines.append(f"| {k} | " + " | ".join(ours) + " | " + " | ".join(paper) + " |")
+    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------- Table I

@@ -1,0 +1,47 @@
+"""Fig. 5's experiment: capture rate by obstacle count on the training distribution."""
+import json
+
+import pytest
+import torch
+
+from dualcl.cli import main
+from dualcl.env.scenarios import TrainingTaskSampler
+from dualcl.eval.experiments import make_sampler
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+def test_count_sampler_draws_exactly_k_obstacles_of_the_training_layouts(k):
+    s = TrainingTaskSampler(obstacle_count=k)
+    tasks = s.sample(300, torch.Generator().manual_seed(k))
+    assert (tasks.obstacle_active.sum(1) == k).all()
+    # every drawn layout is one of the training layouts with k obstacles, and (k >= 1) several of them
+    idx = s.sample_layout_indices(300, torch.Generator().manual_seed(k))
+    assert (s.layouts.count[idx] == k).all()
+    assert len(torch.unique(idx)) == (1 if k == 0 else len(torch.unique(idx))) and \
+        (k == 0 or len(torch.unique(idx)) > 1)
+    assert make_sampler(f"training:{k}").obstacle_count == k
+
+
+def test_unknown_counts_are_refused():
+    with pytest.raises(ValueError, match="K = 0, 1, 2 or 3"):
+        make_sampler("training:4")
+    with pytest.raises(ValueError, match="obstacle_count must be 0, 1, 2 or 3"):
+        TrainingTaskSampler(obstacle_count=5)
+
+
+def test_experiment_obstacles_writes_rates_by_count_with_the_papers(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["experiment", "obstacles", "--methods", "hover", "chase", "--episodes", "3", "--steps", "5",
+                 "--seeds", "0", "1", "--no-progress", "--out", str(out)]) == 0
+    result = json.loads((out / "obstacles.json").read_text())
+    assert result["scenarios"] == ["training:0", "training:1", "training:2", "training:3"]
+    for m in ("hover", "chase"):
+        for s in result["scenarios"]:
+            rate = result["results"][m][s]["capture_rate"]
+            assert 0.0 <= rate["mean"] <= 1.0 and len(result["per_seed"][m][s]) == 2
+    # in 5 steps from grid spawns (cells 0.15 m apart and more) nobody comes within 0.12 m of the evader
+    assert result["results"]["hover"]["training:0"]["capture_rate"]["mean"] == 0.0
+    md = (out / "obstacles.md").read_text()
+    assert "| 3 | " in md and "0.965" in md and "DualCL (paper)" in md  # the paper's DualCL at 3 obstacles
+    assert (out / "obstacles.png").stat().st_size > 0 and not (out / "obstacles-curves.png").exists()
+    assert main(["experiment", "obstacles", "--scenarios", "empty", "--methods", "hover", "--out", str(out)]) == 2
