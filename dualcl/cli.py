@@ -33,6 +33,16 @@ def _policy_label(spec: str) -> str:
     return p.name if p.is_dir() else p.stem
 
 
+def _check_video(video: str) -> None:
+    """--video mp4 needs ffmpeg: refused before the episode is played when there is none."""
+    if video == "mp4":
+        from dualcl.eval import render as render_mod
+        try:
+            render_mod.find_ffmpeg()
+        except RuntimeError as e:
+            raise ValueError(f"--video mp4: {e}") from None
+
+
 def cmd_render(args) -> int:
     from dualcl.env.pursuit import EnvConfig
     from dualcl.env.scenarios import get_scenario
@@ -40,15 +50,10 @@ def cmd_render(args) -> int:
     from dualcl.eval.render import render_episode
     from dualcl.eval.rollout import record_episode
 
-    from dualcl.eval import render as render_mod
     from dualcl.eval.commands import check_min, check_out_dir, check_seeds, check_task_values, world_config
     if args.log is not None:  # a flight log of `dualcl fly`, drawn like a simulated episode
         from dualcl.deploy.flightlog import log_episode, read_log
-        if args.video == "mp4":
-            try:
-                render_mod.find_ffmpeg()
-            except RuntimeError as e:
-                raise ValueError(f"--video mp4: {e}") from None
+        _check_video(args.video)
         check_out_dir(args.out, "--out")
         flight = read_log(args.log)
         ep = log_episode(flight)
@@ -64,11 +69,7 @@ def cmd_render(args) -> int:
     check_min("--steps", args.steps)
     check_seeds([args.seed], "--seed")
     check_task_values(args.catch_radius, args.evader_speed)
-    if args.video == "mp4":
-        try:
-            render_mod.find_ffmpeg()
-        except RuntimeError as e:
-            raise ValueError(f"--video mp4: {e}") from None
+    _check_video(args.video)
     check_out_dir(args.out, "--out")
     config = EnvConfig(episode_length=args.steps, world=world_config(args))
     sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,

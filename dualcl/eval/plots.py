@@ -36,12 +36,7 @@ def plot_sweep(result: dict, path: str | Path) -> Path:
     axes[0].legend()
     n = result["params"]
     fig.suptitle(f"{result['scenario']}, {fixed}; {len(n['seeds'])} seeds x {n['episodes']} episodes")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_obstacles(result: dict, path: str | Path) -> Path:
@@ -64,12 +59,7 @@ def plot_obstacles(result: dict, path: str | Path) -> Path:
     n = result["params"]
     ax.set_title(f"training distribution, d_c = {n['catch_radius']:g}, v_e = {n['evader_speed']:g}; "
                  f"{len(n['seeds'])} seeds x {n['episodes']} episodes", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_learning_curves(runs: dict, path: str | Path) -> Path | None:
@@ -95,6 +85,11 @@ def plot_learning_curves(runs: dict, path: str | Path) -> Path | None:
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _save(fig, path: str | Path) -> Path:
+    """Lay out, write (folders created) at 120 dpi, close; returns the path."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
