@@ -3,6 +3,7 @@ played and written; an edited scenario file is not resumed on silently; a signal
 evaluation ends cleanly; a failed re-render keeps the old files; an implausible evader speed is
 refused."""
 import errno
+import re
 import json
 import os
 import signal
@@ -179,3 +180,25 @@ def test_implausible_evader_speed_is_refused_before_any_episode(tmp_path, monkey
                  "--steps", "3", "--out", str(out)]) == 2
     assert "--evader-speed 1e+30" in capsys.readouterr().err
     assert not out.exists() or not any(out.iterdir())
+
+
+# ---------------------------------------------------------------------- row 16
+@pytest.mark.parametrize("text,written", [("1e9", "1.0e+9"), ("5e-4", "5.0e-4"), ("-1e-10", "-1.0e-10")])
+def test_yaml_exponent_without_a_dot_says_how_to_write_it(text, written, tmp_path, capsys):
+    """PyYAML (YAML 1.1) reads 1e9 as a string; every YAML input says so and gives a spelling that
+    it reads back as the same number."""
+    from dualcl.policies.heuristics import make_heuristic
+    from dualcl.yamlio import number_hint
+    assert yaml.safe_load(f"x: {written}")["x"] == float(text)  # the advice itself is right
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text(f"evader_speed: {text}\nobstacles: []\n")
+    assert main(["eval", "--policy", "hover", "--scenario", str(scenario)] + FAST) == 2
+    assert f"evader_speed must be a finite number, got '{text}' (YAML reads '{text}' as text, not a number: " \
+           f"write it as {written} or in plain digits)" in capsys.readouterr().err
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"ppo:\n  lr: {text}\n")
+    assert main(["train", "--config", str(cfg), "--run-dir", str(tmp_path / "r")]) == 2
+    assert f"config key 'ppo.lr': expected a number, got '{text}'{number_hint(text)}" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=re.escape(f"write it as {written}")):
+        make_heuristic("apf", lam=text)
+    assert number_hint("abc") == "" and number_hint(2.0) == ""

@@ -179,7 +179,8 @@ def _no_unknown_keys(data: dict, allowed: tuple[str, ...], prefix: str, source: 
 
 def _number(value, key: str, source: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{source}: {key} must be a finite number, got {value!r}")
+        from dualcl.yamlio import number_hint
+        raise ValueError(f"{source}: {key} must be a finite number, got {value!r}{number_hint(value)}")
     return float(value)
 
 

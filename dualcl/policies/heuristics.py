@@ -144,7 +144,8 @@ class HeuristicPolicy:
             finite = isinstance(value, (int, float)) and (math.isfinite(value) or (
                 f.name in self._may_be_infinite and value == math.inf))
             if isinstance(value, bool) or not finite:
-                raise ValueError(f"{self.name}: {f.name} must be a finite number, got {value!r}")
+                from dualcl.yamlio import number_hint
+                raise ValueError(f"{self.name}: {f.name} must be a finite number, got {value!r}{number_hint(value)}")
             if value < 0:  # every weight, range and speed here is non-negative
                 raise ValueError(f"{self.name}: {f.name} must be >= 0, got {value}")
         if self.controller is None:

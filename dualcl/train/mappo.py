@@ -117,7 +117,8 @@ def _check_type(value, tp, key: str):
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"config key {key!r}: expected a number, got {value!r}")
+            from dualcl.yamlio import number_hint
+            raise ValueError(f"config key {key!r}: expected a number, got {value!r}{number_hint(value)}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
