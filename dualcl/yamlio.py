@@ -13,6 +13,8 @@ def read_yaml_mapping(path: str | os.PathLike, what: str = "file") -> dict:
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"{what} {p} does not exist")
+    if p.is_dir():
+        raise ValueError(f"{what} {p} is a folder, expected a YAML file")
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as e:

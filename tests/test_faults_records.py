@@ -202,3 +202,18 @@ def test_yaml_exponent_without_a_dot_says_how_to_write_it(text, written, tmp_pat
     with pytest.raises(ValueError, match=re.escape(f"write it as {written}")):
         make_heuristic("apf", lam=text)
     assert number_hint("abc") == "" and number_hint(2.0) == ""
+
+
+# ---------------------------------------------------------------------- row 15: weights files
+def test_bad_weights_files_are_one_line(tmp_path, capsys):
+    """`lam: abc`, a weight outside its `weights:` mapping (it would be silently ignored), and a
+    folder: each refused before any episode, naming the file and the value."""
+    cases = {"abc.yaml": ("apf:\n  weights:\n    lam: abc\n", "apf.weights.lam must be a number, got 'abc'"),
+             "flat.yaml": ("apf:\n  lam: 0.5\n", "apf has keys lam; an entry holds 'weights'"),
+             "dir": (None, "is a folder, expected a YAML file")}
+    for name, (text, needle) in cases.items():
+        path = tmp_path / name
+        path.mkdir() if text is None else path.write_text(text)
+        assert main(["eval", "--policy", "apf", "--scenario", "empty", "--weights", str(path)] + FAST) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1, err

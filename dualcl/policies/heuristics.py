@@ -377,10 +377,18 @@ def read_weights_file(path: str | os.PathLike | None = None) -> dict[str, dict]:
     for name, entry in data.items():
         if name not in HEURISTIC_CLASSES:
             raise ValueError(f"{path}: unknown heuristic {name!r} (valid: {', '.join(HEURISTIC_CLASSES)})")
+        if isinstance(entry, dict) and set(entry) - {"weights", "tuning"}:
+            extra = ", ".join(sorted(map(str, set(entry) - {"weights", "tuning"})))
+            raise ValueError(f"{path}: {name} has keys {extra}; an entry holds 'weights' (a mapping of weight: "
+                             f"value) and optionally 'tuning', e.g. {name}: {{weights: {{...}}}}")
         weights = (entry or {}).get("weights", {}) if isinstance(entry, dict) else None
         if not isinstance(weights, dict):
             raise ValueError(f"{path}: {name}.weights must be a mapping")
         _check_names(name, weights, str(path))
+        from dualcl.yamlio import number_hint
+        for k, v in weights.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{path}: {name}.weights.{k} must be a number, got {v!r}{number_hint(v)}")
         out[name] = {k: float(v) for k, v in weights.items()}
     return out
 
