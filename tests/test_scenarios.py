@@ -264,3 +264,12 @@ def test_malformed_scenario_files(case, tmp_path):
     with pytest.raises(ValueError, match=message) as info:
         get_scenario(path)
     assert str(path) in str(info.value)
+
+
+def test_a_spawn_region_too_small_to_sample_is_a_value_error_naming_the_scenario():
+    """The rejection sampler gives up with a ValueError (one line from the CLI, exit 2), not a
+    RuntimeError traceback: here no candidate is ever accepted."""
+    from dualcl.env import scenarios
+    with pytest.raises(ValueError, match="my-scenario: 3 of 3 samples were still rejected"):
+        scenarios._first_accepted(lambda n: (torch.zeros(n, 3),), lambda x: torch.zeros(len(x), dtype=torch.bool),
+                                  3, "cpu", "my-scenario")

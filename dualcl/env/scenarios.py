@@ -295,8 +295,10 @@ def _first_accepted(draw, accept, count: int, device, where: str) -> tuple[torch
         todo = todo[~hit]
         if len(todo) == 0:
             return out
-    raise RuntimeError(f"{where}: {len(todo)} of {count} samples were still rejected after "
-                       f"{_ATTEMPTS} attempts: the valid region is too small")
+    # ValueError: the scenario is the bad input (the CLI prints it as one line, exit 2)
+    raise ValueError(f"{where}: {len(todo)} of {count} samples were still rejected after "
+                     f"{_ATTEMPTS} attempts: the valid region is too small (widen the spawn boxes "
+                     "or move them off the obstacles)")
 
 
 class _GridSpawner:
