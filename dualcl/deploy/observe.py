@@ -6,8 +6,8 @@ No observation maths lives here. :class:`FlightWorld` holds a ``PursuitEvasionEn
 reset from the flight's task (so it owns the task's obstacle slots and the feature function),
 and each cycle calls ``env._features`` on the *estimated* drone state. The evader's direction is
 ``dualcl.sim.evader.EVADER_LAW_FUNCTIONS[world.evader_law]``; its step, height clamp and
-confinement are the three lines of ``PursuitEvasionEnv._advance`` (a test checks that a flight
-world and the env move the evader identically). Throttles: a real Crazyflie does not report its
+confinement are ``dualcl.env.pursuit.move_evader``, the env step's own (a test checks that a
+flight world and the env move the evader identically). Throttles: a real Crazyflie does not report its
 rotor speeds, so they come from ``CrazyflieDynamics.step_components`` (rate loop, mixer, rotor
 lag) run at the loop's period on the measured state and the action sent; only its throttle
 output is kept.
@@ -22,11 +22,10 @@ import dataclasses
 import numpy as np
 import torch
 
-from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
+from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv, move_evader
 from dualcl.env.task import TaskBatch
 from dualcl.sim.dynamics import CrazyflieDynamics, DroneComponents
-from dualcl.sim.evader import EVADER_LAW_FUNCTIONS, MIN_DISTANCE
-from dualcl.sim.geometry import confine_components
+from dualcl.sim.evader import EVADER_LAW_FUNCTIONS
 from dualcl.sim.vec import pack, unpack
 
 
@@ -74,13 +73,8 @@ class FlightWorld:
             return
         drones = unpack(_t(sees_pos)[None])
         direction = self._law(self.evader, drones, self.arena, self.env._slots_evader)
-        step = self.task.evader_speed * elapsed
-        ex, ey, ez = (c + step * u for c, u in zip(self.evader, direction))
-        ez = ez.clamp(MIN_DISTANCE, self.arena.height - MIN_DISTANCE)
-        zero = torch.zeros_like(ex)
-        new, _, _ = confine_components((ex, ey, ez), (zero, zero, zero), self.arena, self.env._slots_evader)
-        self.evader_vel = tuple((n - o) / elapsed for n, o in zip(new, self.evader))
-        self.evader = new
+        self.evader, self.evader_vel = move_evader(self.evader, direction, self.task.evader_speed, elapsed,
+                                                   self.arena, self.env._slots_evader)
 
     # ------------------------------------------------------------------ observation
     def _components(self, pos, quat, vel, ang_vel, throttle) -> DroneComponents:

@@ -143,6 +143,19 @@ class StepOutput:
     truncated: torch.Tensor | None = None  # [E] bool
 
 
+def move_evader(evader: tuple, direction: tuple, speed, dt: float, arena: Arena, slots_e) -> tuple[tuple, tuple]:
+    """The evader's move over ``dt`` s: ``speed`` along its law's unit ``direction``, its height kept
+    off floor and ceiling, pushed out of obstacles and inside the arena. Components (x, y, z) [E]
+    in; returns (new position, velocity = displacement / dt). The env's step and the flight
+    runner's virtual evader (dualcl.deploy.observe) both move it with this."""
+    step = speed * dt
+    ex, ey, ez = (c + step * u for c, u in zip(evader, direction))
+    ez = ez.clamp(MIN_DISTANCE, arena.height - MIN_DISTANCE)
+    zero = torch.zeros_like(ex)
+    new, _, _ = confine_components((ex, ey, ez), (zero, zero, zero), arena, slots_e)
+    return new, tuple((n - o) / dt for n, o in zip(new, evader))
+
+
 class PursuitEvasionEnv:
     """``num_envs`` copies of the 4-drone pursuit-evasion task, stepped together.
 
@@ -585,12 +598,7 @@ class PursuitEvasionEnv:
         # Evader: constant speed along its law's direction, kept inside the arena and out of obstacles.
         if w.evader_sees_drones == "after":
             direction = self._evader_law(evader, pos, arena, slots_e)
-        step = evader_speed * cfg.dt
-        ex, ey, ez = (c + step * u for c, u in zip(evader, direction))
-        ez = ez.clamp(MIN_DISTANCE, arena.height - MIN_DISTANCE)
-        zero = torch.zeros_like(ex)
-        e_new, _, _ = confine_components((ex, ey, ez), (zero, zero, zero), arena, slots_e)
-        evader_vel = tuple((n - o) / cfg.dt for n, o in zip(e_new, evader))
+        e_new, evader_vel = move_evader(evader, direction, evader_speed, cfg.dt, arena, slots_e)
 
         t = t + 1
         dist = torch.sqrt((pos[0] - e_new[0][:, None]) ** 2 + (pos[1] - e_new[1][:, None]) ** 2
