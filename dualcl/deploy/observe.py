@@ -4,7 +4,7 @@ rotor-lag model driven by the commands sent.
 
 No observation maths lives here. :class:`FlightWorld` holds a ``PursuitEvasionEnv`` with one copy
 reset from the flight's task (so it owns the task's obstacle slots and the feature function),
-and each cycle calls ``env._features`` on the *estimated* drone state. The evader's direction is
+and each cycle calls ``env.features`` on the *estimated* drone state. The evader's direction is
 ``dualcl.sim.evader.EVADER_LAW_FUNCTIONS[world.evader_law]``; its step, height clamp and
 confinement are ``dualcl.env.pursuit.move_evader``, the env step's own (a test checks that a
 flight world and the env move the evader identically). Throttles: a real Crazyflie does not report its
@@ -85,8 +85,7 @@ class FlightWorld:
         into the flight, with the rotor model's throttles and the virtual evader."""
         drones = self._components(pos, quat, vel, ang_vel, self.throttle)
         t = torch.tensor([elapsed / self.config.dt], dtype=torch.float32)
-        obs, _ = self.env._features(drones, self.evader, self.evader_vel, t, self.env._slots_drones,
-                                    self.env._slots_evader)
+        obs, _ = self.env.features(drones, self.evader, self.evader_vel, t)
         return obs
 
     def advance_rotors(self, pos, quat, vel, ang_vel, action: torch.Tensor) -> None:

@@ -629,6 +629,13 @@ class PursuitEvasionEnv:
         return (drones, e_new, evader_vel, t, counters, reward, captured, collision, hit, contacts, min_dist,
                 obs, state)
 
+    def features(self, drones: DroneComponents, evader, evader_vel, t):
+        """(observations [E, N, OBS_DIM], state [E, STATE_DIM]) of a given drone and evader state
+        (components as the env holds them; ``t`` [E] steps into the episode) on this env's current
+        tasks: the env's own observation code for states it did not simulate (the flight runner's
+        estimates, dualcl.deploy.observe)."""
+        return self._features(drones, evader, evader_vel, t, self._slots_drones, self._slots_evader)
+
     def _features(self, drones: DroneComponents, evader, evader_vel, t, slots_d, slots_e):
         """Observations [E, N, OBS_DIM] and centralised state [E, STATE_DIM] (see the layouts)."""
         px, py, pz = drones.pos
