@@ -104,6 +104,8 @@ def check_train_config(cfg) -> None:
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed <= SEED_MAX:
         raise ValueError(f"seed = {cfg.seed!r}: a seed must be an integer in 0 .. 2**63-1 ({SEED_MAX})")
     pick_device(cfg.device)
+    if cfg.init_from and not Path(cfg.init_from).exists():
+        raise FileNotFoundError(f"init_from {cfg.init_from}: no such run folder or checkpoint")
     at_least("threads", cfg.threads, 0, " (0 = torch's default)")
     at_least("frames", cfg.frames, 1)
     at_least("episode_length", cfg.episode_length, 1)

@@ -132,6 +132,10 @@ class TrainConfig:
     # APF weights from the ``dacoop`` grid (categorical head, ppo.action_type categorical)
     policy: str = "mappo"
     dacoop: DACOOPGridConfig = field(default_factory=DACOOPGridConfig)
+    # warm start: a run folder / checkpoint whose actor, critic and normalisers this new run starts
+    # from (same networks and world; Adam state, counters, envs and curriculum start fresh), e.g. to
+    # go on from a long run with another curriculum (as the release ran its stages from `model_dir`)
+    init_from: str | None = None
     rewards: RewardConfig = field(default_factory=RewardConfig)
     ppo: MAPPOConfig = field(default_factory=MAPPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -328,6 +332,8 @@ class Trainer:
         if resume:
             self._restore()
         else:
+            if cfg.init_from:
+                self._warm_start(cfg.init_from)
             self.obs, self.state = self.env.reset()
             if world.is_main:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -368,6 +374,26 @@ class Trainer:
             except Exception as e:  # a figure must never cost a checkpoint
                 tqdm.write(f"note: curve.png not redrawn: {type(e).__name__}: {e}")
         return path
+
+    def _warm_start(self, source: str) -> None:
+        """Actor, critic and value normaliser of ``source``'s checkpoint (verified); refuses another
+        world or other networks by name. The optimizer starts fresh."""
+        tensors, meta = ckpt.load_checkpoint(Path(source), self.device)
+        saved = dict(meta["config"])
+        saved.setdefault("world", to_dict(WorldConfig("paper")))
+        mine = to_dict(self.cfg)
+        keys = ("actor_hidden", "critic_hidden", "layernorm", "critic_input", "obs_norm", "value_norm",
+                "action_type", "num_actions")
+        diff = config_diff({"world": saved["world"], "policy": saved.get("policy", "mappo"),
+                            "ppo": {k: saved["ppo"].get(k, mine["ppo"][k]) for k in keys}},
+                           {"world": mine["world"], "policy": mine["policy"], "ppo": {k: mine["ppo"][k] for k in keys}})
+        if diff:
+            raise ValueError(f"init_from {source}: its run has another world or other networks: " + "; ".join(diff))
+        learner = tensors["learner"]
+        self.learner.actor.load_state_dict(learner["actor"])
+        self.learner.critic.load_state_dict(learner["critic"])
+        if self.learner.value_norm is not None:
+            self.learner.value_norm.load_state_dict(learner["value_norm"])
 
     def _restore(self) -> None:
         tensors, meta = ckpt.load_checkpoint(self.run_dir, self.device)
