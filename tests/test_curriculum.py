@@ -390,3 +390,24 @@ def test_checkpoint_round_trip(mode):
         assert same(target.sample(64, g), expected)
     with pytest.raises(ValueError):
         make_curriculum("intrinsic", mode).load_state_dict(state)
+
+
+def test_custom_rows_schedule_advances_like_the_papers_and_reaches_the_trainer():
+    """curriculum.rows: an explicit schedule (here finer radius steps from 0.432 m), advanced with
+    >= 0.98 like the paper's; bad rows and rows + schedule together are refused by name."""
+    from dualcl.curriculum.intrinsic import IntrinsicCurriculum
+    from dualcl.train.trainer import load_config, make_curriculum_sampler
+    rows = [[0.432, 2.4], [0.393, 2.4], [0.354, 2.4]]
+    c = IntrinsicCurriculum(rows, start_phase=1)
+    assert c.mode == "custom" and c.num_phases == 3 and c.params() == (0.393, 2.4)
+    assert not c.observe_eval(0.97) and c.observe_eval(0.98) and c.params() == (0.354, 2.4)
+    assert not c.observe_eval(1.0)  # the last row holds
+    for bad in ([], [[0.0, 2.4]], [[0.3, -1]], [[0.3]], [[0.3, "2.4"]]):
+        with pytest.raises(ValueError, match="rows"):
+            IntrinsicCurriculum(bad)
+    cfg = load_config(None, {"curriculum.kind": "intrinsic", "curriculum.rows": rows})
+    sampler = make_curriculum_sampler(cfg, "cpu")
+    assert sampler.intrinsic.schedule == [tuple(r) for r in rows]
+    with pytest.raises(ValueError, match="rows and curriculum.schedule"):
+        make_curriculum_sampler(load_config(None, {"curriculum.kind": "intrinsic", "curriculum.rows": rows,
+                                                   "curriculum.schedule": "paper"}), "cpu")

@@ -94,7 +94,7 @@ class CurriculumSampler:
                 part.load_state_dict(d[name])
 
 
-def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str | None = None,
+def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str | list | None = None,
                     threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0, p: float = REPLAY_PROBABILITY,
                     capacity: int = ARCHIVE_CAPACITY, admission: str | None = None, mixing: str | None = None,
                     catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,

@@ -62,14 +62,35 @@ def release_schedule() -> list[tuple[float, float]]:
     return [(d, v0) for d in radii] + [(d1, v) for v in speeds]
 
 
-class IntrinsicCurriculum:
-    """The phase index into a schedule L of (d_c, v_e), advanced by evaluation capture rates."""
+def custom_schedule(rows) -> list[tuple[float, float]]:
+    """A schedule given as rows [[d_c, v_e], ...] (e.g. finer radius steps than the paper's);
+    ValueError naming a bad row (d_c > 0 and v_e >= 0, both finite)."""
+    import math
+    out = []
+    if not isinstance(rows, (list, tuple)) or not rows:
+        raise ValueError(f"curriculum rows must be a non-empty list of [d_c, v_e] pairs, got {rows!r}")
+    for i, row in enumerate(rows):
+        ok = isinstance(row, (list, tuple)) and len(row) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in row)
+        if not ok or not row[0] > 0 or row[1] < 0:
+            raise ValueError(f"curriculum rows[{i}] = {row!r}: expected [d_c > 0, v_e >= 0]")
+        out.append((float(row[0]), float(row[1])))
+    return out
 
-    def __init__(self, schedule: str = "paper", threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0):
-        if schedule not in SCHEDULES:
-            raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
-        self.mode, self.threshold = schedule, float(threshold)
-        self.schedule = paper_schedule() if schedule == "paper" else release_schedule()
+
+class IntrinsicCurriculum:
+    """The phase index into a schedule L of (d_c, v_e), advanced by evaluation capture rates.
+    ``schedule``: "paper", "release", or a list of [d_c, v_e] rows (advanced as the paper's: >=)."""
+
+    def __init__(self, schedule="paper", threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0):
+        if isinstance(schedule, (list, tuple)):
+            self.mode, self.schedule = "custom", custom_schedule(schedule)
+        elif schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES} or a list of [d_c, v_e] rows, got {schedule!r}")
+        else:
+            self.mode = schedule
+            self.schedule = paper_schedule() if schedule == "paper" else release_schedule()
+        self.threshold = float(threshold)
         if not 0 <= start_phase < len(self.schedule):
             raise ValueError(f"start_phase must be in [0, {len(self.schedule) - 1}], got {start_phase}")
         self.phase = start_phase
@@ -89,7 +110,7 @@ class IntrinsicCurriculum:
     def passes(self, rate: float) -> bool:
         """Does an evaluation capture rate meet the threshold (>= paper, > release)?"""
         if abs(rate - self.threshold) <= RATE_TOLERANCE:
-            return self.mode == "paper"
+            return self.mode != "release"  # paper and custom: >=
         return rate > self.threshold
 
     def observe_eval(self, rate: float) -> bool:

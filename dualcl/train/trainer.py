@@ -75,6 +75,9 @@ class CurriculumConfig:
     kind: str = "none"  # none (MAPPO at task's d_c / v_e) | intrinsic | external | dualcl
     mode: str = "paper"  # paper | release: the defaults of schedule, admission and mixing
     schedule: str | None = None  # intrinsic schedule: paper (21 phases) | release (20)
+    # or explicit rows [[d_c, v_e], ...] (a custom schedule, advanced with >= like the paper's; e.g.
+    # finer radius steps); when given, ``schedule`` must be unset
+    rows: list | None = None
     threshold: float = 0.98  # capture rate that advances the phase (>= paper, > release)
     start_phase: int = 0
     eval_every_frames: int = 5_000_000  # phase evaluations (rank 0)
@@ -215,7 +218,10 @@ def make_curriculum_sampler(cfg: TrainConfig, device):
         raise ValueError(f"curriculum.kind = {cc.kind!r} needs task.scenario = 'train' (its Q_valid is the "
                          f"training distribution), got {cfg.task.scenario!r}")
     from dualcl.curriculum import make_curriculum
-    return make_curriculum(cc.kind, cc.mode, schedule=cc.schedule, threshold=cc.threshold, start_phase=cc.start_phase,
+    if cc.rows is not None and cc.schedule is not None:
+        raise ValueError(f"curriculum.rows and curriculum.schedule = {cc.schedule!r} both given: rows is a "
+                         "schedule of its own, leave schedule unset")
+    return make_curriculum(cc.kind, cc.mode, schedule=cc.rows if cc.rows is not None else cc.schedule, threshold=cc.threshold, start_phase=cc.start_phase,
                            p=cc.p, capacity=cc.capacity, admission=cc.admission, mixing=cc.mixing,
                            catch_radius=cfg.task.catch_radius, evader_speed=cfg.task.evader_speed,
                            valid_sampler=make_sampler(cfg.task, device, cfg.world), device=device)
