@@ -33,7 +33,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from dualcl.adapters.native import bounds, check_seed, episode_stats, make_native
+from dualcl.adapters.native import bounds, check_seed, episode_stats, make_native, one_copy
 
 ENV_ID = "dualcl/PursuitEvasion-v0"
 
@@ -121,11 +121,8 @@ class PursuitEvasionGymEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, render_mode: str | None = None, **native_kwargs):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
         self.render_mode = render_mode
-        self.env = make_native(1, **native_kwargs)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.env.config.dt)}
+        self.env, self.metadata = one_copy(render_mode, self.metadata, **native_kwargs)
         self.observation_space, self.action_space = _team_spaces(self.env)
         self._restarted = None  # obs of the copy the native env restarted at an episode's end
 

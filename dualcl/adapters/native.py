@@ -64,3 +64,12 @@ def episode_stats(ep: dict, i=None) -> dict:
     keys = ("captured", "capture_step", "collisions", "return", "min_distance", "out_of_arena", "drone_contacts")
     out = {k: ep[k].detach().cpu().numpy() for k in keys}
     return out if i is None else {k: v[i].item() for k, v in out.items()}
+
+
+def one_copy(render_mode, metadata: dict, **native_kwargs):
+    """(native env with one copy, metadata with its render fps) for the single-copy adapters;
+    ValueError for a render mode other than None / "rgb_array"."""
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
+    env = make_native(1, **native_kwargs)
+    return env, {**metadata, "render_fps": round(1.0 / env.config.dt)}

@@ -31,18 +31,15 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from dualcl.adapters.native import bounds, check_seed, episode_stats, make_native
+from dualcl.adapters.native import bounds, check_seed, episode_stats, one_copy
 
 
 class PursuitEvasionParallelEnv(ParallelEnv):
     metadata = {"name": "dualcl_pursuit_evasion_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
 
     def __init__(self, render_mode: str | None = None, **native_kwargs):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
         self.render_mode = render_mode
-        self.env = make_native(1, **native_kwargs)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.env.config.dt)}
+        self.env, self.metadata = one_copy(render_mode, self.metadata, **native_kwargs)
         self.possible_agents = [f"drone_{i}" for i in range(self.env.num_drones)]
         self.agents: list[str] = []
         low, high = bounds(self.env.observation_space)
