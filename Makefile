@@ -20,10 +20,12 @@ $(STAMP): pyproject.toml Makefile
 
 setup: $(STAMP)
 
-# The main job on a small default: one episode of 3-Central Tower with the built-in chase policy,
-# capture metrics printed, PNG + GIF written to runs/demo/.
+# The main job on a small default: one episode of 3-Central Tower with the APF heuristic (seed 1:
+# caught at step 307; seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing),
+# capture metrics printed, PNG + GIF written to runs/demo/. The trained DualCL policy replaces APF
+# here once its run is shipped (issue 9).
 run: setup
-	$(BIN)/dualcl render --scenario 3-central-tower --policy chase --seed 0 --out runs/demo
+	$(BIN)/dualcl render --scenario 3-central-tower --policy apf --seed 1 --out runs/demo
 
 test: setup
 	$(BIN)/pytest -q
