@@ -99,6 +99,18 @@ def cmd_render(args) -> int:
     return 0
 
 
+def parse_widths(text: str, option: str = "--hidden") -> list[int]:
+    """'256,128,128' -> [256, 128, 128]; every width a whole number >= 1."""
+    try:
+        widths = [int(w) for w in text.split(",")]
+    except ValueError:
+        raise ValueError(f"{option} {text}: give layer widths as whole numbers joined by commas, "
+                         "e.g. 256,128,128") from None
+    if min(widths) < 1:
+        raise ValueError(f"{option} {text}: every layer width must be >= 1")
+    return widths
+
+
 def cmd_bench(args) -> int:
     # dualcl/bench/<what>.py holds each benchmark's main(args); its options are checked here first
     from dualcl.eval.commands import check_min, check_out_file
@@ -111,6 +123,8 @@ def cmd_bench(args) -> int:
     check_min("--workers", args.workers)
     check_min("--threads", args.threads)
     check_min("--micro-batch", args.micro_batch, 0)
+    if args.hidden:
+        args.hidden = [parse_widths(h) for h in args.hidden]
     if args.json:
         check_out_file(args.json, "--json")
     return importlib.import_module(f"dualcl.bench.{args.what}").main(args)
@@ -171,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=1, help="train: data-parallel processes (one per core)")
     b.add_argument("--micro-batch", type=int, default=0,
                    help="train: env-steps per forward/backward pass (ppo.micro_batch; 0 = whole minibatch)")
+    b.add_argument("--hidden", nargs="+", default=None, metavar="W1,W2,...",
+                   help="train: actor and critic MLP widths, each setting timed side by side "
+                   "(default: the paper's 256,128,128)")
     b.set_defaults(fn=cmd_bench)
     return p
 

@@ -159,6 +159,8 @@ def test_bad_seeds(seeds, needles, capsys, no_episodes):
     (["bench", "train", "--iters", "0"], "--iters 0: must be >= 1"),
     (["bench", "sim", "--envs", "8", "0"], "--envs 0: must be >= 1"),
     (["bench", "train", "--threads", "0"], "--threads 0: must be >= 1"),
+    (["bench", "train", "--hidden", "256,128,128", "64,0"], "--hidden 64,0: every layer width must be >= 1"),
+    (["bench", "train", "--hidden", "256,x"], "--hidden 256,x: give layer widths as whole numbers"),
 ])
 def test_counts_must_be_positive(argv, needle, tmp_path, capsys, no_episodes):
     assert_refused(capsys, argv, needle)

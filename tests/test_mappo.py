@@ -164,3 +164,16 @@ def test_update_flops_per_env_step_by_hand():
     from dualcl.train.mappo import MAPPOConfig
     assert update_flops_per_env_step(MAPPOConfig(critic_input="heads")) == 12 * (4 * 2 * 67_584 + 2 * 81_408)
     assert update_flops_per_env_step(MAPPOConfig()) == 12 * (4 * 2 * 67_584 + 4 * 2 * 82_048)
+
+
+def test_bench_train_times_the_widths_it_is_given():
+    """`dualcl bench train --hidden 16,8`: the learner it times has those widths (its parameter count
+    and FLOPs by hand), and the row says which widths it timed."""
+    from dualcl.bench.train import bench_mode, mode_config, update_flops_per_env_step
+    from dualcl.env.pursuit import OBS_DIM, STATE_DIM
+    # heads critic at [64, 32]: actor 4 x 2 x (70*64 + 64*32 + 32*4), critic 2 x (124*64 + 64*32 + 32*4)
+    assert update_flops_per_env_step(mode_config("heads", [64, 32])) == 12 * (4 * 2 * 6_656 + 2 * 10_112)
+    row = bench_mode("eager", 8, 1, "cpu", hidden=[16, 8])
+    assert row["hidden"] == [16, 8]
+    assert row["parameters"] == MAPPO(mode_config("eager", [16, 8]), OBS_DIM, STATE_DIM, 4).num_parameters()
+    assert row["parameters"] < MAPPO(mode_config("eager"), OBS_DIM, STATE_DIM, 4).num_parameters()

@@ -13,7 +13,8 @@ inference), ``compile`` (torch.compile of the env step and both MLPs, fp32), ``c
 ``heads-compile`` / ``heads-compile-bf16``: heads critic + compile (of the env step, the MLPs and
 the whole PPO loss), fp32 / bf16 everywhere. ``--workers N`` runs N data-parallel processes
 (dualcl.train.parallel), ``--micro-batch`` sets ppo.micro_batch. A warm-up iteration (compilation
-included) is not timed; its seconds are reported. The median iteration is reported next to the total, because on a shared
+included) is not timed; its seconds are reported. ``--hidden 256,128,128 128,64,64`` times each
+actor/critic width side by side (issue 9: does the network's width limit the wall-clock?). The median iteration is reported next to the total, because on a shared
 machine single iterations can stall when another process takes a core.
 
 Against the machine's limit: before the rows, bf16 and fp32 matmuls of the actor's layer shapes are
@@ -50,23 +51,34 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+PAPER_HIDDEN = [256, 128, 128]
+
+
+def mode_config(mode: str, hidden: list[int] | None = None, **kw) -> MAPPOConfig:
+    """The learner settings of a mode, with actor and critic widths ``hidden`` (None: the paper's)."""
+    widths = {"actor_hidden": list(hidden), "critic_hidden": list(hidden)} if hidden else {}
+    return MAPPOConfig(**kw, **widths, **MODES[mode])
+
+
 def bench_mode(mode: str, num_envs: int, iters: int, device, workers: int = 1, threads: int = 0,
-               micro_batch: int = 0) -> dict:
-    """``workers`` > 1: data-parallel processes (dualcl.train.parallel), num_envs / workers envs each."""
+               micro_batch: int = 0, hidden: list[int] | None = None) -> dict:
+    """``workers`` > 1: data-parallel processes (dualcl.train.parallel), num_envs / workers envs each.
+    ``hidden``: actor and critic MLP widths (None: the paper's [256, 128, 128])."""
     if num_envs % workers:
         raise ValueError(f"--train-envs {num_envs} is not divisible by --workers {workers}")
-    capacity = MAPPO(MAPPOConfig(**MODES[mode]), OBS_DIM, STATE_DIM, 4).num_parameters() + 64
-    row = launch(_bench_worker, workers, (mode, num_envs, iters, str(device), threads, micro_batch),
+    capacity = MAPPO(mode_config(mode, hidden), OBS_DIM, STATE_DIM, 4).num_parameters() + 64
+    row = launch(_bench_worker, workers, (mode, num_envs, iters, str(device), threads, micro_batch, hidden),
                  capacity=capacity)
-    return {**row, "workers": workers, "micro_batch": micro_batch}
+    return {**row, "workers": workers, "micro_batch": micro_batch, "hidden": list(hidden or PAPER_HIDDEN)}
 
 
-def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, threads: int, micro_batch: int) -> dict:
+def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, threads: int, micro_batch: int,
+                  hidden: list[int] | None = None) -> dict:
     if threads or world.size > 1:
         torch.set_num_threads(threads or 1)
     device = torch.device(device)
     torch._dynamo.reset()
-    cfg = MAPPOConfig(num_envs=num_envs, micro_batch=micro_batch, **MODES[mode])
+    cfg = mode_config(mode, hidden, num_envs=num_envs, micro_batch=micro_batch)
     local = num_envs // world.size
     env = PursuitEvasionEnv(local, EnvConfig(), device, TrainingTaskSampler(device=device), seed=world.rank)
     if cfg.compile:
@@ -95,6 +107,7 @@ def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, thre
     n = num_envs * cfg.rollout_steps
     tot = [a + b for a, b in zip(roll, upd)]
     return {"mode": mode, "num_envs": num_envs, "threads": torch.get_num_threads(), "iters": iters, "warmup_s": round(warm, 2),
+            "parameters": learner.num_parameters(),
             "env_steps_per_s": n * iters / sum(tot), "env_steps_per_s_median": n / statistics.median(tot),
             "rollout_env_steps_per_s": n * iters / sum(roll), "update_env_steps_per_s": n * iters / sum(upd),
             "rollout_share": sum(roll) / sum(tot), "seconds": sum(tot)}
@@ -129,36 +142,44 @@ def main(args) -> int:
     info = {"torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
             "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(), "amx_bf16": amx,
             "load_avg_before": os.getloadavg() if hasattr(os, "getloadavg") else None,
-            "network": "actor/critic MLP [256, 128, 128] + LayerNorm", "rollout_steps": 64,
+            "network": "actor/critic MLP + LayerNorm, widths per row", "rollout_steps": 64,
             "epochs": 4, "minibatches": 16}
     from dualcl.train.precision import choose, layer_shapes
     prec = choose(layer_shapes(OBS_DIM, MAPPOConfig().actor_hidden), device)
     info["precision"] = prec
     _log(f"bench train: matmul rate at the actor's shapes: fp32 {prec['fp32_gflops']:.0f} GFLOP/s, bf16 "
          f"{prec['bf16_gflops']:.0f} GFLOP/s -> auto_precision would pick {'bf16' if prec['bf16'] else 'fp32'}")
+    widths = getattr(args, "hidden", None) or [PAPER_HIDDEN]
+    # the matmul rate at each width's actor shapes (narrow layers reach less of the machine)
+    rates = {tuple(w): prec if list(w) == PAPER_HIDDEN else choose(layer_shapes(OBS_DIM, list(w)), device)
+             for w in widths}
     rows = []
     for E in args.train_envs:
-        for m in modes:
-            _log(f"bench train: {m}, {E} envs ...")
-            r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0,
-                           args.micro_batch)
-            cfg = MAPPOConfig(**MODES[m])
-            r["update_gflops"] = r["update_env_steps_per_s"] * update_flops_per_env_step(cfg) / 1e9
-            # the whole machine's rate: the matmul rate was measured with this process's threads
-            r["matmul_gflops"] = prec["bf16_gflops" if cfg.bf16 else "fp32_gflops"]
-            r["share_of_matmul_rate"] = r["update_gflops"] / r["matmul_gflops"]
-            rows.append(r)
+        for w in widths:
+            for m in modes:
+                _log(f"bench train: {m}, {E} envs, widths {list(w)} ...")
+                r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0,
+                               args.micro_batch, list(w))
+                cfg = mode_config(m, list(w))
+                r["update_gflops"] = r["update_env_steps_per_s"] * update_flops_per_env_step(cfg) / 1e9
+                # the whole machine's rate: the matmul rate was measured with this process's threads
+                r["matmul_gflops"] = rates[tuple(w)]["bf16_gflops" if cfg.bf16 else "fp32_gflops"]
+                r["share_of_matmul_rate"] = r["update_gflops"] / r["matmul_gflops"]
+                rows.append(r)
             _log(f"  {r['env_steps_per_s']:,.0f} env-steps/s (rollout {r['rollout_env_steps_per_s']:,.0f}, "
                  f"update {r['update_env_steps_per_s']:,.0f}, rollout share {100 * r['rollout_share']:.0f}%)")
     info["load_avg_after"] = os.getloadavg() if hasattr(os, "getloadavg") else None
     print(f"matmul rate at the actor's shapes ({prec['threads']} threads): fp32 {prec['fp32_gflops']:.0f} GFLOP/s, "
           f"bf16 {prec['bf16_gflops']:.0f} GFLOP/s (x{prec['speedup']:.1f}): auto_precision picks "
           f"{'bf16' if prec['bf16'] else 'fp32'} on {prec['machine']['cpu']}")
-    print("| mode | envs | workers x threads | micro-batch | end-to-end env-steps/s | median iteration | rollout env-steps/s "
-          "| update env-steps/s | update GFLOP/s | of the matmul rate | time in rollout | warm-up s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for w in widths[1:]:
+        q = rates[tuple(w)]
+        print(f"  at widths {list(w)}: fp32 {q['fp32_gflops']:.0f} GFLOP/s, bf16 {q['bf16_gflops']:.0f} GFLOP/s")
+    print("| mode | widths | envs | workers x threads | micro-batch | end-to-end env-steps/s | median iteration "
+          "| rollout env-steps/s | update env-steps/s | update GFLOP/s | of the matmul rate | time in rollout | warm-up s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['mode']} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['micro_batch'] or 'whole'} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
+        print(f"| {r['mode']} | {','.join(map(str, r['hidden']))} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['micro_batch'] or 'whole'} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
               f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | {r['update_gflops']:.0f} | "
               f"{100 * r['share_of_matmul_rate']:.0f}% | {100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
     print(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs, AMX bf16: {amx}, "
