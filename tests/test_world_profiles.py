@@ -214,6 +214,27 @@ def test_collision_cylinder_keeps_the_drone_off_the_obstacle_and_the_floor():
     assert flags[-1][1]  # on the low obstacle's top (gap 0.0125 < 0.05): in collision
 
 
+@pytest.mark.parametrize("passes", [1, 2, 4])
+def test_contact_passes_resolve_a_chain_of_three_by_hand(passes):
+    """Three drones in a row 0.11 m apart (axes overlap 0.01 m each, less than the 0.025 m vertical
+    overlap, so pushed sideways), a fourth far away. By hand, pass 1: pair (0, 1) is pushed 0.005 m
+    each way, then (1, 2), now 0.015 m deep, 0.0075 m each way, which leaves (0, 1) 0.0075 m deep;
+    every further pass does the same at a quarter of the depth: after k passes (0, 1) is
+    0.0075 / 4^(k-1) m deep and (1, 2) just touching. Pushes are equal and opposite: the centre of
+    the row stays, heights and the fourth drone do not move, and both first overlaps are counted."""
+    from dualcl.sim.geometry import _separate
+    x = torch.tensor([[0.0, 0.11, 0.22, 0.7]])
+    y, z = torch.zeros(1, 4), torch.full((1, 4), 0.5)
+    still = tuple(torch.zeros(1, 4) for _ in range(3))
+    (px, py, pz), _, touching = _separate((x, y, z), still, 0.06, 0.0125, passes, None)
+    gaps = px[0, 1:3] - px[0, 0:2]
+    assert 0.12 - gaps[0].item() == pytest.approx(0.0075 / 4 ** (passes - 1), abs=1e-7)
+    assert 0.12 - gaps[1].item() == pytest.approx(0.0, abs=1e-7)
+    assert px[0, :3].sum().item() == pytest.approx(0.33, abs=1e-7)
+    assert torch.equal(pz, z) and torch.equal(py, y) and px[0, 3] == x[0, 3]
+    assert touching.item() == 2
+
+
 def test_drone_contact_never_lets_two_drones_overlap():
     """Drones spawned 2.5-5 cm apart in tight stacks and clusters, flown with random full rates and
     thrusts for 150 steps: after every step no pair is closer than the contact shape allows
