@@ -99,15 +99,15 @@ def cmd_render(args) -> int:
     return 0
 
 
-def parse_widths(text: str, option: str = "--hidden") -> list[int]:
-    """'256,128,128' -> [256, 128, 128]; every width a whole number >= 1."""
+def parse_widths(text: str) -> list[int]:
+    """--hidden '256,128,128' -> [256, 128, 128]; every width a whole number >= 1."""
     try:
         widths = [int(w) for w in text.split(",")]
     except ValueError:
-        raise ValueError(f"{option} {text}: give layer widths as whole numbers joined by commas, "
+        raise ValueError(f"--hidden {text}: give layer widths as whole numbers joined by commas, "
                          "e.g. 256,128,128") from None
     if min(widths) < 1:
-        raise ValueError(f"{option} {text}: every layer width must be >= 1")
+        raise ValueError(f"--hidden {text}: every layer width must be >= 1")
     return widths
 
 

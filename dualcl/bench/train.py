@@ -14,8 +14,9 @@ inference), ``compile`` (torch.compile of the env step and both MLPs, fp32), ``c
 the whole PPO loss), fp32 / bf16 everywhere. ``--workers N`` runs N data-parallel processes
 (dualcl.train.parallel), ``--micro-batch`` sets ppo.micro_batch. A warm-up iteration (compilation
 included) is not timed; its seconds are reported. ``--hidden 256,128,128 128,64,64`` times each
-actor/critic width side by side (issue 9: does the network's width limit the wall-clock?). The median iteration is reported next to the total, because on a shared
-machine single iterations can stall when another process takes a core.
+actor/critic width side by side (issue 9: does the network's width limit the wall-clock?). The
+median iteration is reported next to the total, because on a shared machine single iterations can
+stall when another process takes a core.
 
 Against the machine's limit: before the rows, bf16 and fp32 matmuls of the actor's layer shapes are
 timed (dualcl.train.precision, what ``auto_precision`` measures) and the precision it would pick is
@@ -51,7 +52,7 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-PAPER_HIDDEN = [256, 128, 128]
+PAPER_HIDDEN = MAPPOConfig().actor_hidden  # the paper's [256, 128, 128] (MAPPOConfig's default)
 
 
 def mode_config(mode: str, hidden: list[int] | None = None, **kw) -> MAPPOConfig:
@@ -145,7 +146,7 @@ def main(args) -> int:
             "network": "actor/critic MLP + LayerNorm, widths per row", "rollout_steps": 64,
             "epochs": 4, "minibatches": 16}
     from dualcl.train.precision import choose, layer_shapes
-    prec = choose(layer_shapes(OBS_DIM, MAPPOConfig().actor_hidden), device)
+    prec = choose(layer_shapes(OBS_DIM, PAPER_HIDDEN), device)
     info["precision"] = prec
     _log(f"bench train: matmul rate at the actor's shapes: fp32 {prec['fp32_gflops']:.0f} GFLOP/s, bf16 "
          f"{prec['bf16_gflops']:.0f} GFLOP/s -> auto_precision would pick {'bf16' if prec['bf16'] else 'fp32'}")
