@@ -65,6 +65,6 @@ curriculum:
   threshold: 0.98
   eval_every_frames: 2500000
   eval_episodes: 1000
-  eval_deterministic: true # the phase is judged on the mean action, as the release evaluates
+  eval_deterministic: false # the phase is judged on the sampled policy, as trained (mean action: true)
   p: 0.7
   capacity: 2000

@@ -81,3 +81,28 @@ def test_curriculum_needs_the_training_distribution(tmp_path):
     from dualcl.train.trainer import Trainer
     with pytest.raises(ValueError, match="needs task.scenario = 'train'"):
         Trainer(_cfg(task={"scenario": "empty"}), tmp_path / "x", progress=False)
+
+
+def test_resume_may_change_the_phase_judge_and_records_it(tmp_path, capsys):
+    """`--resume RUN --set curriculum.eval_deterministic=...` changes how phases are judged (not what
+    was trained): the checkpoint carries the new value, RUN/changes.csv says from which frame on, an
+    unchanged value adds no row, and a key that would make another run is still refused."""
+    import yaml
+    from dualcl.cli import main
+    from dualcl.train.trainer import train
+    run = tmp_path / "r"
+    train(_cfg(frames=PER_ITER, curriculum={"eval_deterministic": True, "threshold": 1.0}), run, progress=False)
+    assert main(["train", "--resume", str(run), "--frames", str(2 * PER_ITER), "--no-progress",
+                 "--set", "curriculum.eval_deterministic=false"]) == 0
+    rows = _rows(run / "changes.csv")
+    assert [(r["frames"], r["key"], r["old"], r["new"]) for r in rows] == [
+        (str(PER_ITER), "curriculum.eval_deterministic", "True", "False")]
+    _, meta = load_checkpoint(run)
+    assert meta["config"]["curriculum"]["eval_deterministic"] is False and meta["counters"]["frames"] == 2 * PER_ITER
+    assert main(["train", "--resume", str(run), "--frames", str(3 * PER_ITER), "--no-progress",
+                 "--set", "curriculum.eval_deterministic=false"]) == 0
+    assert len(_rows(run / "changes.csv")) == 1  # the same value again: nothing changed, nothing recorded
+    assert main(["train", "--resume", str(run), "--frames", str(4 * PER_ITER), "--no-progress",
+                 "--set", "curriculum.threshold=0.5"]) == 2
+    assert "cannot change curriculum.threshold" in capsys.readouterr().err
+    assert yaml.safe_load((run / "config.yaml").read_text())["curriculum"]["eval_deterministic"] is False

@@ -33,9 +33,33 @@ def _overrides(args) -> dict:
     return out
 
 
+#: A resumed run's changes of dualcl.train.trainer.JUDGE_KEYS go here (frames, key, old, new, UTC), so
+#: the run's record says from which frame on the new judge applied.
+CHANGES_NAME = "changes.csv"
+
+
+def record_judge_changes(run_dir: Path, saved_flat: dict, over: dict, frames: int) -> list[dict]:
+    """Append one row per JUDGE_KEYS override that differs from the saved run's value; returns them."""
+    import csv
+    import time
+    from dualcl.train.trainer import JUDGE_KEYS
+    rows = [{"frames": frames, "key": k, "old": saved_flat.get(k), "new": over[k],
+             "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+            for k in JUDGE_KEYS if k in over and over[k] != saved_flat.get(k)]
+    if rows:
+        path = Path(run_dir) / CHANGES_NAME
+        new = not path.exists()
+        with path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            if new:
+                w.writeheader()
+            w.writerows(rows)
+    return rows
+
+
 def cmd_train(args) -> int:
     from dualcl.train import checkpoint as ckpt
-    from dualcl.train.trainer import config_diff, load_config, train
+    from dualcl.train.trainer import JUDGE_KEYS, config_diff, load_config, train
     from dualcl.train.mappo import to_dict
 
     over = _overrides(args)
@@ -47,12 +71,13 @@ def cmd_train(args) -> int:
         _, meta = ckpt.load_checkpoint(run_dir)
         saved = meta["config"]
         allowed = {"frames", "device", "threads", "eval_every_frames", "eval_episodes", "final_eval_episodes",
-                   "checkpoint_minutes", "max_minutes", "eval_deterministic"}
+                   "checkpoint_minutes", "max_minutes", "eval_deterministic", *JUDGE_KEYS}
         bad = [k for k in over if k not in allowed]
         if bad:
             raise ValueError(f"--resume continues the run as configured; cannot change {', '.join(bad)} "
                              f"(start a new --run-dir instead)")
         cfg = load_config(None, {**_flatten(saved), **over})
+        saved_flat, saved_frames = _flatten(saved), meta["counters"]["frames"]
         if args.config:
             diff = config_diff(to_dict(load_config(args.config)), saved)
             if diff:
@@ -75,6 +100,8 @@ def cmd_train(args) -> int:
                              f"frames; continue it with --resume {run_dir} or pick a new --run-dir")
         resume = False
     check_train_config(cfg)
+    if resume:  # checked, so the record names only changes that take effect
+        record_judge_changes(run_dir, saved_flat, over, saved_frames)
     from dualcl.train.world import WorkerFailed
     try:
         result = train(cfg, run_dir, resume=resume, progress=not args.no_progress, launcher=args.launcher)
