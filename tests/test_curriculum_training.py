@@ -106,3 +106,43 @@ def test_resume_may_change_the_phase_judge_and_records_it(tmp_path, capsys):
                  "--set", "curriculum.threshold=0.5"]) == 2
     assert "cannot change curriculum.threshold" in capsys.readouterr().err
     assert yaml.safe_load((run / "config.yaml").read_text())["curriculum"]["eval_deterministic"] is False
+
+
+def test_two_workers_share_the_evaluations(tmp_path):
+    """With 2 workers the periodic and the phase evaluations are split (each worker plays its half
+    of the same tasks, dualcl.eval.evaluate.run_seed_shared): the numbers the run wrote are those
+    of the two halves recomputed by hand from the checkpoint (saved right after the evaluations)."""
+    from dualcl.eval.evaluate import RANK_SEED_STRIDE, run_seed_shared
+    from dualcl.train.checkpoint import load_policy
+    from dualcl.train.trainer import env_config, make_sampler, train
+    cfg = _cfg(frames=PER_ITER, workers=2, eval_every_frames=PER_ITER, eval_episodes=5, eval_seeds=[3],
+               curriculum={"threshold": 1.0})
+    train(cfg, tmp_path / "r", progress=False)
+
+    class Half:
+        size = 2
+
+        def __init__(self, rank):
+            self.rank = rank
+
+        def all_reduce_sum(self, t):
+            return t
+
+    def by_hand(sampler, episodes, seed, policy_seed):
+        parts = [run_seed_shared(lambda off: load_policy(tmp_path / "r", seed=policy_seed + off), sampler, episodes,
+                                 seed, Half(r), config=env_config(cfg)) for r in (0, 1)]
+        assert [p.episodes for p in parts] == [episodes // 2, episodes - episodes // 2]
+        return sum(p.capture_rate * p.episodes for p in parts) / episodes, \
+            sum(p.min_distance * p.episodes for p in parts) / episodes
+    ev = _rows(tmp_path / "r" / "eval.csv")[0]
+    rate, dist = by_hand(make_sampler(cfg.task, "cpu", cfg.world), 5, 3, 0)
+    assert float(ev["capture_rate"]) == round(rate, 5) and float(ev["min_distance"]) == round(dist, 5)
+    # the phase evaluation: Q_valid at phase 0's (d_c, v_e), 6 episodes, seed = policy seed = eval_seed
+    from dualcl.curriculum.intrinsic import paper_schedule
+    from dualcl.env.scenarios import TrainingTaskSampler
+    cur = _rows(tmp_path / "r" / "curriculum.csv")[0]
+    d_c, v_e = paper_schedule()[0]
+    seed = cfg.curriculum.eval_seed
+    rate, _ = by_hand(TrainingTaskSampler(d_c, v_e, layout_weighting=env_config(cfg).world.layout_weighting),
+                      6, seed, seed)
+    assert cur["phase"] == "0" and float(cur["capture_rate"]) == round(rate, 5)

@@ -191,3 +191,36 @@ def test_eval_takes_a_scenario_file(tmp_path, capsys):
                          "--json", str(path), *FAST)
     assert rc == 0 and "my-tower.yaml" in out
     assert json.loads(path.read_text())["scenarios"] == [str(scenario)]
+
+
+class _Share:
+    """One worker of a W-worker world whose all-reduce is this worker's own part (the test adds them)."""
+
+    def __init__(self, size, rank):
+        self.size, self.rank = size, rank
+
+    def all_reduce_sum(self, t):
+        return t
+
+
+def test_shared_evaluation_plays_every_task_exactly_once():
+    """run_seed_shared: the workers' shares partition the seed's tasks (7 episodes: 3 + 4, 2 + 2 + 3)
+    and their sums add up to the unshared evaluation's; one worker is run_seed itself. APF with no
+    noise makes every episode independent of who plays it, so the sums must agree to the bit."""
+    from dualcl.eval.evaluate import SUM_FIELDS, run_seed, run_seed_shared
+    from dualcl.train.trainer import make_sampler
+    from dualcl.train.trainer import TaskConfig
+    sampler = make_sampler(TaskConfig(scenario="train", catch_radius=0.3, evader_speed=2.4), "cpu")
+    apf, cfg = make_heuristic("apf"), EnvConfig(episode_length=60)
+    whole = run_seed(apf, sampler, 7, seed=11, config=cfg)
+    assert 0 < whole.capture_rate < 1  # a mix of outcomes, so a lost or doubled episode shows
+    alone = run_seed_shared(lambda off: apf, sampler, 7, 11, _Share(1, 0), config=cfg)
+    assert {**vars(alone), "wall_s": 0} == {**vars(whole), "wall_s": 0}
+    for size, counts in ((2, [3, 4]), (3, [2, 2, 3])):
+        parts = [run_seed_shared(lambda off: apf, sampler, 7, 11, _Share(size, r), config=cfg) for r in range(size)]
+        assert [p.episodes for p in parts] == counts
+        for name in SUM_FIELDS[1:]:
+            field = {"captured": "capture_rate", "capture_step": "capture_timestep", "collided": "collision_rate",
+                     "out_of_arena": "out_of_arena_rate"}.get(name, name)
+            total = sum(getattr(p, field) * p.episodes for p in parts)
+            assert abs(total - getattr(whole, field) * 7) < 1e-9, name

@@ -43,23 +43,69 @@ def run_seed(policy, sampler, episodes: int, seed: int, device: torch.device | s
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     start = time.perf_counter()
+    tasks = sampler.sample(episodes, torch.Generator(device=torch.device(device)).manual_seed(seed))
+    sums = episode_sums(play_tasks(policy, tasks, seed, device, config, progress))
+    return seed_result(seed, sums, time.perf_counter() - start)
+
+
+#: Worker r of a shared evaluation seeds its policy noise and env generator with seed + r * this (rank 0
+#: with the seed itself), far from the next evaluations' seeds (seed + 1, + 2, ...).
+RANK_SEED_STRIDE = 1_000_003
+
+
+def run_seed_shared(policy_for, sampler, episodes: int, seed: int, world, device: torch.device | str = "cpu",
+                    config: EnvConfig | None = None) -> SeedResult:
+    """run_seed shared by data-parallel workers (collective: every worker of ``world`` calls it;
+    ``world`` has ``size``, ``rank`` and ``all_reduce_sum``, dualcl.train.parallel.World). Every worker
+    draws the same ``episodes`` tasks from ``seed`` and plays its contiguous share, with the policy
+    ``policy_for(offset)`` and env seed ``seed + offset``, offset = rank * RANK_SEED_STRIDE; the sums
+    are added. With one worker this is run_seed's result (policy_for(0) being its policy); with W
+    workers the policy noise and env draws, hence the number, depend on W."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    start = time.perf_counter()
     device = torch.device(device)
-    generator = torch.Generator(device=device).manual_seed(seed)
-    # the env's own generator (domain-randomisation draws, observation noise) is seeded per seed too
-    env = PursuitEvasionEnv(episodes, config, device=device, seed=seed)
-    obs, _ = env.reset(sampler.sample(episodes, generator))
+    tasks = sampler.sample(episodes, torch.Generator(device=device).manual_seed(seed))
+    lo, hi = world.rank * episodes // world.size, (world.rank + 1) * episodes // world.size
+    sums = torch.zeros(len(SUM_FIELDS), dtype=torch.float64)
+    if hi > lo:
+        offset = world.rank * RANK_SEED_STRIDE
+        sums = episode_sums(play_tasks(policy_for(offset), tasks[lo:hi], seed + offset, device, config))
+    return seed_result(seed, world.all_reduce_sum(sums), time.perf_counter() - start)
+
+
+def play_tasks(policy, tasks, env_seed: int, device: torch.device | str = "cpu", config: EnvConfig | None = None,
+               progress: tqdm | None = None) -> dict:
+    """Play one episode of each task row, all in parallel, for T steps; the env's episode record."""
+    # the env's own generator (domain-randomisation draws, observation noise) is seeded too
+    env = PursuitEvasionEnv(tasks.num_envs, config, device=torch.device(device), seed=env_seed)
+    obs, _ = env.reset(tasks)
     with torch.no_grad():
         for _ in range(env.config.episode_length):
             out = env.step(policy(obs))
             obs = out.obs
             if progress is not None:
-                progress.update(episodes)
-    ep = out.info["episode"]
-    return SeedResult(seed, episodes, ep["captured"].float().mean().item(),
-                      ep["capture_step"].float().mean().item(), (ep["collisions"] > 0).float().mean().item(),
-                      ep["collisions"].mean().item(), ep["min_distance"].mean().item(),
-                      ep["out_of_arena"].float().mean().item(), ep["drone_contacts"].mean().item(),
-                      time.perf_counter() - start)
+                progress.update(tasks.num_envs)
+    return out.info["episode"]
+
+
+#: The per-episode sums a SeedResult is made of; summed over workers when an evaluation is split.
+SUM_FIELDS = ("episodes", "captured", "capture_step", "collided", "collisions", "min_distance", "out_of_arena",
+              "drone_contacts")
+
+
+def episode_sums(ep: dict) -> torch.Tensor:
+    """float64 [len(SUM_FIELDS)] on the CPU: episode count and per-episode sums of the record."""
+    parts = [ep["captured"].float(), ep["capture_step"].float(), (ep["collisions"] > 0).float(),
+             ep["collisions"].float(), ep["min_distance"].float(), ep["out_of_arena"].float(),
+             ep["drone_contacts"].float()]
+    return torch.stack([torch.tensor(float(parts[0].numel()))] + [x.double().sum().cpu() for x in parts]).double()
+
+
+def seed_result(seed: int, sums: torch.Tensor, wall_s: float) -> SeedResult:
+    n = int(sums[0])
+    mean = [float(v) / n for v in sums[1:]]
+    return SeedResult(seed, n, *mean, wall_s)
 
 
 def summarise(results: list[SeedResult]) -> dict:

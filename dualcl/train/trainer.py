@@ -53,6 +53,7 @@ import yaml
 from tqdm import tqdm
 
 from dualcl.env.profiles import WorldConfig
+from dualcl.eval.evaluate import evaluate, run_seed_shared, summarise
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv, RewardConfig
 from dualcl.train import checkpoint as ckpt
 from dualcl.train import lock as run_lock
@@ -475,19 +476,34 @@ class Trainer:
             self.last_train = {"capture_rate": float(tot[1] / n), "return": float(tot[2] / n)}
         return float(tot[3] / self.world.size)
 
-    def evaluate(self, episodes: int, seeds, label: str = "eval") -> dict:
-        from dualcl.eval.evaluate import evaluate
+    def evaluate(self, episodes: int, seeds, label: str = "eval", split: bool = False) -> dict:
+        """The policy on the task distribution, evaluate()'s result. ``split`` (collective: every
+        worker calls it): each worker plays its share of every seed's episodes, the sums are added."""
+        if split:
+            per_seed = [self._split_eval(make_sampler(self.cfg.task, self.device, self.cfg.world), episodes, seed,
+                                         self.cfg.eval_deterministic, 0) for seed in seeds]
+            return {"per_seed": [dataclasses.asdict(r) for r in per_seed], "summary": summarise(per_seed)}
         policy = self.eval_policy(self.cfg.eval_deterministic)
         threads = torch.get_num_threads()
-        if self.world.size > 1:  # the other workers wait (blocked, not spinning): use their cores
+        if self.world.size > 1:  # (the final evaluation: the other workers have finished, use their cores)
             torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
         try:
-            result = evaluate(policy, make_sampler(self.cfg.task, self.device, self.cfg.world), episodes, tuple(seeds), self.device,
-                              env_config(self.cfg), progress=False, label=label)
+            result = evaluate(policy, make_sampler(self.cfg.task, self.device, self.cfg.world), episodes, tuple(seeds),
+                              self.device, env_config(self.cfg), progress=False, label=label)
         finally:
             torch.set_num_threads(threads)
-        self.learner.actor.train()
+            self.learner.actor.train()
         return result
+
+    def _split_eval(self, sampler, episodes: int, seed: int, deterministic: bool, policy_seed: int):
+        """One seed of an evaluation shared by the workers (collective; dualcl.eval.evaluate.run_seed_shared).
+        Why split: a worker waiting in a collective spins (gloo: ~90 % of a core, measured), so rank 0
+        evaluating alone got one of the two cores; split, both play."""
+        try:
+            return run_seed_shared(lambda offset: self.eval_policy(deterministic, seed=policy_seed + offset), sampler,
+                                   episodes, seed, self.world, self.device, env_config(self.cfg))
+        finally:
+            self.learner.actor.train()
 
     def eval_policy(self, deterministic: bool, seed: int = 0):
         """The learner's actor as an evaluation policy (CTBR actions): TrainedPolicy, or for
@@ -502,23 +518,12 @@ class Trainer:
     def curriculum_step(self) -> dict | None:
         """Collective: rank 0 evaluates the phase, every worker applies the same capture rate."""
         cfg, c = self.cfg, self.counters
-        rate = torch.zeros(1, dtype=torch.float64)
-        if self.world.is_main:
-            from dualcl.eval.evaluate import evaluate
-            policy = self.eval_policy(cfg.curriculum.eval_deterministic, seed=cfg.curriculum.eval_seed + c["curriculum_evals"])
-            sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
-            threads = torch.get_num_threads()
-            if self.world.size > 1:
-                torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
-            try:
-                res = evaluate(policy, sampler, cfg.curriculum.eval_episodes,
-                               (cfg.curriculum.eval_seed + c["curriculum_evals"],), self.device, env_config(cfg),
-                               progress=False, label="curriculum eval")
-            finally:
-                torch.set_num_threads(threads)
-            self.learner.actor.train()
-            rate[0] = res["summary"]["capture_rate"]["mean"]
-        rate = float(self.world.all_reduce_sum(rate)[0])
+        seed = cfg.curriculum.eval_seed + c["curriculum_evals"]
+        sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
+        # float32 as the unsplit evaluation's mean was, so a 1-worker run's phases are unchanged
+        rate = float(torch.tensor(self._split_eval(sampler, cfg.curriculum.eval_episodes, seed,
+                                                   cfg.curriculum.eval_deterministic, seed).capture_rate,
+                                  dtype=torch.float32))
         before = self.curriculum.stats()
         advanced = self.curriculum.observe_eval(rate)
         c["curriculum_evals"] += 1
@@ -592,6 +597,10 @@ class Trainer:
                         c["frames"] >= c["next_curriculum_eval_frames"]:
                     crow = self.curriculum_step()  # (collective: every worker takes part)
                     c["wall_s"] = wall0 + time.monotonic() - start
+                res = None
+                if cfg.eval_every_frames > 0 and c["frames"] >= c["next_eval_frames"]:
+                    res = self.evaluate(cfg.eval_episodes, cfg.eval_seeds, split=True)["summary"]  # (collective)
+                    c["next_eval_frames"] += cfg.eval_every_frames
                 if not main:
                     continue
                 if crow is not None:
@@ -620,9 +629,7 @@ class Trainer:
                                 eval=f"{c['last_curriculum_rate']:.3f}", archive=f"{cur['archive_size']}"
                                 f" ({100 * cur['archive_share']:.0f}%)")
                 bar.set_postfix(**post, refresh=False)
-                if cfg.eval_every_frames > 0 and c["frames"] >= c["next_eval_frames"]:
-                    res = self.evaluate(cfg.eval_episodes, cfg.eval_seeds)["summary"]
-                    c["next_eval_frames"] += cfg.eval_every_frames
+                if res is not None:
                     c["wall_s"] = wall0 + time.monotonic() - start
                     erow = {"update": c["updates"], "frames": c["frames"], "wall_s": round(c["wall_s"], 2),
                             **{k: round(v["mean"], 5) for k, v in res.items()}}
