@@ -146,3 +146,30 @@ def test_two_workers_share_the_evaluations(tmp_path):
     rate, _ = by_hand(TrainingTaskSampler(d_c, v_e, layout_weighting=env_config(cfg).world.layout_weighting),
                       6, seed, seed)
     assert cur["phase"] == "0" and float(cur["capture_rate"]) == round(rate, 5)
+
+
+def test_table_rows_of_a_run_sampled_and_mean_with_the_papers_row(tmp_path):
+    """`dualcl experiment table --methods RUN RUN:mean`: the suffix plays the mean action, and a trained
+    run's paper cells are those of its method, read from its checkpoint (curriculum.kind dualcl ->
+    the paper's DualCL row, 0.934 (0.019) on 1-Central Tower)."""
+    from dualcl.eval.experiments import load_policy_spec, method_of_meta, table_markdown
+    from dualcl.train.trainer import train
+    run = tmp_path / "r"
+    train(_cfg(frames=PER_ITER), run, progress=False)
+    sampled, info_s = load_policy_spec(str(run))
+    mean, info_m = load_policy_spec(f"{run}:mean")
+    assert (sampled.deterministic, info_s["actions"], info_s["method"]) == (False, "sampled", "dualcl")
+    assert (mean.deterministic, info_m["actions"], info_m["spec"]) == (True, "mean", f"{run}:mean")
+    with pytest.raises(ValueError, match="'apf:mean'.*applies to trained policies"):
+        load_policy_spec("apf:mean")
+    assert [method_of_meta({"config": c}) for c in ({"policy": "dacoop"}, {"curriculum": {"kind": "intrinsic"}},
+                                                     {"curriculum": {"kind": "external"}}, {})] == \
+        ["dacoop", "mappo+intrinsic", "mappo+external", "mappo"]
+    cell = {"capture_rate": {"text": "0.500 (0.010)"}, "capture_timestep": {"text": "600.0 (5.0)"},
+            "collision_rate": {"text": "0.100 (0.000)"}}
+    methods = [str(run), f"{run}:mean", "apf"]
+    md = table_markdown({"methods": methods, "scenarios": ["1-central-tower"],
+                         "policies": {str(run): info_s, f"{run}:mean": info_m, "apf": {"kind": "heuristic"}},
+                         "results": {m: {"1-central-tower": cell} for m in methods}})
+    rate_row = next(line for line in md.splitlines() if "capture rate" in line)
+    assert rate_row.count("0.934 (0.019)") == 2 and rate_row.count("0.013 (0.005)") == 1  # DualCL x2, APF

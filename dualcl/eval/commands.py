@@ -487,7 +487,8 @@ def cmd_experiment(args) -> int:
                            config, weights, progress=not args.no_progress,
                            allow_profile_mismatch=args.allow_profile_mismatch)
         body = table_markdown(result)
-        title = "Table I (heuristic rows): d_c = 0.12, v_e = 2.4"
+        trained = any(r.get("kind") == "checkpoint" for r in result["policies"].values())
+        title = f"Table I{'' if trained else ' (heuristic rows)'}: d_c = 0.12, v_e = 2.4"
         png = None
     else:
         kind = "radius" if args.what == "sweep-radius" else "speed"

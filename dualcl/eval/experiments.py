@@ -129,6 +129,11 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     ``allow_profile_mismatch``; it plays its sampled actions, or the mean with ``deterministic``."""
     params = dict(params or {})
     world = (config or EnvConfig()).world
+    spec, mean_suffix = split_mean_suffix(spec)
+    deterministic = deterministic or mean_suffix
+    if mean_suffix and (spec in HEURISTIC_CLASSES or spec in BUILTIN_POLICIES):
+        raise ValueError(f"policy {spec + MEAN_SUFFIX!r}: {MEAN_SUFFIX} (play the mean action) applies to trained "
+                         f"policies (a run folder or checkpoint), not to the built-in {spec!r}")
     if spec in HEURISTIC_CLASSES:
         policy = make_heuristic(spec, weights_file=weights_file, world=world, **params)
         if weights_file == "default":
@@ -157,14 +162,38 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     check_observation_layout(policy, spec, device)
     trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
     check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
-    info = {"spec": spec, "kind": "checkpoint", "class": type(policy).__name__,
-            "path": _display_path(spec), "trained_in_profile": trained_in,
+    info = {"spec": spec + (MEAN_SUFFIX if deterministic else ""), "kind": "checkpoint",
+            "class": type(policy).__name__, "path": _display_path(spec), "trained_in_profile": trained_in,
+            "method": method_of_meta(getattr(policy, "meta", None) or {}),
             "actions": "mean" if deterministic else "sampled"}
     if hasattr(policy, "dacoop"):  # DACOOP: the grid index is sampled, or the most probable one
         info.update(actions="most probable index" if deterministic else "sampled index",
                     dacoop_grid={"mu": list(policy.dacoop.mu), "lam": list(policy.dacoop.lam)},
                     apf_weights=_jsonable(policy.apf.weights()))
     return policy, info
+
+
+#: A trained policy's spec with this suffix plays its mean action (``runs/dualcl-s0:mean``), so one
+#: table can hold a run's sampled and its mean-action rows.
+MEAN_SUFFIX = ":mean"
+
+
+def split_mean_suffix(spec: str) -> tuple[str, bool]:
+    """(spec without MEAN_SUFFIX, whether it had it)."""
+    if spec.endswith(MEAN_SUFFIX) and len(spec) > len(MEAN_SUFFIX):
+        return spec[: -len(MEAN_SUFFIX)], True
+    return spec, False
+
+
+def method_of_meta(meta: dict) -> str | None:
+    """Which of the paper's learners a checkpoint is, from its training config (the key of
+    PAPER_TABLE_I / PAPER_FIG5's rows): dacoop, mappo, mappo+intrinsic, mappo+external, dualcl."""
+    cfg = meta.get("config") or {}
+    if cfg.get("policy") == "dacoop":
+        return "dacoop"
+    kind = (cfg.get("curriculum") or {}).get("kind", "none")
+    return {"none": "mappo", "intrinsic": "mappo+intrinsic", "external": "mappo+external",
+            "dualcl": "dualcl"}.get(kind)
 
 
 def _dacoop_policy(spec: str, device, world, deterministic: bool):
@@ -301,7 +330,9 @@ def table_markdown(result: dict) -> str:
             cells = []
             for m in methods:
                 ours = result["results"][m][s][metric]["text"]
-                paper = _paper_text(s, m, metric) if metric != "collision_rate" else "—"
+                # a trained run's paper row is its method (its checkpoint's config); a heuristic's its name
+                method = (result.get("policies", {}).get(m) or {}).get("method") or m
+                paper = _paper_text(s, method, metric) if metric != "collision_rate" else "—"
                 cells += [ours, paper]
             lines.append(f"| {s} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
