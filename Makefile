@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench clean
+.PHONY: setup run test bench results-dualcl clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,18 @@ test: setup
 
 bench: setup
 	$(BIN)/dualcl bench sim --envs 256 1024 4096 --compile --json runs/bench/sim.json
+
+# Every DualCL result of issue 9 from a trained run (RUN=...; ~1-2 h on a 2-core CPU): Table I with the
+# heuristics and both the sampled and the mean-action policy (Empty included), Fig. 5 by obstacle
+# count, the two Fig. 4 sweeps with the learned lines, Fig. 6's behaviour measures against APF.
+RUN ?= runs/dualcl-s0
+RESULTS ?= docs/results/dualcl-results
+results-dualcl: setup
+	$(BIN)/dualcl experiment table --methods angelani janosov apf $(RUN) $(RUN):mean --out $(RESULTS)
+	$(BIN)/dualcl experiment obstacles --methods $(RUN) $(RUN):mean --out $(RESULTS)
+	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf $(RUN) --out $(RESULTS)
+	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf $(RUN) --out $(RESULTS)
+	$(BIN)/dualcl behaviour --policy $(RUN) --episodes 1000 --label dualcl --compare docs/results/behaviour-apf.json
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
