@@ -36,13 +36,14 @@ bench: setup
 # Every DualCL result of issue 9 from a trained run (RUN=...; ~1-2 h on a 2-core CPU): Table I with the
 # heuristics and both the sampled and the mean-action policy (Empty included), Fig. 5 by obstacle
 # count, the two Fig. 4 sweeps with the learned lines, Fig. 6's behaviour measures against APF.
+# --compile: the env step compiled (same statistics as eager, not the same episodes; README).
 RUN ?= runs/dualcl-s0
 RESULTS ?= docs/results/dualcl-results
 results-dualcl: setup
-	$(BIN)/dualcl experiment table --methods angelani janosov apf $(RUN) $(RUN):mean --out $(RESULTS)
-	$(BIN)/dualcl experiment obstacles --methods $(RUN) $(RUN):mean --out $(RESULTS)
-	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf $(RUN) --out $(RESULTS)
-	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf $(RUN) --out $(RESULTS)
+	$(BIN)/dualcl experiment table --methods angelani janosov apf $(RUN) $(RUN):mean --out $(RESULTS) --compile
+	$(BIN)/dualcl experiment obstacles --methods $(RUN) $(RUN):mean --out $(RESULTS) --compile
+	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf $(RUN) --out $(RESULTS) --compile
+	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf $(RUN) --out $(RESULTS) --compile
 	$(BIN)/dualcl behaviour --policy $(RUN) --episodes 1000 --label dualcl --compare docs/results/behaviour-apf.json
 
 clean:

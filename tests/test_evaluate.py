@@ -224,3 +224,13 @@ def test_shared_evaluation_plays_every_task_exactly_once():
                      "out_of_arena": "out_of_arena_rate"}.get(name, name)
             total = sum(getattr(p, field) * p.episodes for p in parts)
             assert abs(total - getattr(whole, field) * 7) < 1e-9, name
+
+
+def test_eval_record_says_whether_the_env_was_compiled_and_robustness_refuses_it(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--policy", "hover", "--scenario", "empty", "--episodes", "2", "--seeds", "0",
+                 "--steps", "3", "--no-progress", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["params"]["compile_env"] is False
+    assert main(["experiment", "robustness", "--methods", "apf", "--episodes", "2", "--seeds", "0", "--steps", "3",
+                 "--compile", "--no-progress", "--out", str(tmp_path / "rob")]) == 2
+    assert "--compile: not for robustness" in capsys.readouterr().err

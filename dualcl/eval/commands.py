@@ -119,6 +119,11 @@ def _common(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the env step (the step training runs): ~30-150 s once, then the env's "
+                        "part of each step ~6x faster; pays on long evaluations (Table I, sweeps). Same "
+                        "statistics, not the same episodes: float rounding differs and the chase amplifies "
+                        "it (APF, 3-Central Tower, 400 tasks: 102 changed outcome, 50 one way, 52 the other)")
     _profile_args(p)
 
 
@@ -248,7 +253,8 @@ def cmd_eval(args) -> int:
                                    args.seeds, device, config, _weights_file(args.weights),
                                    _parse_params(args.param), progress=not args.no_progress,
                                    allow_profile_mismatch=args.allow_profile_mismatch,
-                                   deterministic=args.deterministic, on_scenario=keep)
+                                   deterministic=args.deterministic, on_scenario=keep,
+                                   compile_env=args.compile)
     except Interrupted:
         import sys
         done = list(finished.get("results", {}))
@@ -346,7 +352,7 @@ def cmd_tune(args) -> int:
     check_plausible(TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED,
                     make_sampler(TRAINING, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, device, config))
     result = tune(args.policy, grid, args.episodes, args.seeds, device, config,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, compile_env=args.compile)
     from dualcl.eval.experiments import _display_path
     command = _command("tune", args, f"--policy {args.policy}", *(f"--grid {g}" for g in (args.grid or [])),
                        f"--out {_display_path(args.out)}", f"--record {args.record}")
@@ -391,6 +397,8 @@ def _command(sub: str, args, *parts) -> str:
         extra.append(f"--device {args.device}")
     if args.threads:
         extra.append(f"--threads {args.threads}")
+    if getattr(args, "compile", False):
+        extra.append("--compile")
     if args.profile != "release":
         extra.append(f"--profile {args.profile}")
     extra += [f"--world {w}" for w in getattr(args, "world", None) or []]
@@ -465,7 +473,8 @@ def cmd_experiment(args) -> int:
             parts.append(f"--out {args.out}")
         command = _command("experiment", args, *parts)
         result = run_table(args.methods, OBSTACLE_SCENARIOS, args.episodes, args.seeds, device, config, weights,
-                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch)
+                           progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch,
+                           compile_env=args.compile)
         from dualcl.eval.experiments import PAPER_FIG5
         result["experiment"], result["paper"] = "obstacles", {m: list(v) for m, v in PAPER_FIG5.items()}
         png = plot_obstacles(result, out / f"{name}.png")
@@ -485,7 +494,7 @@ def cmd_experiment(args) -> int:
         from dualcl.eval.experiments import TABLE_SCENARIOS
         result = run_table(args.methods, args.scenarios or TABLE_SCENARIOS, args.episodes, args.seeds, device,
                            config, weights, progress=not args.no_progress,
-                           allow_profile_mismatch=args.allow_profile_mismatch)
+                           allow_profile_mismatch=args.allow_profile_mismatch, compile_env=args.compile)
         body = table_markdown(result)
         trained = any(r.get("kind") == "checkpoint" for r in result["policies"].values())
         title = f"Table I{'' if trained else ' (heuristic rows)'}: d_c = 0.12, v_e = 2.4"
@@ -499,7 +508,7 @@ def cmd_experiment(args) -> int:
         command = _command("experiment", args, *parts)
         result = run_sweep(kind, args.methods, args.values, args.episodes, args.seeds, "empty", device, config,
                            weights, progress=not args.no_progress,
-                           allow_profile_mismatch=args.allow_profile_mismatch)
+                           allow_profile_mismatch=args.allow_profile_mismatch, compile_env=args.compile)
         png = plot_sweep(result, out / f"{name}.png")
         body = sweep_markdown(result) + f"\n![{name}]({png.name})\n"
         fixed = ", ".join(f"{k} = {v:g}" for k, v in result["fixed"].items())

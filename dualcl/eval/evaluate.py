@@ -38,13 +38,14 @@ class SeedResult:
 
 
 def run_seed(policy, sampler, episodes: int, seed: int, device: torch.device | str = "cpu",
-             config: EnvConfig | None = None, progress: tqdm | None = None) -> SeedResult:
-    """Play ``episodes`` episodes of tasks drawn from ``sampler`` with ``seed``, all in parallel."""
+             config: EnvConfig | None = None, progress: tqdm | None = None, compile_env: bool = False) -> SeedResult:
+    """Play ``episodes`` episodes of tasks drawn from ``sampler`` with ``seed``, all in parallel
+    (``compile_env``: the env step through torch.compile, see play_tasks)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     start = time.perf_counter()
     tasks = sampler.sample(episodes, torch.Generator(device=torch.device(device)).manual_seed(seed))
-    sums = episode_sums(play_tasks(policy, tasks, seed, device, config, progress))
+    sums = episode_sums(play_tasks(policy, tasks, seed, device, config, progress, compile_env))
     return seed_result(seed, sums, time.perf_counter() - start)
 
 
@@ -75,10 +76,19 @@ def run_seed_shared(policy_for, sampler, episodes: int, seed: int, world, device
 
 
 def play_tasks(policy, tasks, env_seed: int, device: torch.device | str = "cpu", config: EnvConfig | None = None,
-               progress: tqdm | None = None) -> dict:
-    """Play one episode of each task row, all in parallel, for T steps; the env's episode record."""
+               progress: tqdm | None = None, compile_env: bool = False) -> dict:
+    """Play one episode of each task row, all in parallel, for T steps; the env's episode record.
+    ``compile_env``: the step through torch.compile (the step training runs; tests/test_compiled_env.py
+    holds it to the eager step): compiles once per process (~30-150 s on 2 cores), then the env's
+    part of a step is ~6x faster at 1000 envs (1.6 against 10.7 ms, Intel Xeon, under load), so it
+    pays on long evaluations (Table I: 18 x 800 steps per method). The statistics agree, single
+    episodes do not: one step agrees to 1e-5, but over 800 steps the pursuit amplifies the different
+    float rounding (APF on 400 tasks of 3-Central Tower: capture rate 0.695 eager, 0.700 compiled;
+    102 episodes changed outcome, 50 one way and 52 the other). Published numbers say which ran."""
     # the env's own generator (domain-randomisation draws, observation noise) is seeded too
     env = PursuitEvasionEnv(tasks.num_envs, config, device=torch.device(device), seed=env_seed)
+    if compile_env:
+        env.compile()
     obs, _ = env.reset(tasks)
     with torch.no_grad():
         for _ in range(env.config.episode_length):
@@ -121,7 +131,8 @@ def summarise(results: list[SeedResult]) -> dict:
 
 
 def evaluate(policy, sampler, episodes: int = 1000, seeds=(0, 1, 2), device: torch.device | str = "cpu",
-             config: EnvConfig | None = None, progress: bool = True, label: str = "eval") -> dict:
+             config: EnvConfig | None = None, progress: bool = True, label: str = "eval",
+             compile_env: bool = False) -> dict:
     """Evaluate ``policy`` on tasks from ``sampler`` for each seed; returns per-seed results and
     the summary. The progress bar counts episodes (all of a seed's episodes run in parallel, so
     it advances by episodes / T per step) and shows the seed being played."""
@@ -135,7 +146,7 @@ def evaluate(policy, sampler, episodes: int = 1000, seeds=(0, 1, 2), device: tor
         for k, seed in enumerate(seeds):
             bar.set_postfix_str(f"seed {seed} ({k + 1}/{len(seeds)})")
             per_seed.append(run_seed(policy, sampler, episodes, seed, device, config,
-                                     _EpisodeCounter(bar, episodes / steps)))
+                                     _EpisodeCounter(bar, episodes / steps), compile_env))
             bar.n = (k + 1) * episodes  # exact, whatever rounding the fractional updates made
             bar.refresh()
     return {"per_seed": [asdict(r) for r in per_seed], "summary": summarise(per_seed)}

@@ -241,7 +241,7 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
                   device: torch.device | str = "cpu", config: EnvConfig | None = None,
                   weights_file="default", params: dict | None = None, progress: bool = True,
                   policy=None, policy_info: dict | None = None, allow_profile_mismatch: bool = False,
-                  deterministic: bool = False, on_scenario=None) -> dict:
+                  deterministic: bool = False, on_scenario=None, compile_env: bool = False) -> dict:
     """``dualcl eval``: one policy on one or more scenarios; the full JSON record. ``on_scenario``
     (optional) is called with the record so far after each finished scenario (the CLI writes it to
     disk there, so an interrupted evaluation keeps what it finished)."""
@@ -256,13 +256,14 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
         return {"policy": policy_info, "scenarios": [str(s) for s in scenarios],
                 "params": {"catch_radius": catch_radius, "evader_speed": evader_speed, "episodes": episodes,
                            "seeds": list(seeds), "episode_length": config.episode_length,
-                           "profile": config.world.profile, "env_config": env_config_dict(config)},
+                           "profile": config.world.profile, "env_config": env_config_dict(config),
+                           "compile_env": compile_env},
                 "results": results, "wall_s": time.perf_counter() - start, **run_metadata(device)}
     for name in scenarios:
         sampler = make_sampler(name, catch_radius, evader_speed, device, config)
         t0 = time.perf_counter()
         r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
-                     label=f"{spec} / {name}")
+                     label=f"{spec} / {name}", compile_env=compile_env)
         r["wall_s"] = time.perf_counter() - t0
         # what was played: a scenario file's catch_radius / evader_speed win over the arguments
         r["catch_radius"], r["evader_speed"] = float(sampler.catch_radius), float(sampler.evader_speed)
@@ -295,12 +296,12 @@ def obstacles_markdown(result: dict) -> str:
 # ---------------------------------------------------------------------- Table I
 def run_table(methods=HEURISTIC_METHODS, scenarios=TABLE_SCENARIOS, episodes: int = 1000, seeds=(0, 1, 2),
               device: torch.device | str = "cpu", config: EnvConfig | None = None, weights_file="default",
-              progress: bool = True, allow_profile_mismatch: bool = False) -> dict:
+              progress: bool = True, allow_profile_mismatch: bool = False, compile_env: bool = False) -> dict:
     """Every method on every scenario at d_c = 0.12, v_e = 2.4."""
     start = time.perf_counter()
     runs = {m: evaluate_spec(m, scenarios, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, episodes, seeds, device,
                              config, weights_file, None, progress,
-                             allow_profile_mismatch=allow_profile_mismatch) for m in methods}
+                             allow_profile_mismatch=allow_profile_mismatch, compile_env=compile_env) for m in methods}
     return {"experiment": "table", "methods": list(methods), "scenarios": list(scenarios),
             "params": next(iter(runs.values()))["params"],
             "policies": {m: r["policy"] for m, r in runs.items()},
@@ -341,7 +342,8 @@ def table_markdown(result: dict) -> str:
 # ---------------------------------------------------------------------- Fig. 4 sweeps
 def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int = 1000, seeds=(0, 1, 2),
               scenario: str = "empty", device: torch.device | str = "cpu", config: EnvConfig | None = None,
-              weights_file="default", progress: bool = True, allow_profile_mismatch: bool = False) -> dict:
+              weights_file="default", progress: bool = True, allow_profile_mismatch: bool = False,
+              compile_env: bool = False) -> dict:
     """Capture rate and timestep against d_c (kind "radius", v_e = 2.4) or v_e (kind "speed",
     d_c = 0.2), one line per method."""
     if kind not in SWEEP_FIXED:
@@ -363,14 +365,15 @@ def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int =
             sampler = make_sampler(scenario, d_c, v_e, device, config)
             t0 = time.perf_counter()
             r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
-                         label=f"{m} d_c={d_c:.3g} v_e={v_e:.3g}")
+                         label=f"{m} d_c={d_c:.3g} v_e={v_e:.3g}", compile_env=compile_env)
             points.append({"value": v, "catch_radius": d_c, "evader_speed": v_e, "summary": r["summary"],
                            "per_seed": r["per_seed"], "wall_s": time.perf_counter() - t0})
         out[m] = points
     return {"experiment": f"sweep-{kind}", "kind": kind, "scenario": scenario, "methods": list(methods),
             "values": values, "fixed": {fixed_name: fixed_value}, "policies": policies,
             "params": {"episodes": episodes, "seeds": list(seeds), "episode_length": config.episode_length,
-                       "profile": config.world.profile, "env_config": env_config_dict(config)},
+                       "profile": config.world.profile, "env_config": env_config_dict(config),
+                       "compile_env": compile_env},
             "results": out, "wall_s": time.perf_counter() - start, **run_metadata(device)}
 
 
@@ -396,7 +399,8 @@ def grid_points(grid: dict[str, list[float]]) -> list[dict[str, float]]:
 
 def tune(name: str, grid: dict[str, list[float]] | None = None, episodes: int = 500, seeds=(100,),
          device: torch.device | str = "cpu", config: EnvConfig | None = None, progress: bool = True,
-         catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED) -> dict:
+         catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,
+         compile_env: bool = False) -> dict:
     """Grid-search a heuristic's weights on the training distribution.
 
     Every grid point starts from the dataclass defaults (not from a tuned file), so a search is
@@ -421,7 +425,7 @@ def tune(name: str, grid: dict[str, list[float]] | None = None, episodes: int = 
         policy: HeuristicPolicy = make_heuristic(name, weights_file=None, world=config.world, **combo)
         t0 = time.perf_counter()
         r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
-                     label=f"tune {name} {k + 1}/{len(combos)}")
+                     label=f"tune {name} {k + 1}/{len(combos)}", compile_env=compile_env)
         s = r["summary"]
         points.append({"params": combo, "capture_rate": s["capture_rate"]["mean"],
                        "capture_timestep": s["capture_timestep"]["mean"],

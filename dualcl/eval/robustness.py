@@ -136,6 +136,9 @@ def cmd_robustness(args) -> int:
         raise ValueError(f"--scenarios: robustness plays one scenario, got {len(args.scenarios)}")
     check_task_values(args.catch_radius, args.evader_speed)
     check_out_dir(args.out, "--out")
+    if getattr(args, "compile", False):
+        raise ValueError("--compile: not for robustness (every perturbation changes the world the step is "
+                         "compiled for, so each would compile anew); run it without --compile")
     scenario = args.scenarios[0] if args.scenarios else None
     result = run_robustness(args.methods, scenario, args.catch_radius, args.evader_speed, args.episodes,
                             args.seeds, device, config, progress=not args.no_progress,
