@@ -105,7 +105,8 @@ def test_resume_may_change_the_phase_judge_and_records_it(tmp_path, capsys):
     assert main(["train", "--resume", str(run), "--frames", str(4 * PER_ITER), "--no-progress",
                  "--set", "curriculum.threshold=0.5"]) == 2
     assert "cannot change curriculum.threshold" in capsys.readouterr().err
-    assert yaml.safe_load((run / "config.yaml").read_text())["curriculum"]["eval_deterministic"] is False
+    # config.yaml stays the config the run started with; the change is in changes.csv and the checkpoint
+    assert yaml.safe_load((run / "config.yaml").read_text())["curriculum"]["eval_deterministic"] is True
 
 
 def test_two_workers_share_the_evaluations(tmp_path):

@@ -343,9 +343,7 @@ class Trainer:
         self._episode_sums = torch.zeros(3, dtype=torch.float64)  # ended, captured, return sum (this iteration)
         self.stop_signal = None
         if resume:
-            self._restore()
-            if world.is_main:  # the config the run goes on with (a resume may change run-local / judge keys)
-                (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+            self._restore()  # (config.yaml stays the config the run started with; changes.csv, the checkpoint's)
         else:
             if cfg.init_from:
                 self._warm_start(cfg.init_from)
