@@ -174,3 +174,38 @@ def test_table_rows_of_a_run_sampled_and_mean_with_the_papers_row(tmp_path):
                          "results": {m: {"1-central-tower": cell} for m in methods}})
     rate_row = next(line for line in md.splitlines() if "capture rate" in line)
     assert rate_row.count("0.934 (0.019)") == 2 and rate_row.count("0.013 (0.005)") == 1  # DualCL x2, APF
+
+
+CURRICULUM_CONFIGS = {"mappo-target": "none", "mappo-intrinsic": "intrinsic", "mappo-external": "external",
+                      "dualcl": "dualcl"}
+
+
+def test_the_four_learners_configs_differ_in_the_curriculum_only_and_each_trains(tmp_path):
+    """configs/{mappo-target,mappo-intrinsic,mappo-external,dualcl}.yaml are the paper's four learners:
+    the same config but curriculum.kind. Each trains two iterations here, its curriculum section as
+    shipped (mode, threshold, p, capacity, judge) and only the sizes made tiny."""
+    from pathlib import Path
+    from dualcl.train.mappo import to_dict
+    from dualcl.train.trainer import config_diff, load_config, train
+    root = Path(__file__).resolve().parents[1] / "configs"
+    cfgs = {name: load_config(root / f"{name}.yaml") for name in CURRICULUM_CONFIGS}
+    base = to_dict(cfgs["dualcl"])
+    for name, kind in CURRICULUM_CONFIGS.items():
+        assert cfgs[name].curriculum.kind == kind
+        diff = config_diff(base, to_dict(cfgs[name]))
+        assert diff == ([] if kind == "dualcl" else [f"curriculum.kind: 'dualcl' there, {kind!r} here"]), diff
+    tiny = {"workers": 1, "threads": 1, "compile_env": False, "auto_precision": False, "episode_length": 12,
+            "frames": 2 * PER_ITER, "eval_every_frames": 0, "final_eval_episodes": 0, "checkpoint_minutes": 0.0,
+            "ppo.num_envs": 8, "ppo.rollout_steps": 12, "ppo.minibatches": 2, "ppo.epochs": 1,
+            "ppo.actor_hidden": [16], "ppo.critic_hidden": [16], "ppo.compile": False, "ppo.micro_batch": 0,
+            "curriculum.eval_every_frames": PER_ITER, "curriculum.eval_episodes": 4}
+    for name, kind in CURRICULUM_CONFIGS.items():
+        cfg = load_config(root / f"{name}.yaml", tiny)
+        train(cfg, tmp_path / name, progress=False)
+        rows = _rows(tmp_path / name / "metrics.csv")
+        assert len(rows) == 2
+        if kind in ("intrinsic", "dualcl"):  # phase evaluations at the schedule's first phase
+            cur = _rows(tmp_path / name / "curriculum.csv")
+            assert len(cur) == 2 and cur[0]["phase"] == "0" and float(cur[0]["d_c"]) == 0.9
+        if kind in ("external", "dualcl"):  # the archive listens to the finished episodes
+            assert "archive_size" in rows[0]
