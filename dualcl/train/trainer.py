@@ -29,9 +29,10 @@ never touch the training generators, so they do not change the training run.
 
 Curricula (``curriculum.kind``: none | intrinsic | external | dualcl, dualcl.curriculum): the env
 is handed a CurriculumSampler and knows nothing of it. Finished episodes go to its archive (each
-worker's archive holds what its envs ran); every ``curriculum.eval_every_frames`` rank 0 plays
-``curriculum.eval_episodes`` episodes of the phase's evaluation distribution, every worker gets
-the capture rate through one reduction and advances (or not) the same way, so all workers stay
+worker's archive holds what its envs ran); every ``curriculum.eval_every_frames`` the workers
+play ``curriculum.eval_episodes`` episodes of the phase's evaluation distribution, each its share
+of the same tasks (dualcl.eval.evaluate.run_seed_shared, as the periodic evaluations), every worker
+gets the capture rate through one reduction and advances (or not) the same way, so all workers stay
 in one phase. ``curriculum.csv`` holds one row per such evaluation, ``curve.png`` (capture rate
 against frames and wall-clock, phase changes marked) is redrawn at every checkpoint.
 """
@@ -81,7 +82,7 @@ class CurriculumConfig:
     rows: list | None = None
     threshold: float = 0.98  # capture rate that advances the phase (>= paper, > release)
     start_phase: int = 0
-    eval_every_frames: int = 5_000_000  # phase evaluations (rank 0)
+    eval_every_frames: int = 5_000_000  # phase evaluations (shared by the workers)
     eval_episodes: int = 1000
     eval_seed: int = 5000  # + the number of the evaluation: fresh tasks each time
     # the phase is judged on the sampled policy, as trained (the spec's default; the release's older
@@ -287,8 +288,9 @@ def scenario_digest(scenario) -> str | None:
 
 class Trainer:
     """One training process. With ``workers > 1`` every worker builds one (``world`` = its place in
-    the group, see dualcl.train.parallel); rank 0 alone writes the run folder, evaluates and
-    answers signals, and tells the others when to checkpoint and stop."""
+    the group, see dualcl.train.parallel); rank 0 alone writes the run folder, runs the final
+    evaluation and answers signals, and tells the others when to checkpoint and stop (the periodic
+    and phase evaluations are shared by all workers)."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
                  world: World = SOLO):
@@ -514,7 +516,7 @@ class Trainer:
         return TrainedPolicy(self.learner.actor, deterministic=deterministic, seed=seed)
 
     def curriculum_step(self) -> dict | None:
-        """Collective: rank 0 evaluates the phase, every worker applies the same capture rate."""
+        """Collective: the workers evaluate the phase together, every worker applies the same capture rate."""
         cfg, c = self.cfg, self.counters
         seed = cfg.curriculum.eval_seed + c["curriculum_evals"]
         sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
