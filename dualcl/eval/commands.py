@@ -121,7 +121,7 @@ def _common(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the env step (the step training runs): ~30-150 s once, then the env's "
-                        "part of each step ~6x faster; pays on long evaluations (Table I, sweeps). Same "
+                        "part of each step ~6x faster at 1000 envs (Intel Xeon); pays on long evaluations (Table I, sweeps). Same "
                         "statistics, not the same episodes: float rounding differs and the chase amplifies "
                         "it (APF, 3-Central Tower, 400 tasks: 102 changed outcome, 50 one way, 52 the other)")
     _profile_args(p)

@@ -76,8 +76,8 @@ def cmd_train(args) -> int:
         if bad:
             raise ValueError(f"--resume continues the run as configured; cannot change {', '.join(bad)} "
                              f"(start a new --run-dir instead)")
-        cfg = load_config(None, {**_flatten(saved), **over})
         saved_flat, saved_frames = _flatten(saved), meta["counters"]["frames"]
+        cfg = load_config(None, {**saved_flat, **over})
         if args.config:
             diff = config_diff(to_dict(load_config(args.config)), saved)
             if diff:
