@@ -75,6 +75,31 @@ def test_progress_is_visible_and_the_archive_fills(tmp_path):
     assert 0 < stored <= 3 * 8
     # the metrics row of an iteration shows the archive as it was while that rollout played
     assert [int(r["archive_size"]) for r in rows][0] == 0
+    assert not (tmp_path / "r" / "phases").exists()  # no phase passed, none kept
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_each_passed_phase_keeps_its_checkpoint(tmp_path, workers):
+    """threshold 0: the evaluation after iteration k passes phase k-1; the checkpoint taken before
+    iteration k+1 is kept as phases/passed-(k-1): frames k x PER_ITER, the curriculum in phase k."""
+    from dualcl.train.checkpoint import load_policy
+    from dualcl.train.trainer import train
+    run = tmp_path / "r"
+    train(_cfg(frames=3 * PER_ITER, workers=workers, checkpoint_minutes=60.0), run, progress=False)
+    assert sorted(p.name for p in (run / "phases").iterdir()) == ["passed-00", "passed-01", "passed-02"]
+    cur = _rows(run / "curriculum.csv")
+    for k in range(3):
+        folder = run / "phases" / f"passed-{k:02d}"
+        info = json.loads((folder / "phase.json").read_text())
+        assert info["phase"] == k and info["frames"] == int(cur[k]["frames"]) == (k + 1) * PER_ITER
+        assert info["capture_rate"] == pytest.approx(float(cur[k]["capture_rate"]))
+        tensors, meta = load_checkpoint(folder)  # verified against its own checkpoint.json
+        assert meta["counters"]["frames"] == (k + 1) * PER_ITER
+        shard = tensors["workers"][0] if workers > 1 else tensors
+        assert int(shard["curriculum"]["intrinsic"]["phase"]) == k + 1
+        assert callable(load_policy(folder))
+    # the last one was taken by the final save: the same bytes as the rolling checkpoint
+    assert (run / "phases" / "passed-02" / "checkpoint.pt").read_bytes() == (run / "checkpoint.pt").read_bytes()
 
 
 def test_curriculum_needs_the_training_distribution(tmp_path):

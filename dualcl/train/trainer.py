@@ -34,7 +34,10 @@ play ``curriculum.eval_episodes`` episodes of the phase's evaluation distributio
 of the same tasks (dualcl.eval.evaluate.run_seed_shared, as the periodic evaluations), every worker
 gets the capture rate through one reduction and advances (or not) the same way, so all workers stay
 in one phase. ``curriculum.csv`` holds one row per such evaluation, ``curve.png`` (capture rate
-against frames and wall-clock, phase changes marked) is redrawn at every checkpoint.
+against frames and wall-clock, phase changes marked) is redrawn at every checkpoint. When a phase
+is passed, the next checkpoint (taken at once, between iterations) is also kept as
+``phases/passed-KK/`` (checkpoint.pt, checkpoint.json, phase.json): the rolling checkpoint moves on,
+and a policy that later gets worse must not take the one that passed the phase with it.
 """
 from __future__ import annotations
 
@@ -42,6 +45,7 @@ import csv
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import sys
 import time
@@ -189,6 +193,9 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Train
 SPEED_KEYS = ("ppo.bf16", "ppo.bf16_rollout", "ppo.compile", "ppo.micro_batch", "compile_env")
 #: How the curriculum judges a phase, not what the run has trained so far: `dualcl train --resume
 #: RUN --set KEY=VALUE` may change them (recorded in RUN/changes.csv by dualcl.train.commands).
+#: where a run keeps the checkpoints of the phases it passed (RUN/phases/passed-KK/)
+PHASES_DIR = "phases"
+
 JUDGE_KEYS = ("curriculum.eval_deterministic",)
 
 
@@ -344,6 +351,7 @@ class Trainer:
         self.last_train = {"capture_rate": float("nan"), "return": float("nan")}
         self._episode_sums = torch.zeros(3, dtype=torch.float64)  # ended, captured, return sum (this iteration)
         self.stop_signal = None
+        self._passed: dict | None = None  # the curriculum row of a phase just passed, kept at the next save
         if resume:
             self._restore()  # (config.yaml stays the config the run started with; changes.csv, the checkpoint's)
         else:
@@ -382,6 +390,8 @@ class Trainer:
         meta = {"config": to_dict(self.cfg), "counters": dict(self.counters), "last_train": self.last_train,
                 "torch_version": torch.__version__, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         path = ckpt.save_checkpoint(self.run_dir, tensors, meta)
+        if self._passed is not None:
+            self._keep_passed_phase(path, self._passed)
         if self.curriculum is not None:
             from dualcl.train.curves import plot_curriculum_run
             try:
@@ -389,6 +399,23 @@ class Trainer:
             except Exception as e:  # a figure must never cost a checkpoint
                 tqdm.write(f"note: curve.png not redrawn: {type(e).__name__}: {e}")
         return path
+
+    def _keep_passed_phase(self, path: Path, row: dict) -> Path:
+        """Copy the checkpoint just written to RUN/phases/passed-KK/ (staged, then renamed in place)
+        with phase.json: the phase passed, its (d_c, v_e), capture rate, frames and wall-clock."""
+        dest = self.run_dir / PHASES_DIR / f"passed-{row['phase']:02d}"
+        tmp = dest.with_name(f".{dest.name}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        shutil.copy2(path, tmp / ckpt.CHECKPOINT_NAME)
+        shutil.copy2(path.with_name(ckpt.META_NAME), tmp / ckpt.META_NAME)
+        (tmp / "phase.json").write_text(json.dumps({**row, "saved_frames": self.counters["frames"],
+                                                    "saved_wall_s": round(self.counters["wall_s"], 2)}, indent=2) + "\n")
+        shutil.rmtree(dest, ignore_errors=True)
+        os.replace(tmp, dest)
+        ckpt._fsync_dir(dest.parent)
+        self._passed = None
+        return dest
 
     def _warm_start(self, source: str) -> None:
         """Actor, critic and value normaliser of ``source``'s checkpoint (verified); refuses another
@@ -574,8 +601,10 @@ class Trainer:
         try:
             while True:
                 go, save_now = self._flags(last_ckpt)
-                if save_now and go:  # (a stop saves below anyway)
+                # (a phase just passed: every worker knows, from the same shared evaluation)
+                if (save_now or self._passed is not None) and go:  # (a stop saves below anyway)
                     self.save()
+                    self._passed = None  # (on the workers that do not write)
                     last_ckpt = time.monotonic()
                 if not go:
                     break
@@ -596,6 +625,9 @@ class Trainer:
                 if self.curriculum is not None and cfg.curriculum.eval_every_frames > 0 and \
                         c["frames"] >= c["next_curriculum_eval_frames"]:
                     crow = self.curriculum_step()  # (collective: every worker takes part)
+                    if crow["advanced"]:
+                        self._passed = {k: crow[k] for k in ("phase", "d_c", "v_e", "capture_rate")} | {
+                            "frames": c["frames"], "wall_s": round(c["wall_s"], 2)}
                     c["wall_s"] = wall0 + time.monotonic() - start
                 res = None
                 if cfg.eval_every_frames > 0 and c["frames"] >= c["next_eval_frames"]:
