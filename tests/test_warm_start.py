@@ -52,3 +52,30 @@ def test_init_from_refuses_other_networks_and_missing_runs(source, tmp_path, cap
     assert main(["train", "--config", str(cfg), "--run-dir", str(tmp_path / "y"), "--set",
                  f"init_from={tmp_path / 'nope'}", "--no-progress"]) == 2
     assert "no such run folder or checkpoint" in capsys.readouterr().err
+
+
+def test_a_warm_started_runs_curve_continues_its_source(source, tmp_path):
+    """The new run records where it started (warm_start.json: the source's counters then), and its
+    curve puts its rows after the source's: frames and wall-clock shifted by the source's."""
+    import json
+
+    from dualcl.train.curves import _chained, lineage, plot_curriculum_run
+    run, cfg = source
+    b = tmp_path / "b"
+    assert main(["train", "--config", str(cfg), "--run-dir", str(b), "--set", f"init_from={run}",
+                 "--no-progress"]) == 0
+    _, src_meta = load_checkpoint(run)
+    ws = json.loads((b / "warm_start.json").read_text())
+    assert ws["frames"] == src_meta["counters"]["frames"] == 2 * PER_ITER
+    assert ws["wall_s"] == src_meta["counters"]["wall_s"] and ws["source"] == str(run)
+    chain = lineage(b)
+    assert [(folder, frames, wall) for folder, frames, wall, _ in chain] == [(run, 0.0, 0.0),
+                                                                            (b, 2 * PER_ITER, ws["wall_s"])]
+    rows = _chained("metrics.csv", chain)
+    assert [r["frames"] for r in rows] == [k * PER_ITER for k in (1, 2, 3, 4)]
+    assert [r["run"] for r in rows] == [0, 0, 1, 1]
+    own = [float(r["wall_s"]) for r in __import__("csv").DictReader(open(b / "metrics.csv"))]
+    assert [r["wall_s"] for r in rows[2:]] == pytest.approx([w + ws["wall_s"] for w in own])
+    (b / "warm_start.json").unlink()  # a run from before the record: the source's checkpoint.json
+    assert lineage(b) == chain
+    assert plot_curriculum_run(b, tmp_path / "curve.png").stat().st_size > 10_000

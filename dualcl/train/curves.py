@@ -91,12 +91,65 @@ def plot_runs(runs: dict[str, Path], out: Path, title: str = "") -> Path:
     return out
 
 
+#: written by the trainer into a run warm-started with ``init_from``: the source and its counters then
+WARM_START_NAME = "warm_start.json"
+
+
+def lineage(run: Path) -> list[tuple[Path, float, float, float]]:
+    """The runs a warm-started run continues, oldest first, as (folder, frames offset, wall_s offset,
+    frames of it that count): a run's own rows are shifted by what came before it. The source's
+    counters at the warm start come from RUN/warm_start.json, else from the source's checkpoint.json
+    (right when the source is a frozen copy); a source folder that is gone ends the chain."""
+    chain, run, seen = [], Path(run), set()
+    while run.resolve() not in seen:
+        seen.add(run.resolve())
+        start = None
+        ws = run / WARM_START_NAME
+        if ws.exists():
+            start = json.loads(ws.read_text())
+        else:
+            cfg = run / "config.yaml"
+            src = None
+            if cfg.exists():
+                import yaml
+                src = (yaml.safe_load(cfg.read_text()) or {}).get("init_from")
+            if src and (Path(src) / "checkpoint.json").exists():
+                c = json.loads((Path(src) / "checkpoint.json").read_text())["counters"]
+                start = {"source": src, "frames": c["frames"], "wall_s": c["wall_s"]}
+        chain.append((run, start))
+        if start is None or not Path(start["source"]).exists():
+            break
+        run = Path(start["source"])
+    out, frames, wall = [], 0.0, 0.0
+    for k in range(len(chain) - 1, -1, -1):  # oldest first
+        folder, start = chain[k]
+        upto = float("inf") if k == 0 else chain[k - 1][1]["frames"]
+        out.append((folder, frames, wall, upto))
+        if k > 0:
+            frames, wall = frames + chain[k - 1][1]["frames"], wall + chain[k - 1][1]["wall_s"]
+    return out
+
+
+def _chained(name: str, runs) -> list[dict]:
+    """The rows of ``name`` over a lineage, shifted onto one frames / wall-clock axis; each row gets
+    ``run`` (its index in the lineage)."""
+    rows = []
+    for i, (folder, frames, wall, upto) in enumerate(runs):
+        for r in _read(folder / name):
+            if r["frames"] <= upto:
+                rows.append({**r, "frames": r["frames"] + frames, "wall_s": r["wall_s"] + wall, "run": i})
+    return rows
+
+
 def plot_curriculum_run(run: Path, out: Path | None = None) -> Path | None:
     """One run's curve.png: capture rate against frames and wall-clock, with the phase evaluations
     (curriculum.csv, at each phase's d_c / v_e), the target evaluations (eval.csv) and the training
-    episodes (metrics.csv); a dotted line where the phase advanced, labelled with the new phase."""
+    episodes (metrics.csv); a dotted line where the phase advanced, labelled with the new phase. A
+    warm-started run is drawn after the runs it continues (:func:`lineage`), a dashed line where it
+    took over; phase numbers are each run's own."""
     run = Path(run)
-    cur, ev, tr = _read(run / "curriculum.csv"), _read(run / "eval.csv"), _read(run / "metrics.csv")
+    runs = lineage(run)
+    cur, ev, tr = _chained("curriculum.csv", runs), _chained("eval.csv", runs), _chained("metrics.csv", runs)
     if not (cur or ev or tr):
         return None
     fig = Figure(figsize=(11, 4.2))
@@ -118,13 +171,20 @@ def plot_curriculum_run(run: Path, out: Path | None = None) -> Path | None:
         if ev:
             ax.plot([r[key] * scale for r in ev], [r["capture_rate"] for r in ev], color="tab:red", marker="s", ms=3,
                     lw=1.5, label="target evaluation (task's d_c, v_e)")
+        for folder, frames, wall, _ in runs[1:]:
+            x = (frames if key == "frames" else wall) * scale
+            ax.axvline(x, color="k", ls="--", lw=1)
+            ax.text(x, -0.0, f" {folder.name}", fontsize=7, rotation=90, va="bottom", ha="left")
         ax.set_xlabel(label)
         ax.set_ylabel("capture rate")
         ax.set_ylim(-0.02, 1.09)
         ax.grid(alpha=0.3)
-        if k == 0:
+        if k == 0 and ax.get_legend_handles_labels()[0]:
             ax.legend(loc="lower right", fontsize=7)
-    fig.suptitle(f"{run.name}: capture rate (green: phase advanced, new phase number on top)", fontsize=9)
+    chain = " <- ".join(folder.name for folder, *_ in reversed(runs))
+    fig.suptitle(f"{chain}: capture rate (green: phase advanced, new phase number on top; dashed: a warm-"
+                 "started run takes over)" if len(runs) > 1 else
+                 f"{run.name}: capture rate (green: phase advanced, new phase number on top)", fontsize=9)
     fig.tight_layout()
     out = Path(out or run / "curve.png")
     fig.savefig(out, dpi=100)

@@ -431,6 +431,12 @@ class Trainer:
                            {"world": mine["world"], "policy": mine["policy"], "ppo": {k: mine["ppo"][k] for k in keys}})
         if diff:
             raise ValueError(f"init_from {source}: its run has another world or other networks: " + "; ".join(diff))
+        if self.world.is_main:  # where this run's curve continues from (dualcl.train.curves.lineage)
+            from dualcl.train.curves import WARM_START_NAME
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            (self.run_dir / WARM_START_NAME).write_text(json.dumps(
+                {"source": str(source), "frames": meta["counters"]["frames"], "wall_s": meta["counters"]["wall_s"],
+                 "updates": meta["counters"]["updates"]}, indent=2) + "\n")
         learner = tensors["learner"]
         self.learner.actor.load_state_dict(learner["actor"])
         self.learner.critic.load_state_dict(learner["critic"])
