@@ -191,11 +191,10 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Train
 #: Speed switches that change the arithmetic only, not the run: a resumed run may set them otherwise
 #: (another machine: bf16 where it is native, fp32 elsewhere; compile where a compiler exists).
 SPEED_KEYS = ("ppo.bf16", "ppo.bf16_rollout", "ppo.compile", "ppo.micro_batch", "compile_env")
-#: How the curriculum judges a phase, not what the run has trained so far: `dualcl train --resume
-#: RUN --set KEY=VALUE` may change them (recorded in RUN/changes.csv by dualcl.train.commands).
 #: where a run keeps the checkpoints of the phases it passed (RUN/phases/passed-KK/)
 PHASES_DIR = "phases"
-
+#: How the curriculum judges a phase, not what the run has trained so far: `dualcl train --resume
+#: RUN --set KEY=VALUE` may change them (recorded in RUN/changes.csv by dualcl.train.commands).
 JUDGE_KEYS = ("curriculum.eval_deterministic",)
 
 
