@@ -93,6 +93,7 @@ def test_each_passed_phase_keeps_its_checkpoint(tmp_path, workers):
         info = json.loads((folder / "phase.json").read_text())
         assert info["phase"] == k and info["frames"] == int(cur[k]["frames"]) == (k + 1) * PER_ITER
         assert info["capture_rate"] == pytest.approx(float(cur[k]["capture_rate"]))
+        assert info["wall_s"] == float(cur[k]["wall_s"])
         tensors, meta = load_checkpoint(folder)  # verified against its own checkpoint.json
         assert meta["counters"]["frames"] == (k + 1) * PER_ITER
         shard = tensors["workers"][0] if workers > 1 else tensors

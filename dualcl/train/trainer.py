@@ -630,10 +630,10 @@ class Trainer:
                 if self.curriculum is not None and cfg.curriculum.eval_every_frames > 0 and \
                         c["frames"] >= c["next_curriculum_eval_frames"]:
                     crow = self.curriculum_step()  # (collective: every worker takes part)
-                    if crow["advanced"]:
+                    c["wall_s"] = wall0 + time.monotonic() - start
+                    if crow["advanced"]:  # (frames and wall-clock as in its curriculum.csv row)
                         self._passed = {k: crow[k] for k in ("phase", "d_c", "v_e", "capture_rate")} | {
                             "frames": c["frames"], "wall_s": round(c["wall_s"], 2)}
-                    c["wall_s"] = wall0 + time.monotonic() - start
                 res = None
                 if cfg.eval_every_frames > 0 and c["frames"] >= c["next_eval_frames"]:
                     res = self.evaluate(cfg.eval_episodes, cfg.eval_seeds, split=True)["summary"]  # (collective)
