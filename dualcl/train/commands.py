@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import yaml
@@ -111,6 +112,9 @@ def cmd_train(args) -> int:
         return 1
     if result:  # ({} on ranks other than 0)
         print(json.dumps({k: v for k, v in result.items() if k != "final_eval"}))
+    from dualcl.train import world as W
+    if args.launcher != "local" and W.under_torchrun() and int(os.environ["WORLD_SIZE"]) > 1:
+        W.exit_skipping_finalisation(0)  # as the local launcher's children do (see there)
     return 0
 
 

@@ -148,6 +148,15 @@ def from_torchrun(device: str = "cpu") -> DistWorld:
     return DistWorld(torch.device("cuda", torch.cuda.current_device()) if cuda else "cpu")
 
 
+def exit_skipping_finalisation(code: int) -> None:
+    """End a rank after its process group is closed without interpreter finalisation: destructors of
+    the store / process-group threads running there aborted a rank now and then ("terminate called
+    without an active exception", exit -6), in spawned children and under torchrun alike."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 # ---------------------------------------------------------------- local processes
 def _watch_parent(parent: int) -> None:
     while True:
@@ -175,11 +184,7 @@ def _child(rank, size, port, parent, fn, args):
         world = _init_gloo(rank, size, store)
         fn(world, *args)
         world.close()
-        # skip interpreter finalisation: destructors of the store / process-group threads running there
-        # aborted a child now and then ("terminate called without an active exception", exit -6)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(0)
+        exit_skipping_finalisation(0)
     except WorkerFailed:
         os._exit(1)
     except BaseException:
