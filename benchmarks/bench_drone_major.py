@@ -1,0 +1,82 @@
+"""Issue #8: would a drone-major layout make the release world's drone-drone terms cheap enough?
+
+The downwash (dualcl.sim.dynamics.downwash_force) and the drone contact passes
+(dualcl.sim.geometry._separate) read each drone's values as a column of an [E, N] tensor; Inductor
+runs those loops one env at a time. Here the same maths runs on [E, N] columns (today's code) and on
+[N, E] rows (each drone's values contiguous: what a drone-major env would hold), compiled, 4096 envs,
+one downwash + integration + contact step, both in one process, median of 300 calls, twice.
+Usage: python benchmarks/bench_drone_major.py [threads]"""
+import inspect
+import sys
+import time
+
+import torch
+
+import dualcl.sim.geometry as geometry
+from dualcl.sim.dynamics import DOWNWASH_KR, downwash_force
+from dualcl.sim.geometry import DRONE_CONTACT_PASSES, _separate
+
+E, N, DT, KZ, RADIUS, HALF_HEIGHT = 4096, 4, 0.016, 0.3, 0.06, 0.0125
+
+# the contact passes on rows: _separate's own source with the drone axis 0 instead of 1
+_ns = dict(geometry.__dict__)
+exec(inspect.getsource(_separate).replace("def _separate(", "def separate_rows(")
+     .replace("unbind(1)", "unbind(0)").replace("torch.stack(cs, 1)", "torch.stack(cs, 0)"), _ns)
+separate_rows = _ns["separate_rows"]
+
+
+def downwash_rows(pos, up, collective, kz, kr=DOWNWASH_KR):
+    """downwash_force with drone i's values in row i (the same formula, term by term)."""
+    force = []
+    for i in range(N):
+        fx = fy = fz = 0.0
+        for j in range(N):
+            if j == i:
+                continue
+            rx, ry, rz = pos[0][j] - pos[0][i], pos[1][j] - pos[1][i], pos[2][j] - pos[2][i]
+            ux, uy, uz = up[0][j], up[1][j], up[2][j]
+            z = (rx * ux + ry * uy + rz * uz).clamp(min=0.0)
+            r2 = (rx - z * ux) ** 2 + (ry - z * uy) ** 2 + (rz - z * uz) ** 2
+            w = torch.exp(-0.5 * kr * kr * r2 / (z * z).clamp(min=1e-12)) / (1.0 + kz * z) ** 2 * collective[j]
+            fx, fy, fz = fx - w * ux, fy - w * uy, fz - w * uz
+        force.append((fx, fy, fz))
+    return tuple(torch.stack([f[k] for f in force], 0) for k in range(3))
+
+
+def step(pos, vel, up, collective, rows):
+    f = (downwash_rows if rows else downwash_force)(pos, up, collective, KZ)
+    vel = tuple(v + DT * a for v, a in zip(vel, f))
+    pos = tuple(p + DT * v for p, v in zip(pos, vel))
+    return (separate_rows if rows else _separate)(pos, vel, RADIUS, HALF_HEIGHT, DRONE_CONTACT_PASSES, HALF_HEIGHT)
+
+
+def median_ms(rows, args, calls=300):
+    torch._dynamo.reset()
+    f = torch.compile(lambda *a: step(*a, rows))
+    for _ in range(10):
+        out = f(*args)
+    ts = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        f(*args)
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * sorted(ts)[calls // 2], out
+
+
+def main():
+    torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 2)
+    g = torch.Generator().manual_seed(0)
+    cols = (tuple(0.3 * torch.randn(E, N, generator=g) for _ in range(3)),  # pos: ~2 % of pairs touch
+            tuple(0.3 * torch.randn(E, N, generator=g) for _ in range(3)),  # vel
+            (torch.zeros(E, N), torch.zeros(E, N), torch.ones(E, N)), torch.full((E, N), 0.3))
+    rows = tuple(tuple(c.T.contiguous() for c in a) if isinstance(a, tuple) else a.T.contiguous() for a in cols)
+    for _ in range(2):
+        mc, oc = median_ms(False, cols)
+        mr, orr = median_ms(True, rows)
+        print(f"columns [E, N] {mc:.3f} ms   rows [N, E] {mr:.3f} ms   rows / columns {mr / mc:.2f}", flush=True)
+    err = max((a - b.T).abs().max().item() for a, b in zip(oc[0] + oc[1], orr[0] + orr[1]))
+    print(f"same result: max |columns - rows| {err:.1e}, contact counts equal {torch.equal(oc[2], orr[2])}")
+
+
+if __name__ == "__main__":
+    main()
