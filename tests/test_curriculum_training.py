@@ -75,7 +75,38 @@ def test_progress_is_visible_and_the_archive_fills(tmp_path):
     assert 0 < stored <= 3 * 8
     # the metrics row of an iteration shows the archive as it was while that rollout played
     assert [int(r["archive_size"]) for r in rows][0] == 0
-    assert not (tmp_path / "r" / "phases").exists()  # no phase passed, none kept
+    kept = sorted(p.name for p in (tmp_path / "r" / "phases").iterdir())
+    assert kept == ["best-00"]  # no phase passed: only the best evaluation of phase 0 is kept
+
+
+def test_the_best_evaluation_of_a_phase_keeps_its_checkpoint_and_survives_resume(tmp_path):
+    """threshold above 1, phase 0 (d_c 0.9, v_e 0: some episodes caught, rates differ): phases/best-00
+    is the checkpoint after the first evaluation that reached the phase's highest rate (strictly
+    better replaces, a tie does not); an interrupted and resumed run keeps the same one."""
+    from dualcl.train.trainer import train
+    cfg = lambda n: _cfg(frames=n * PER_ITER, curriculum={"threshold": 1.5, "eval_seed": 3},  # noqa: E731
+                         checkpoint_minutes=60.0)
+    train(cfg(5), tmp_path / "a", progress=False)
+    cur = _rows(tmp_path / "a" / "curriculum.csv")
+    rates = [float(r["capture_rate"]) for r in cur]
+    top = rates.index(max(rates))
+    # (eval_seed 3 gives 0.833, 0.833, 1.0, 0.833, 1.0: the first best is replaced once, after a tie,
+    # and the later tie of the maximum keeps it; these preconditions keep the test meaning that)
+    assert rates[0] < max(rates) and rates[1] == rates[0] and max(rates) in rates[top + 1:]
+    first_best = cur[rates.index(max(rates))]
+    folder = tmp_path / "a" / "phases" / "best-00"
+    info = json.loads((folder / "phase.json").read_text())
+    assert info["phase"] == 0 and info["frames"] == int(first_best["frames"])
+    assert info["capture_rate"] == pytest.approx(max(rates))
+    tensors, meta = load_checkpoint(folder)
+    assert meta["counters"]["frames"] == int(first_best["frames"])
+    assert meta["counters"]["best_phase_rate"] == pytest.approx(max(rates))
+    # the same run interrupted after 2 iterations and resumed: the same best checkpoint
+    train(cfg(2), tmp_path / "b", progress=False)
+    train(cfg(5), tmp_path / "b", resume=True, progress=False)
+    tb, mb = load_checkpoint(tmp_path / "b" / "phases" / "best-00")
+    assert mb["counters"]["frames"] == meta["counters"]["frames"] and same_tree(tensors, tb)
+    assert same_tree(load_checkpoint(tmp_path / "a")[0], load_checkpoint(tmp_path / "b")[0])
 
 
 @pytest.mark.parametrize("workers", [1, 2])

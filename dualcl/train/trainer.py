@@ -37,7 +37,10 @@ in one phase. ``curriculum.csv`` holds one row per such evaluation, ``curve.png`
 against frames and wall-clock, phase changes marked) is redrawn at every checkpoint. When a phase
 is passed, the next checkpoint (taken at once, between iterations) is also kept as
 ``phases/passed-KK/`` (checkpoint.pt, checkpoint.json, phase.json): the rolling checkpoint moves on,
-and a policy that later gets worse must not take the one that passed the phase with it.
+and a policy that later gets worse must not take the one that passed the phase with it. Likewise
+the checkpoint after the best evaluation so far of the phase the run is in (strictly better than
+every earlier one of that phase) is kept as ``phases/best-KK/``: a phase that goes backwards can be
+restarted from its best point, not only from where it began.
 """
 from __future__ import annotations
 
@@ -191,7 +194,8 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Train
 #: Speed switches that change the arithmetic only, not the run: a resumed run may set them otherwise
 #: (another machine: bf16 where it is native, fp32 elsewhere; compile where a compiler exists).
 SPEED_KEYS = ("ppo.bf16", "ppo.bf16_rollout", "ppo.compile", "ppo.micro_batch", "compile_env")
-#: where a run keeps the checkpoints of the phases it passed (RUN/phases/passed-KK/)
+#: where a run keeps the checkpoints of the phases it passed (RUN/phases/passed-KK/) and of the best
+#: evaluation of each phase it trained in (RUN/phases/best-KK/)
 PHASES_DIR = "phases"
 #: How the curriculum judges a phase, not what the run has trained so far: `dualcl train --resume
 #: RUN --set KEY=VALUE` may change them (recorded in RUN/changes.csv by dualcl.train.commands).
@@ -346,11 +350,13 @@ class Trainer:
         self.counters = {"frames": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
                          "next_eval_frames": cfg.eval_every_frames,
                          "next_curriculum_eval_frames": cfg.curriculum.eval_every_frames, "curriculum_evals": 0,
-                         "last_curriculum_rate": float("nan")}
+                         "last_curriculum_rate": float("nan"),
+                         "best_phase_rate": -1.0}  # the best evaluation of the current phase so far
         self.last_train = {"capture_rate": float("nan"), "return": float("nan")}
         self._episode_sums = torch.zeros(3, dtype=torch.float64)  # ended, captured, return sum (this iteration)
         self.stop_signal = None
         self._passed: dict | None = None  # the curriculum row of a phase just passed, kept at the next save
+        self._best: dict | None = None  # the row of a phase's best evaluation so far, kept at the next save
         if resume:
             self._restore()  # (config.yaml stays the config the run started with; changes.csv, the checkpoint's)
         else:
@@ -390,7 +396,9 @@ class Trainer:
                 "torch_version": torch.__version__, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         path = ckpt.save_checkpoint(self.run_dir, tensors, meta)
         if self._passed is not None:
-            self._keep_passed_phase(path, self._passed)
+            self._keep_phase_checkpoint(path, self._passed, "passed")
+        if self._best is not None:
+            self._keep_phase_checkpoint(path, self._best, "best")
         if self.curriculum is not None:
             from dualcl.train.curves import plot_curriculum_run
             try:
@@ -399,10 +407,11 @@ class Trainer:
                 tqdm.write(f"note: curve.png not redrawn: {type(e).__name__}: {e}")
         return path
 
-    def _keep_passed_phase(self, path: Path, row: dict) -> Path:
-        """Copy the checkpoint just written to RUN/phases/passed-KK/ (staged, then renamed in place)
-        with phase.json: the phase passed, its (d_c, v_e), capture rate, frames and wall-clock."""
-        dest = self.run_dir / PHASES_DIR / f"passed-{row['phase']:02d}"
+    def _keep_phase_checkpoint(self, path: Path, row: dict, kind: str) -> Path:
+        """Copy the checkpoint just written to RUN/phases/{kind}-KK/ (staged, then renamed in place)
+        with phase.json: the phase (passed, or its best evaluation so far), its (d_c, v_e), the
+        capture rate, frames and wall-clock of that evaluation."""
+        dest = self.run_dir / PHASES_DIR / f"{kind}-{row['phase']:02d}"
         tmp = dest.with_name(f".{dest.name}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
@@ -413,7 +422,7 @@ class Trainer:
         shutil.rmtree(dest, ignore_errors=True)
         os.replace(tmp, dest)
         ckpt._fsync_dir(dest.parent)
-        self._passed = None
+        setattr(self, f"_{kind}", None)
         return dest
 
     def _warm_start(self, source: str) -> None:
@@ -607,9 +616,9 @@ class Trainer:
             while True:
                 go, save_now = self._flags(last_ckpt)
                 # (a phase just passed: every worker knows, from the same shared evaluation)
-                if (save_now or self._passed is not None) and go:  # (a stop saves below anyway)
+                if (save_now or self._passed is not None or self._best is not None) and go:  # (a stop saves below)
                     self.save()
-                    self._passed = None  # (on the workers that do not write)
+                    self._passed = self._best = None  # (on the workers that do not write)
                     last_ckpt = time.monotonic()
                 if not go:
                     break
@@ -631,9 +640,12 @@ class Trainer:
                         c["frames"] >= c["next_curriculum_eval_frames"]:
                     crow = self.curriculum_step()  # (collective: every worker takes part)
                     c["wall_s"] = wall0 + time.monotonic() - start
-                    if crow["advanced"]:  # (frames and wall-clock as in its curriculum.csv row)
-                        self._passed = {k: crow[k] for k in ("phase", "d_c", "v_e", "capture_rate")} | {
-                            "frames": c["frames"], "wall_s": round(c["wall_s"], 2)}
+                    kept = {k: crow[k] for k in ("phase", "d_c", "v_e", "capture_rate")} | {
+                        "frames": c["frames"], "wall_s": round(c["wall_s"], 2)}  # (as in its curriculum.csv row)
+                    if crow["advanced"]:
+                        self._passed, c["best_phase_rate"] = kept, -1.0
+                    elif crow["capture_rate"] > c.get("best_phase_rate", -1.0):  # (every worker: same rate)
+                        self._best, c["best_phase_rate"] = kept, crow["capture_rate"]
                 res = None
                 if cfg.eval_every_frames > 0 and c["frames"] >= c["next_eval_frames"]:
                     res = self.evaluate(cfg.eval_episodes, cfg.eval_seeds, split=True)["summary"]  # (collective)
