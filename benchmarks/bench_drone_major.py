@@ -13,34 +13,30 @@ import time
 import torch
 
 import dualcl.sim.geometry as geometry
-from dualcl.sim.dynamics import DOWNWASH_KR, downwash_force
+import dualcl.sim.dynamics as dynamics
+from dualcl.sim.dynamics import downwash_force
 from dualcl.sim.geometry import DRONE_CONTACT_PASSES, _separate
 
 E, N, DT, KZ, RADIUS, HALF_HEIGHT = 4096, 4, 0.016, 0.3, 0.06, 0.0125
 
-# the contact passes on rows: _separate's own source with the drone axis 0 instead of 1
-_ns = dict(geometry.__dict__)
-exec(inspect.getsource(_separate).replace("def _separate(", "def separate_rows(")
-     .replace("unbind(1)", "unbind(0)").replace("torch.stack(cs, 1)", "torch.stack(cs, 0)"), _ns)
-separate_rows = _ns["separate_rows"]
+_ns = {**dynamics.__dict__, **geometry.__dict__}
 
 
-def downwash_rows(pos, up, collective, kz, kr=DOWNWASH_KR):
-    """downwash_force with drone i's values in row i (the same formula, term by term)."""
-    force = []
-    for i in range(N):
-        fx = fy = fz = 0.0
-        for j in range(N):
-            if j == i:
-                continue
-            rx, ry, rz = pos[0][j] - pos[0][i], pos[1][j] - pos[1][i], pos[2][j] - pos[2][i]
-            ux, uy, uz = up[0][j], up[1][j], up[2][j]
-            z = (rx * ux + ry * uy + rz * uz).clamp(min=0.0)
-            r2 = (rx - z * ux) ** 2 + (ry - z * uy) ** 2 + (rz - z * uz) ** 2
-            w = torch.exp(-0.5 * kr * kr * r2 / (z * z).clamp(min=1e-12)) / (1.0 + kz * z) ** 2 * collective[j]
-            fx, fy, fz = fx - w * ux, fy - w * uy, fz - w * uz
-        force.append((fx, fy, fz))
-    return tuple(torch.stack([f[k] for f in force], 0) for k in range(3))
+def rows_version(fn, name, *edits):
+    """``fn`` recompiled from its own source with ``edits`` (old, new) applied, each of which must occur."""
+    src = inspect.getsource(fn).replace(f"def {fn.__name__}(", f"def {name}(")
+    for old, new in edits:
+        assert old in src, (fn.__name__, old)
+        src = src.replace(old, new)
+    exec(src, _ns)
+    return _ns[name]
+
+
+# the same maths with drone i's values in row i of [N, E] tensors
+separate_rows = rows_version(_separate, "separate_rows", ("unbind(1)", "unbind(0)"),
+                             ("torch.stack(cs, 1)", "torch.stack(cs, 0)"))
+downwash_rows = rows_version(downwash_force, "downwash_rows", ("pos[0].shape[1]", "pos[0].shape[0]"),
+                             ("[:, i]", "[i]"), ("[:, j]", "[j]"), ("for f in force], 1)", "for f in force], 0)"))
 
 
 def step(pos, vel, up, collective, rows):
