@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
-from dualcl.eval.behaviour import (directness, distances, largest_azimuth_gap, largest_gap, play, roles, summarise,
-                                   team_split)
+from dualcl.eval.behaviour import (directness, distances, grounded, largest_azimuth_gap, largest_gap, play, roles,
+                                   summarise, team_split)
 
 
 def _ring(angles_deg, radius=0.5, centre=(0.2, -0.1, 0.6), z=None):
@@ -83,6 +83,8 @@ def _record(T=10):
             "split": torch.tensor([[True, False]] * T), "valid": torch.ones(T, E, dtype=torch.bool),
             "gap": torch.tensor([[1.0, 4.0]] * T), "d_min": torch.linspace(1.05, 0.15, T).unsqueeze(-1).repeat(1, E),
             "d_mean": torch.ones(T, E), "directness": torch.tensor([[0.5, 1.0]] * T),
+            # env 0 keeps one drone on the floor all along, env 1 three from step 5 on
+            "n_grounded": torch.tensor([[1, 0]] * 5 + [[1, 3]] * (T - 5)),
             "capture_step": torch.tensor([4, T]), "captured": torch.tensor([True, False]), "dt": 0.5, "T": T}
 
 
@@ -108,6 +110,19 @@ def test_summary_counts_pursuit_steps_and_the_final_approach():
     assert s["time_to_0.3m_median_s"] == pytest.approx(4.0) and s["reached_0.3m_share"] == 1.0
     assert s["d_min_at_s"]["0"] == pytest.approx(1.05) and s["d_min_at_s"]["1"] == pytest.approx(0.85)
     assert s["d_min_closing_speed_first_1s"] == pytest.approx(0.2)
+    g = s["grounded"]
+    assert g["mean_per_step"] == pytest.approx((10 * 1 + 5 * 3) / 20)
+    assert g["mean_per_pursuit_step"] == pytest.approx((4 * 1 + 5 * 3) / 14)  # env 0 pursues 4 steps, env 1 all 10
+    assert g["at_half_T_share"] == [0.0, 0.5, 0.0, 0.5, 0.0]  # step 5: env 0 has 1, env 1 has 3
+    cr = g["capture_rate_by_grounded_at_half_T"]
+    assert cr[1] == 1.0 and cr[3] == 0.0 and all(math.isnan(cr[k]) for k in (0, 2, 4))
+    assert c["mean_grounded"][4] == 0.5 and c["mean_grounded"][5] == 2.0
+
+
+def test_grounded_is_the_floor_height_the_env_holds_a_landed_drone_at():
+    pos = torch.tensor([[[0.0, 0.0, 0.0125], [0.1, 0.0, 0.0126], [0.0, 0.0, 0.05], [0.0, 0.0, 0.6]]])
+    assert grounded(pos, 0.0125).tolist() == [[True, True, False, False]]  # within 1e-4 of the floor
+    assert grounded(pos, 0.0).tolist() == [[False, False, False, False]]  # the paper world's floor is z = 0
 
 
 def test_batched_play_measures_the_env_state():
@@ -122,6 +137,31 @@ def test_batched_play_measures_the_env_state():
     assert torch.allclose(rec["gap"][0], largest_azimuth_gap(tasks.drone_pos, tasks.evader_pos), atol=1e-5)
     assert not rec["valid"][0].any() and rec["valid"][5:].all()  # the evader starts at rest, then flees at v_e
     assert (rec["n_chasing"] + rec["n_intercepting"] <= 4).all()
+
+
+def test_drones_without_thrust_fall_and_rest_grounded_hovering_ones_do_not():
+    """Zero thrust from the spawn heights (<= 1.2 m; the fall is held to v_p = 1 m/s, so it ends within
+    1.2 s = 75 steps): from then on every drone rests on the release world's floor (its collision
+    cylinder's half height, 0.0125 m). Hovering drones never touch it without downwash; with the
+    release's downwash (up to 65 % of a drone's weight on one 0.8 m below another) some are pushed down."""
+    from dualcl.env.profiles import WorldConfig
+    from dualcl.env.pursuit import EnvConfig
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.policies.registry import resolve_policy
+    tasks = get_scenario("empty", 0.12, 2.4).sample(8, torch.Generator().manual_seed(3))
+    assert (tasks.drone_pos[..., 2] > 0.05).all()
+
+    def no_thrust(obs):
+        a = torch.zeros(*obs.shape[:2], 4)
+        a[..., 3] = -1.0
+        return a
+    rec = play(no_thrust, tasks, EnvConfig(episode_length=200))
+    assert (rec["n_grounded"][0] == 0).all() and (rec["n_grounded"][80:] == 4).all()
+    assert summarise(rec)["grounded"]["at_half_T_share"] == [0, 0, 0, 0, 1.0]
+    hover = play(resolve_policy("hover"), tasks, EnvConfig(episode_length=200, world=WorldConfig(downwash=0.0)))
+    assert (hover["n_grounded"] == 0).all()
+    washed = play(resolve_policy("hover"), tasks, EnvConfig(episode_length=200))
+    assert washed["n_grounded"][-1].sum() > 0
 
 
 def test_behaviour_command_writes_json_png_md(tmp_path, capsys):

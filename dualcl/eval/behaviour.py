@@ -17,7 +17,10 @@ measures those claims over many episodes, all played in parallel (one batched en
     it lies strictly inside the convex hull of the drones' horizontal positions).
 (c) closing: the distance from the evader to the closest drone and the mean drone distance
     over time; (d) directness: the cosine between each drone's velocity and its direction to the
-    evader (1 = flying straight at the evader).
+    evader (1 = flying straight at the evader); (e) grounded drones: how many drones rest on the
+    floor (their centre at the env's floor height, where it holds a landed drone still), per step,
+    and the capture rate by how many are grounded half way through the episode (a team that parks
+    drones on the floor chases with fewer).
 
 Roles, enclosure and directness are counted on pursuit steps only (before the episode's capture
 step; all T steps when never captured), and also in the final approach (the ``window`` seconds
@@ -84,6 +87,12 @@ def distances(drone_pos: torch.Tensor, evader_pos: torch.Tensor) -> torch.Tensor
     return relative_positions(drone_pos, evader_pos).norm(dim=-1)
 
 
+def grounded(drone_pos: torch.Tensor, floor: float, tol: float = 1e-4) -> torch.Tensor:
+    """[E, N]: the drone rests on the floor (its centre within ``tol`` of the floor height, the
+    height the env clamps a landed drone to: its collision cylinder's half height)."""
+    return drone_pos[..., 2] <= floor + tol
+
+
 def directness(drone_pos: torch.Tensor, drone_vel: torch.Tensor, evader_pos: torch.Tensor, eps: float = _EPS):
     """cos of the angle between each drone's velocity and its direction to the evader [E, N]
     (0 where the drone stands still or sits on the evader)."""
@@ -103,7 +112,9 @@ def play(policy, tasks, config, progress: bool = False) -> dict:
     env = PursuitEvasionEnv(E, config, device=tasks.catch_radius.device)
     obs, _ = env.reset(tasks)
     T = env.config.episode_length
-    rec = {k: [] for k in ("n_chasing", "n_intercepting", "split", "valid", "gap", "d_min", "d_mean", "directness")}
+    rec = {k: [] for k in ("n_chasing", "n_intercepting", "split", "valid", "gap", "d_min", "d_mean", "directness",
+                           "n_grounded")}
+    floor = env.world.drone_half_height
     with torch.no_grad():
         for _ in tqdm(range(T), desc="behaviour", unit=" steps", disable=not progress, leave=False):
             d = env.drones
@@ -118,6 +129,7 @@ def play(policy, tasks, config, progress: bool = False) -> dict:
             rec["d_min"].append(dist.min(-1).values)
             rec["d_mean"].append(dist.mean(-1))
             rec["directness"].append(directness(d.pos, d.vel, pe).mean(-1))
+            rec["n_grounded"].append(grounded(d.pos, floor).sum(-1))
             out = env.step(policy(obs))
             obs = out.obs
     ep = out.info["episode"]
@@ -171,6 +183,14 @@ def summarise(rec: dict, window_s: float = 1.0, curve_every: int = 8) -> dict:
               "d_min_median": [float(d_min[i].median()) for i in idx],
               "d_mean_mean": [float(rec["d_mean"][i].mean()) for i in idx]}
     caught = rec["captured"]
+    ground = rec["n_grounded"]  # [T, E]
+    mid = ground[T // 2]
+    grounded_block = {"mean_per_step": float(ground.float().mean()),
+                      "mean_per_pursuit_step": _mean(ground.float(), t < cs),
+                      "at_half_T_share": [float((mid == k).float().mean()) for k in range(5)],
+                      "capture_rate_by_grounded_at_half_T": [float(caught[mid == k].float().mean()) if (mid == k).any()
+                                                             else float("nan") for k in range(5)]}
+    curves["mean_grounded"] = [float(ground[i].float().mean()) for i in idx]
     # enclosure at the last pursuit step of captured episodes (step capture_step - 1)
     last = (rec["capture_step"] - 1).clamp(min=0)
     gap_last = rec["gap"].gather(0, last.unsqueeze(0))[0]
@@ -182,7 +202,7 @@ def summarise(rec: dict, window_s: float = 1.0, curve_every: int = 8) -> dict:
             "d_min_closing_speed_first_1s": (at["0"] - at["1"]) / 1.0 if "1" in at else float("nan"),
             "time_to_0.3m_median_s": float(first.float().median()) * dt,
             "reached_0.3m_share": float(reach.any(0).float().mean()),
-            "curves": curves}
+            "grounded": grounded_block, "curves": curves}
 
 
 # ---------------------------------------------------------------------- plots and text
@@ -261,6 +281,14 @@ def markdown(label: str, s: dict, command: str, meta: dict) -> str:
              + f"; closing speed over the first second {s['d_min_closing_speed_first_1s']:.3f} m/s; "
              f"{s['reached_0.3m_share']:.3f} of the episodes bring a drone within 0.3 m, median time "
              f"{s['time_to_0.3m_median_s']:.2f} s (T for an episode that never does).", ""]
+    g = s.get("grounded")
+    if g:  # older JSONs (--compare) lack it
+        lines += [f"Drones resting on the floor: {g['mean_per_step']:.2f} per step on average "
+                  f"({g['mean_per_pursuit_step']:.2f} on pursuit steps). Half way through the episode (step {s['T'] // 2}):",
+                  "", "| grounded drones | 0 | 1 | 2 | 3 | 4 |", "| --- | --- | --- | --- | --- | --- |",
+                  "| share of episodes | " + " | ".join(f"{v:.3f}" for v in g["at_half_T_share"]) + " |",
+                  "| capture rate | " + " | ".join("—" if v != v else f"{v:.3f}"
+                                                   for v in g["capture_rate_by_grounded_at_half_T"]) + " |", ""]
     return "\n".join(lines)
 
 
