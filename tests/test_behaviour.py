@@ -157,9 +157,16 @@ def test_drones_without_thrust_fall_and_rest_grounded_hovering_ones_do_not():
         return a
     rec = play(no_thrust, tasks, EnvConfig(episode_length=200))
     assert (rec["n_grounded"][0] == 0).all() and (rec["n_grounded"][80:] == 4).all()
-    assert summarise(rec)["grounded"]["at_half_T_share"] == [0, 0, 0, 0, 1.0]
+    g = summarise(rec)["grounded"]
+    assert g["at_half_T_share"] == [0, 0, 0, 0, 1.0]
+    # every drone-step, grounded or flying, asked for thrust -1
+    assert g["mean_thrust_action_grounded"] == pytest.approx(-1.0) and g["mean_thrust_action_flying"] == pytest.approx(-1.0)
     hover = play(resolve_policy("hover"), tasks, EnvConfig(episode_length=200, world=WorldConfig(downwash=0.0)))
     assert (hover["n_grounded"] == 0).all()
+    from dualcl.sim.crazyflie import CrazyflieParams
+    gh = summarise(hover)["grounded"]
+    assert gh["mean_thrust_action_flying"] == pytest.approx(CrazyflieParams().hover_thrust_action)
+    assert math.isnan(gh["mean_thrust_action_grounded"])
     washed = play(resolve_policy("hover"), tasks, EnvConfig(episode_length=200))
     assert washed["n_grounded"][-1].sum() > 0
 

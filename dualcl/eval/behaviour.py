@@ -20,7 +20,8 @@ measures those claims over many episodes, all played in parallel (one batched en
     evader (1 = flying straight at the evader); (e) grounded drones: how many drones rest on the
     floor (their centre at the env's floor height, where it holds a landed drone still), per step,
     and the capture rate by how many are grounded half way through the episode (a team that parks
-    drones on the floor chases with fewer).
+    drones on the floor chases with fewer); the mean thrust action of grounded and of flying drones
+    tells a parked drone (thrust below hover) from one held down (asking for lift).
 
 Roles, enclosure and directness are counted on pursuit steps only (before the episode's capture
 step; all T steps when never captured), and also in the final approach (the ``window`` seconds
@@ -113,7 +114,7 @@ def play(policy, tasks, config, progress: bool = False) -> dict:
     obs, _ = env.reset(tasks)
     T = env.config.episode_length
     rec = {k: [] for k in ("n_chasing", "n_intercepting", "split", "valid", "gap", "d_min", "d_mean", "directness",
-                           "n_grounded")}
+                           "n_grounded", "thrust_grounded", "thrust_flying")}
     floor = env.world.drone_half_height
     with torch.no_grad():
         for _ in tqdm(range(T), desc="behaviour", unit=" steps", disable=not progress, leave=False):
@@ -129,14 +130,20 @@ def play(policy, tasks, config, progress: bool = False) -> dict:
             rec["d_min"].append(dist.min(-1).values)
             rec["d_mean"].append(dist.mean(-1))
             rec["directness"].append(directness(d.pos, d.vel, pe).mean(-1))
-            rec["n_grounded"].append(grounded(d.pos, floor).sum(-1))
-            out = env.step(policy(obs))
+            on_floor = grounded(d.pos, floor)
+            rec["n_grounded"].append(on_floor.sum(-1))
+            action = policy(obs)
+            thrust = action[..., 3].to(d.pos.dtype)  # the collective-thrust action, [-1, 1] scale
+            rec["thrust_grounded"].append((thrust * on_floor).sum(-1))  # sums: divided by the counts below
+            rec["thrust_flying"].append((thrust * ~on_floor).sum(-1))
+            out = env.step(action)
             obs = out.obs
     ep = out.info["episode"]
     res = {k: torch.stack(v).cpu() for k, v in rec.items()}
     res["capture_step"] = ep["capture_step"].cpu()
     res["captured"] = ep["captured"].cpu()
-    res["dt"], res["T"] = env.config.dt, T
+    res["dt"], res["T"], res["num_drones"] = env.config.dt, T, env.num_drones
+    res["hover_thrust_action"] = env.dynamics.hover_thrust_action
     return res
 
 
@@ -190,6 +197,12 @@ def summarise(rec: dict, window_s: float = 1.0, curve_every: int = 8) -> dict:
                       "at_half_T_share": [float((mid == k).float().mean()) for k in range(5)],
                       "capture_rate_by_grounded_at_half_T": [float(caught[mid == k].float().mean()) if (mid == k).any()
                                                              else float("nan") for k in range(5)]}
+    if "thrust_grounded" in rec:  # mean thrust action of grounded / flying drone-steps
+        n_on = float(ground.sum())
+        n_fly = ground.numel() * rec["num_drones"] - n_on
+        grounded_block["mean_thrust_action_grounded"] = float(rec["thrust_grounded"].sum()) / n_on if n_on else float("nan")
+        grounded_block["mean_thrust_action_flying"] = float(rec["thrust_flying"].sum()) / n_fly if n_fly else float("nan")
+        grounded_block["hover_thrust_action"] = rec["hover_thrust_action"]
     curves["mean_grounded"] = [float(ground[i].float().mean()) for i in idx]
     # enclosure at the last pursuit step of captured episodes (step capture_step - 1)
     last = (rec["capture_step"] - 1).clamp(min=0)
@@ -289,6 +302,11 @@ def markdown(label: str, s: dict, command: str, meta: dict) -> str:
                   "| share of episodes | " + " | ".join(f"{v:.3f}" for v in g["at_half_T_share"]) + " |",
                   "| capture rate | " + " | ".join("—" if v != v else f"{v:.3f}"
                                                    for v in g["capture_rate_by_grounded_at_half_T"]) + " |", ""]
+        if "mean_thrust_action_grounded" in g:
+            lines += [f"Mean thrust action (collective thrust, [-1, 1]) of grounded drones "
+                      f"{g['mean_thrust_action_grounded']:.3f}, of flying ones {g['mean_thrust_action_flying']:.3f}; "
+                      f"hover is {g['hover_thrust_action']:.3f} (below it a grounded drone is parked, above it held "
+                      "down).", ""]
     return "\n".join(lines)
 
 
