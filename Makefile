@@ -37,8 +37,9 @@ bench: setup
 # heuristics and both the sampled and the mean-action policy (Empty included), Fig. 5 by obstacle
 # count, the two Fig. 4 sweeps with the learned lines, Fig. 6's behaviour measures against APF.
 # --compile: the env step compiled (same statistics as eager, not the same episodes; README).
-# RUN: the DualCL run (runs/dualcl-s0, continued with half d_c steps, then without the entropy bonus; docs/results/dualcl.md)
-RUN ?= runs/dualcl-s0-ent0
+# RUN: the DualCL run (runs/dualcl-s0, continued with half d_c steps, then without the entropy bonus, then with a
+# per-drone distance term; docs/results/dualcl.md)
+RUN ?= runs/dualcl-s0-dist
 RESULTS ?= docs/results/dualcl-results
 results-dualcl: setup
 	$(BIN)/dualcl experiment table --methods angelani janosov apf $(RUN) $(RUN):mean --out $(RESULTS) --compile
