@@ -251,6 +251,9 @@ def test_the_four_learners_configs_differ_in_the_curriculum_only_and_each_trains
         assert cfgs[name].curriculum.kind == kind
         diff = config_diff(base, to_dict(cfgs[name]))
         assert diff == ([] if kind == "dualcl" else [f"curriculum.kind: 'dualcl' there, {kind!r} here"]), diff
+    # The DualCL run's config (configs/dualcl-paper-world.yaml) is dualcl.yaml in the paper's world.
+    paper_world = to_dict(load_config(root / "dualcl-paper-world.yaml"))
+    assert config_diff(base, paper_world) == ["world.profile: 'release' there, 'paper' here"]
     tiny = {"workers": 1, "threads": 1, "compile_env": False, "auto_precision": False, "episode_length": 12,
             "frames": 2 * PER_ITER, "eval_every_frames": 0, "final_eval_episodes": 0, "checkpoint_minutes": 0.0,
             "ppo.num_envs": 8, "ppo.rollout_steps": 12, "ppo.minibatches": 2, "ppo.epochs": 1,
