@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench results-dualcl clean
+.PHONY: setup run test bench results-dualcl keep resume clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -37,16 +37,32 @@ bench: setup
 # heuristics and both the sampled and the mean-action policy (Empty included), Fig. 5 by obstacle
 # count, the two Fig. 4 sweeps with the learned lines, Fig. 6's behaviour measures against APF.
 # --compile: the env step compiled (same statistics as eager, not the same episodes; README).
-# RUN: the DualCL run (runs/dualcl-s0, continued with half d_c steps, then without the entropy bonus, then with a
-# per-drone distance term; docs/results/dualcl.md)
-RUN ?= runs/dualcl-s0-dist
+# RUN: the DualCL run (configs/dualcl-paper-world.yaml, seed 0; the first lineage, runs/dualcl-s0 and its
+# continuations in the release world, parked drones and was lost with its machine; docs/results/dualcl.md).
+# PROFILE: the world it trained in; every row is evaluated there.
+RUN ?= runs/dualcl-paper-s0
+PROFILE ?= paper
 RESULTS ?= docs/results/dualcl-results
 results-dualcl: setup
-	$(BIN)/dualcl experiment table --methods angelani janosov apf $(RUN) $(RUN):mean --out $(RESULTS) --compile
-	$(BIN)/dualcl experiment obstacles --methods $(RUN) $(RUN):mean --out $(RESULTS) --compile
-	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf $(RUN) --out $(RESULTS) --compile
-	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf $(RUN) --out $(RESULTS) --compile
-	$(BIN)/dualcl behaviour --policy $(RUN) --episodes 1000 --label dualcl --compare docs/results/behaviour-apf.json
+	$(BIN)/dualcl experiment table --methods angelani janosov apf $(RUN) $(RUN):mean --out $(RESULTS) --compile --profile $(PROFILE)
+	$(BIN)/dualcl experiment obstacles --methods $(RUN) $(RUN):mean --out $(RESULTS) --compile --profile $(PROFILE)
+	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf $(RUN) --out $(RESULTS) --compile --profile $(PROFILE)
+	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf $(RUN) --out $(RESULTS) --compile --profile $(PROFILE)
+	$(BIN)/dualcl behaviour --policy apf --episodes 1000 --label apf --profile $(PROFILE) --out $(RESULTS)
+	$(BIN)/dualcl behaviour --policy $(RUN) --episodes 1000 --label dualcl --profile $(PROFILE) --out $(RESULTS) \
+	  --compare $(RESULTS)/behaviour-apf.json
+
+# A session's checkout may be fresh (runs/ is not committed): `make keep` copies RUN's resumable state
+# (verified checkpoint, CSVs, config; not tb/ or phases/) to runs-kept/, which is committed; `make resume`
+# continues RUN in the background (log: RUN.log), from its kept copy where RUN is missing.
+KEPT ?= runs-kept/$(notdir $(RUN))
+keep: setup
+	$(BIN)/dualcl keep $(RUN) $(KEPT)
+
+resume: setup
+	test -d $(RUN) || { mkdir -p $(dir $(RUN)) && cp -r $(KEPT) $(RUN); }
+	nohup $(BIN)/dualcl train --resume $(RUN) >> $(RUN).log 2>&1 &
+	@echo "resumed $(RUN) in the background; log: $(RUN).log"
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

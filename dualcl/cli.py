@@ -133,7 +133,8 @@ def cmd_bench(args) -> int:
 # Each later part of the system registers its subcommands from its own module with a function
 # `register(subparsers)`; list the module here.
 SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands",
-                                   "dualcl.eval.replay", "dualcl.eval.behaviour", "dualcl.train.sweep"]
+                                   "dualcl.eval.replay", "dualcl.eval.behaviour", "dualcl.train.sweep",
+                                   "dualcl.train.keep"]
 
 
 def build_parser() -> argparse.ArgumentParser:
