@@ -4,13 +4,18 @@ a touching pair; compiled runs the passes on every env, where they change nothin
 Step by step: at each of 40 steps of random actions the eager env is put into the compiled env's
 state and both take the same action. Over whole trajectories the two drift apart by float rounding
 (the C++ compiler may fuse a multiply and an add; measured: 6e-8 after one step, up to 3e-4 after
-40), so one step from the same state is what can be held to a tight bound."""
+40), so one step from the same state is what can be held to a tight bound: 1e-5, except the evader's
+velocity (its own and relative to each drone), which is v_e times the direction of a sum of
+repulsions that partly cancel, so rounding in the sum turns the direction further: 1.1e-5 there on
+an AMD EPYC with AVX-512 (paper profile, drones' velocities 1.5e-8 apart in the same step), bound 1e-4."""
 import pytest
 import torch
 
 from dualcl.env.profiles import WorldConfig
-from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
+from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
+
+EVADER_VEL = [i for k in ("evader_rel_vel", "evader_vel") for i in range(OBS_LAYOUT[k].start, OBS_LAYOUT[k].stop)]
 
 
 @pytest.mark.parametrize("profile", ["release", "paper"])
@@ -25,15 +30,19 @@ def test_compiled_step_is_the_eager_step(profile):
     eager = PursuitEvasionEnv(E, EnvConfig(world=WorldConfig(profile)), seed=0)
     compiled.reset(tasks)
     eager.reset(tasks)
-    worst, contacts = 0.0, []
+    worst, worst_evader_vel, contacts = 0.0, 0.0, []
     for _ in range(steps):
         eager.load_state_dict(compiled.state_dict())
         a = torch.rand(E, 4, 4, generator=g) * 2 - 1
         c, e = compiled.step(a), eager.step(a)
-        worst = max(worst, float((c.obs - e.obs).abs().max()), float((c.reward - e.reward).abs().max()))
+        diff = (c.obs - e.obs).abs()
+        worst_evader_vel = max(worst_evader_vel, float(diff[..., EVADER_VEL].max()))
+        diff[..., EVADER_VEL] = 0
+        worst = max(worst, float(diff.max()), float((c.reward - e.reward).abs().max()))
         assert torch.equal(c.info["captured"], e.info["captured"])
         assert torch.equal(c.info["drone_contacts"], e.info["drone_contacts"])
         contacts.append(c.info["drone_contacts"])
     assert worst < 1e-5, worst
+    assert worst_evader_vel < 1e-4, worst_evader_vel
     if profile == "release":  # the contacts the test set up happened, and only there
         assert contacts[0][:4].min() >= 1 and contacts[0][4:].max() == 0
