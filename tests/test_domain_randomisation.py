@@ -55,13 +55,14 @@ REFERENCE_SUMS = {"release": (25989.147176559734, -60.0, 13769.622943410719),
 
 @pytest.mark.parametrize("profile", ["release", "paper"])
 def test_switches_off_reproduce_the_world_before_them(profile):
-    # a relative 1e-6 covers float32 rounding of other CPUs' vector units over 160 k values;
-    # any behavioural change (one step's thrust, one draw from the generator) moves them far more
+    # a relative 2e-5 covers float32 rounding of other CPUs' vector units over 160 k values, which
+    # the evader's direction grows along an episode (AMD EPYC with AVX-512: 4.2e-6 on the release
+    # world's obs sum, 1.2e-6 on its state sum); the reward sum is held exactly
     obs, reward, state = _reference_run(profile)
     ref = REFERENCE_SUMS[profile]
-    assert obs.double().sum().item() == pytest.approx(ref[0], rel=1e-6)
+    assert obs.double().sum().item() == pytest.approx(ref[0], rel=2e-5)
     assert reward.double().sum().item() == ref[1]
-    assert state.double().sum().item() == pytest.approx(ref[2], rel=1e-6)
+    assert state.double().sum().item() == pytest.approx(ref[2], rel=2e-5)
 
 
 def test_defaults_are_off_and_recorded():
