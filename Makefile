@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml Makefile
 setup: $(STAMP)
 
 # The main job on a small default: one episode of 3-Central Tower with the APF heuristic (seed 1:
-# caught at step 307; seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing),
+# caught at step 307 on an Intel Xeon, 306 on an AMD EPYC; seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing),
 # capture metrics printed, PNG + GIF written to runs/demo/. The trained DualCL policy replaces APF
 # here once its run is shipped (issue 9).
 run: setup
