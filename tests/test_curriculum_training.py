@@ -218,6 +218,10 @@ def test_table_rows_of_a_run_sampled_and_mean_with_the_papers_row(tmp_path):
     mean, info_m = load_policy_spec(f"{run}:mean")
     assert (sampled.deterministic, info_s["actions"], info_s["method"]) == (False, "sampled", "dualcl")
     assert (mean.deterministic, info_m["actions"], info_m["spec"]) == (True, "mean", f"{run}:mean")
+    # every result is dated by the checkpoint it played: the run's own counters
+    done = json.loads((run / "checkpoint.json").read_text())["counters"]
+    assert (info_s["frames"], info_s["updates"]) == (done["frames"], done["updates"]) == (PER_ITER, 1)
+    assert info_s["train_wall_s"] == round(done["wall_s"], 1) and info_s["saved_at"].endswith("Z")
     with pytest.raises(ValueError, match="'apf:mean'.*applies to trained policies"):
         load_policy_spec("apf:mean")
     assert [method_of_meta({"config": c}) for c in ({"policy": "dacoop"}, {"curriculum": {"kind": "intrinsic"}},

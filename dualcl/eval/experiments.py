@@ -165,7 +165,7 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     info = {"spec": spec + (MEAN_SUFFIX if deterministic else ""), "kind": "checkpoint",
             "class": type(policy).__name__, "path": _display_path(spec), "trained_in_profile": trained_in,
             "method": method_of_meta(getattr(policy, "meta", None) or {}),
-            "actions": "mean" if deterministic else "sampled"}
+            "actions": "mean" if deterministic else "sampled", **checkpoint_age(getattr(policy, "meta", None) or {})}
     if hasattr(policy, "dacoop"):  # DACOOP: the grid index is sampled, or the most probable one
         info.update(actions="most probable index" if deterministic else "sampled index",
                     dacoop_grid={"mu": list(policy.dacoop.mu), "lam": list(policy.dacoop.lam)},
@@ -183,6 +183,18 @@ def split_mean_suffix(spec: str) -> tuple[str, bool]:
     if spec.endswith(MEAN_SUFFIX) and len(spec) > len(MEAN_SUFFIX):
         return spec[: -len(MEAN_SUFFIX)], True
     return spec, False
+
+
+def checkpoint_age(meta: dict) -> dict:
+    """How far the checkpoint's run had trained when it was saved (frames, updates, training
+    wall-clock, save time), so a result can be dated by the checkpoint it played."""
+    c = meta.get("counters") or {}
+    out = {k: c[k] for k in ("frames", "updates") if k in c}
+    if "wall_s" in c:
+        out["train_wall_s"] = round(float(c["wall_s"]), 1)
+    if meta.get("saved_at"):
+        out["saved_at"] = meta["saved_at"]
+    return out
 
 
 def method_of_meta(meta: dict) -> str | None:
