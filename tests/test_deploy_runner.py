@@ -299,11 +299,17 @@ def test_sim_backend_flies_the_shipped_policy_in_real_time(tmp_path):
     # 4.2 s). Tolerance: >= 2 of 3. At the batched rate P(<= 1 of 3) < 3e-6; a
     # loop that halves the capture rate passes with P 0.5 only (3 episodes cannot do better;
     # docs/results/deploy-sim.md has 50-episode figures).
+    # The plant integrates at the paper world's own substep, 8 ms (the physics the policy trained
+    # in). At 16 ms (what this test used before) the plant is a coarser integrator whose 16 ms
+    # sample-and-hold against the loop's 20 ms ticks adds up to 32 ms of latency, and the policy
+    # caught within 8 s in 39 of 48 virtual-clock flights (seeds 1-12 x 4 offsets of the tick grid
+    # against the plant's, 0-12 ms) against 48 of 48 at 8 ms (AMD EPYC, 2026-12-19): at 81 % the
+    # test failed one run in ten (P(<= 1 of 3) = 0.095), the flake seen in the full suite.
     captured, times, overruns, ran_ticks = 0, [], [], []
     for seed in (1, 2, 3):
         log = tmp_path / f"f{seed}.jsonl"
         args = fly_args("--policy", str(SHIPPED), "--profile", "paper", "--seed", str(seed), "--log", str(log),
-                        "--stop-on-capture", "--duration", "8", "--plant-dt", "0.016")
+                        "--stop-on-capture", "--duration", "8", "--plant-dt", "0.008")
         run, _ = commands.build_flight(args)
         res = run.run()
         assert res.safety is None, res.safety
