@@ -166,6 +166,34 @@ def test_resume_may_change_the_phase_judge_and_records_it(tmp_path, capsys):
     assert yaml.safe_load((run / "config.yaml").read_text())["curriculum"]["eval_deterministic"] is True
 
 
+def test_resume_may_drop_the_learning_rate_and_records_it(tmp_path):
+    """`--resume RUN --set ppo.lr=...` (a hand-made schedule, trainer.SCHEDULE_KEYS): the restored
+    Adam state steps at the new rate, not the one saved with it, and changes.csv says from which frame."""
+    from dualcl.cli import main
+    from dualcl.train.trainer import train
+    run = tmp_path / "r"
+    train(_cfg(frames=PER_ITER, curriculum={"threshold": 1.0}), run, progress=False)
+    tensors, _ = load_checkpoint(run)
+    assert [g["lr"] for g in tensors["learner"]["optimizer"]["param_groups"]] == [5e-4, 5e-4]
+    assert main(["train", "--resume", str(run), "--frames", str(2 * PER_ITER), "--no-progress",
+                 "--set", "ppo.lr=0.0002", "--set", "ppo.entropy_coef=0.0005"]) == 0
+    rows = _rows(run / "changes.csv")
+    assert [(r["frames"], r["key"], r["old"], r["new"]) for r in rows] == [
+        (str(PER_ITER), "ppo.lr", "0.0005", "0.0002"), (str(PER_ITER), "ppo.entropy_coef", "0.001", "0.0005")]
+    tensors, meta = load_checkpoint(run)
+    assert [g["lr"] for g in tensors["learner"]["optimizer"]["param_groups"]] == [2e-4, 2e-4]
+    assert meta["config"]["ppo"]["lr"] == 2e-4 and meta["config"]["ppo"]["entropy_coef"] == 5e-4
+    # the moments went on from the saved ones: 2 iterations x 1 epoch x 2 minibatches = 4 Adam steps
+    assert int(tensors["learner"]["optimizer"]["state"][0]["step"]) == 4
+    # the curve marks both changes where they took effect: after the first iteration's row
+    from dualcl.train.curves import _chained, _changes, lineage, plot_curriculum_run
+    chain = lineage(run)
+    tr = _chained("metrics.csv", chain)
+    assert _changes(chain, tr) == [{"frames": PER_ITER, "wall_s": tr[0]["wall_s"], "label": "lr 0.0002"},
+                                   {"frames": PER_ITER, "wall_s": tr[0]["wall_s"], "label": "entropy_coef 0.0005"}]
+    assert plot_curriculum_run(run).stat().st_size > 10_000
+
+
 def test_two_workers_share_the_evaluations(tmp_path):
     """With 2 workers the periodic and the phase evaluations are split (each worker plays its half
     of the same tasks, dualcl.eval.evaluate.run_seed_shared): the numbers the run wrote are those

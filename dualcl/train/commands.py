@@ -34,19 +34,20 @@ def _overrides(args) -> dict:
     return out
 
 
-#: A resumed run's changes of dualcl.train.trainer.JUDGE_KEYS go here (frames, key, old, new, UTC), so
-#: the run's record says from which frame on the new judge applied.
+#: A resumed run's changes of dualcl.train.trainer.RECORDED_KEYS (the phase judge, the optimiser's
+#: hand-made schedule) go here (frames, key, old, new, UTC), so the run's record says from which
+#: frame on the new value applied.
 CHANGES_NAME = "changes.csv"
 
 
 def record_judge_changes(run_dir: Path, saved_flat: dict, over: dict, frames: int) -> list[dict]:
-    """Append one row per JUDGE_KEYS override that differs from the saved run's value; returns them."""
+    """Append one row per RECORDED_KEYS override that differs from the saved run's value; returns them."""
     import csv
     import time
-    from dualcl.train.trainer import JUDGE_KEYS
+    from dualcl.train.trainer import RECORDED_KEYS
     rows = [{"frames": frames, "key": k, "old": saved_flat.get(k), "new": over[k],
              "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-            for k in JUDGE_KEYS if k in over and over[k] != saved_flat.get(k)]
+            for k in RECORDED_KEYS if k in over and over[k] != saved_flat.get(k)]
     if rows:
         path = Path(run_dir) / CHANGES_NAME
         new = not path.exists()
@@ -60,7 +61,7 @@ def record_judge_changes(run_dir: Path, saved_flat: dict, over: dict, frames: in
 
 def cmd_train(args) -> int:
     from dualcl.train import checkpoint as ckpt
-    from dualcl.train.trainer import JUDGE_KEYS, config_diff, load_config, train
+    from dualcl.train.trainer import RECORDED_KEYS, config_diff, load_config, train
     from dualcl.train.mappo import to_dict
 
     over = _overrides(args)
@@ -72,7 +73,7 @@ def cmd_train(args) -> int:
         _, meta = ckpt.load_checkpoint(run_dir)
         saved = meta["config"]
         allowed = {"frames", "device", "threads", "eval_every_frames", "eval_episodes", "final_eval_episodes",
-                   "checkpoint_minutes", "max_minutes", "eval_deterministic", *JUDGE_KEYS}
+                   "checkpoint_minutes", "max_minutes", "eval_deterministic", *RECORDED_KEYS}
         bad = [k for k in over if k not in allowed]
         if bad:
             raise ValueError(f"--resume continues the run as configured; cannot change {', '.join(bad)} "

@@ -141,6 +141,21 @@ def _chained(name: str, runs) -> list[dict]:
     return rows
 
 
+def _changes(runs, tr: list[dict]) -> list[dict]:
+    """The settings a resumed run changed (RUN/changes.csv, dualcl.train.commands) on the lineage's
+    axis: frames shifted like :func:`_chained`, wall_s from the first training row at or after the change."""
+    out = []
+    for i, (folder, frames, _, upto) in enumerate(runs):
+        path = folder / "changes.csv"
+        for r in (csv.DictReader(path.open()) if path.exists() else []):
+            f = float(r["frames"])
+            if f <= upto:
+                after = [t["wall_s"] for t in tr if t["run"] == i and t["frames"] >= f + frames]
+                out.append({"frames": f + frames, "wall_s": after[0] if after else float("nan"),
+                            "label": f"{r['key'].split('.')[-1]} {r['new']}"})
+    return out
+
+
 def plot_curriculum_run(run: Path, out: Path | None = None) -> Path | None:
     """One run's curve.png: capture rate against frames and wall-clock, with the phase evaluations
     (curriculum.csv, at each phase's d_c / v_e), the target evaluations (eval.csv) and the training
@@ -171,6 +186,10 @@ def plot_curriculum_run(run: Path, out: Path | None = None) -> Path | None:
         if ev:
             ax.plot([r[key] * scale for r in ev], [r["capture_rate"] for r in ev], color="tab:red", marker="s", ms=3,
                     lw=1.5, label="target evaluation (task's d_c, v_e)")
+        for c in _changes(runs, tr):  # a setting changed on resume (a learning-rate drop, a new phase judge)
+            ax.axvline(c[key] * scale, color="tab:purple", ls="-.", lw=1)
+            ax.text(c[key] * scale, 0.02, f" {c['label']}", fontsize=7, rotation=90, va="bottom", ha="left",
+                    color="tab:purple")
         for folder, frames, wall, _ in runs[1:]:
             x = (frames if key == "frames" else wall) * scale
             ax.axvline(x, color="k", ls="--", lw=1)
@@ -183,8 +202,9 @@ def plot_curriculum_run(run: Path, out: Path | None = None) -> Path | None:
             ax.legend(loc="lower right", fontsize=7)
     chain = " <- ".join(folder.name for folder, *_ in reversed(runs))
     fig.suptitle(f"{chain}: capture rate (green: phase advanced, new phase number on top; dashed: a warm-"
-                 "started run takes over)" if len(runs) > 1 else
-                 f"{run.name}: capture rate (green: phase advanced, new phase number on top)", fontsize=9)
+                 "started run takes over; purple: a setting changed on resume)" if len(runs) > 1 else
+                 f"{run.name}: capture rate (green: phase advanced, new phase number on top; purple: a setting "
+                 "changed on resume)", fontsize=9)
     fig.tight_layout()
     out = Path(out or run / "curve.png")
     fig.savefig(out, dpi=100)

@@ -469,6 +469,8 @@ class MAPPO:
         if self.value_norm is not None:
             self.value_norm.load_state_dict(sd["value_norm"])
         self.optimizer.load_state_dict(sd["optimizer"])
+        for group in self.optimizer.param_groups:  # the configured rate, not the saved one: a resumed
+            group["lr"] = self.cfg.lr               # run may drop it (trainer.SCHEDULE_KEYS)
         self.generator.set_state(sd["generator"])
 
 

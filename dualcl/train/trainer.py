@@ -200,15 +200,21 @@ PHASES_DIR = "phases"
 #: How the curriculum judges a phase, not what the run has trained so far: `dualcl train --resume
 #: RUN --set KEY=VALUE` may change them (recorded in RUN/changes.csv by dualcl.train.commands).
 JUDGE_KEYS = ("curriculum.eval_deterministic",)
+#: Optimiser settings a resumed run may change from its checkpoint's frame on: a schedule made by
+#: hand (a learning-rate drop on a plateau; the paper's PPO runs at a constant rate). Recorded like
+#: JUDGE_KEYS in RUN/changes.csv; the learner applies the new rate to the restored Adam state.
+SCHEDULE_KEYS = ("ppo.lr", "ppo.entropy_coef")
+#: every key `dualcl train --resume RUN --set KEY=VALUE` may change and records
+RECORDED_KEYS = JUDGE_KEYS + SCHEDULE_KEYS
 
 
 def config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ (ignoring RUN_LOCAL_KEYS at the top level, SPEED_KEYS and JUDGE_KEYS).
+    """Dotted keys whose values differ (ignoring RUN_LOCAL_KEYS at the top level, SPEED_KEYS and RECORDED_KEYS).
     ``a`` is the saved config: a key it lacks (added to the code after the run started) counts as
     equal to ``b``'s value, so older runs resume with the new key at its current default."""
     out = []
     for k in sorted(set(a) | set(b)):
-        if not prefix and k in RUN_LOCAL_KEYS or f"{prefix}{k}" in SPEED_KEYS + JUDGE_KEYS or k not in a:
+        if not prefix and k in RUN_LOCAL_KEYS or f"{prefix}{k}" in SPEED_KEYS + RECORDED_KEYS or k not in a:
             continue
         va, vb = a.get(k), b.get(k)
         if isinstance(va, dict) and isinstance(vb, dict):
