@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench results-dualcl keep resume clean
+.PHONY: setup run test bench results-dualcl keep ship resume clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -20,12 +20,12 @@ $(STAMP): pyproject.toml Makefile
 
 setup: $(STAMP)
 
-# The main job on a small default: one episode of 3-Central Tower with the APF heuristic (seed 1:
-# caught at step 307 on an Intel Xeon, 306 on an AMD EPYC; seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing),
-# capture metrics printed, PNG + GIF written to runs/demo/. The trained DualCL policy replaces APF
-# here once its run is shipped (issue 9).
+# The main job on a small default: one episode of 3-Central Tower played by the shipped DualCL policy
+# (docs/results/dualcl-policy, trained here; `--policy dualcl`) in the world it trained in (seed 1;
+# seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing), capture metrics
+# printed, PNG + GIF written to runs/demo/. The scripted baseline: `--policy apf`.
 run: setup
-	$(BIN)/dualcl render --scenario 3-central-tower --policy apf --seed 1 --out runs/demo
+	$(BIN)/dualcl render --scenario 3-central-tower --policy dualcl --profile paper --seed 1 --out runs/demo
 
 test: setup
 	$(BIN)/pytest -q
@@ -55,9 +55,16 @@ results-dualcl: setup
 # A session's checkout may be fresh (runs/ is not committed): `make keep` copies RUN's resumable state
 # (verified checkpoint, CSVs, config; not tb/ or phases/) to runs-kept/, which is committed; `make resume`
 # continues RUN in the background (log: RUN.log), from its kept copy where RUN is missing.
+# `make ship` copies the kept run to the shipped policy's folder (`--policy dualcl`); both READMEs are
+# written from the folders' own files (dualcl.train.keep.describe_run).
 KEPT ?= runs-kept/$(notdir $(RUN))
+SHIPPED ?= docs/results/dualcl-policy
+TRAIN_CMD ?= dualcl train --config configs/dualcl-paper-world.yaml --run-dir $(RUN)
 keep: setup
-	$(BIN)/dualcl keep $(RUN) $(KEPT)
+	$(BIN)/dualcl keep $(RUN) $(KEPT) --readme-command "$(TRAIN_CMD)"
+
+ship: setup
+	$(BIN)/dualcl keep $(KEPT) $(SHIPPED) --readme-command "$(TRAIN_CMD)"
 
 resume: setup
 	test -d $(RUN) || { mkdir -p $(dir $(RUN)) && cp -r $(KEPT) $(RUN); }

@@ -44,3 +44,21 @@ def test_keep_refuses_a_corrupt_checkpoint_and_leaves_dest_alone(tmp_path):
         keep_run(tmp_path / "nope", tmp_path / "k2")
     with pytest.raises(ValueError, match="inside it"):
         keep_run(tmp_path / "kept", tmp_path / "kept" / "sub")
+
+
+def test_keep_writes_a_readme_from_the_runs_own_files(tmp_path):
+    """`dualcl keep RUN DEST --readme-command CMD`: DEST/README.md names CMD, the seed, the frames
+    and the phase the folder's files record (2 iterations at threshold 0: phase 2 of the paper's 0-20)."""
+    from dualcl.cli import main
+    from dualcl.train.trainer import train
+    train(_cfg(frames=2 * PER_ITER), tmp_path / "r", progress=False)
+    assert main(["keep", str(tmp_path / "r"), str(tmp_path / "kept"), "--readme-command", "dualcl train X"]) == 0
+    text = (tmp_path / "kept" / "README.md").read_text()
+    last = _rows(tmp_path / "r" / "curriculum.csv")[-1]
+    assert last["phase"] == "1" and last["new_phase"] == "2"  # the row is the evaluation of phase 1, which passed
+    assert "- Command: `dualcl train X` (seed 1, world profile release, curriculum dualcl" in text
+    assert f"{2 * PER_ITER:,} frames (env-steps), 2 updates" in text
+    # the phase it trains in now (the paper schedule's row 2: v_e 2 x 0.24), not the one the last row judged
+    assert "Curriculum phase 2 of 0-20 (d_c 0.9, v_e 0.48; phase 20 is the target, not reached yet)" in text
+    assert f"(phase 1) at {2 * PER_ITER / 1e6:.1f} M frames" in text
+    assert "2 phases passed" in text and "Last evaluation at the target" not in text  # no eval.csv

@@ -420,7 +420,7 @@ def register(sub) -> None:
     b = sub.add_parser("behaviour", help="Fig. 6 behaviour analysis: roles (chasing / intercepting), enclosure, "
                                          "closing distance over many parallel episodes",
                        description=__doc__.split("\n\n")[1] if __doc__ else None)
-    b.add_argument("--policy", required=True, help="built-in name (apf, ...) or a trained run folder / checkpoint")
+    b.add_argument("--policy", required=True, help="built-in name (apf, ...), dualcl (shipped) or a trained run folder / checkpoint")
     b.add_argument("--episodes", type=int, default=1000, help="episodes, all in parallel (default 1000)")
     b.add_argument("--scenario", default="empty", help="scenario (default empty, as Fig. 6)")
     b.add_argument("--catch-radius", type=float, default=0.12, help="d_c [m] (default 0.12)")

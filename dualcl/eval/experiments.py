@@ -2,7 +2,7 @@
 grid search that tunes a heuristic's weights.
 
 A *policy spec* is what ``dualcl eval --policy`` takes: a built-in name (``angelani``, ``janosov``,
-``apf``, ``chase``, ...) or a trained run folder / checkpoint. Every function here returns plain
+``apf``, ``chase``, ...), a shipped trained policy's name (``dualcl``) or a trained run folder / checkpoint. Every function here returns plain
 dicts (JSON-ready: the results, every parameter, and :func:`run_metadata`); the markdown writers
 turn them into the files under ``docs/results/``.
 """
@@ -23,7 +23,7 @@ from dualcl.eval.evaluate import evaluate, run_metadata
 from dualcl.env.profiles import check_profile_match, profile_of_meta
 from dualcl.policies.heuristics import (DEFAULT_WEIGHTS_FILE, HEURISTIC_CLASSES, HeuristicPolicy,
                                         default_weights_file, make_heuristic, read_weights_file)
-from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy
+from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy, shipped_path
 from dualcl.sim.geometry import NUM_DRONES
 
 TRAINING = "training"  # the scenario name of the training distribution (0-3 obstacles, grid spawns)
@@ -152,10 +152,11 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
                         "params": _jsonable(params)}
     if params:
         raise ValueError(f"--param applies to built-in policies only, not to {spec!r}")
+    path = shipped_path(spec)  # a shipped policy's name labels its rows; its folder is loaded
     try:
-        policy = _dacoop_policy(spec, device, world, deterministic)  # None: not a DACOOP run
+        policy = _dacoop_policy(path, device, world, deterministic)  # None: not a DACOOP run
         if policy is None:
-            policy = resolve_policy(spec, device=device, deterministic=deterministic)
+            policy = resolve_policy(path, device=device, deterministic=deterministic)
     except ImportError as e:
         raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
                          f"(dualcl.train.checkpoint) is not available: {e}") from None
@@ -163,7 +164,7 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
     trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
     check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
     info = {"spec": spec + (MEAN_SUFFIX if deterministic else ""), "kind": "checkpoint",
-            "class": type(policy).__name__, "path": _display_path(spec), "trained_in_profile": trained_in,
+            "class": type(policy).__name__, "path": _display_path(path), "trained_in_profile": trained_in,
             "method": method_of_meta(getattr(policy, "meta", None) or {}),
             "actions": "mean" if deterministic else "sampled", **checkpoint_age(getattr(policy, "meta", None) or {})}
     if hasattr(policy, "dacoop"):  # DACOOP: the grid index is sampled, or the most probable one

@@ -236,8 +236,8 @@ def register(sub) -> None:
                        description="Play one episode and write one HTML file that needs no network: arena, "
                                    "obstacles to scale, drones and evader with trails, play/pause, a time slider, "
                                    "an orbitable camera, the capture marked. Needs the 'replay' extra (plotly).")
-    r.add_argument("--policy", required=True, help="built-in name (apf, janosov, angelani, chase, ...) or a trained "
-                                                   "run folder / checkpoint")
+    r.add_argument("--policy", required=True, help="built-in name (apf, janosov, angelani, chase, ...), dualcl (the "
+                                                   "shipped DualCL policy) or a trained run folder / checkpoint")
     r.add_argument("--scenario", required=True, help="scenario name, 'training', or a .yaml scenario file")
     r.add_argument("--out", required=True, help="output .html file")
     r.add_argument("--seed", type=int, default=0, help="task seed (default 0)")

@@ -1,7 +1,7 @@
 """Turn a policy spec from the command line into a callable obs [E, N, OBS_DIM] -> actions [E, N, 4].
 
-A spec is either a built-in name (scripted policies, heuristics) or a path to a trained run
-folder / checkpoint file. Built-ins register here; trained policies load through
+A spec is either a built-in name (scripted policies, heuristics), the name of a trained policy
+shipped in docs/results/ (``dualcl``), or a path to a trained run folder / checkpoint file. Built-ins register here; trained policies load through
 ``dualcl.train.checkpoint.load_policy`` (which checks the checkpoint against the observation
 layout).
 """
@@ -18,16 +18,34 @@ BUILTIN_POLICIES = dict(SCRIPTED)
 from dualcl.policies.heuristics import HEURISTICS; BUILTIN_POLICIES.update(HEURISTICS)  # noqa: E402,E702
 
 
+#: Trained policies that ship with the source tree, by name (``--policy dualcl``): name -> folder
+#: under docs/results/ (each has a README with its training command, seed, frames and machine).
+SHIPPED_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
+SHIPPED_POLICIES = {"dualcl": "dualcl-policy"}
+
+
+def shipped_path(spec: str) -> str:
+    """The run folder of a shipped policy's name; any other spec unchanged. FileNotFoundError when
+    the folder is missing (an installation without the source tree's docs/results/)."""
+    if spec not in SHIPPED_POLICIES:
+        return spec
+    path = SHIPPED_DIR / SHIPPED_POLICIES[spec]
+    if not (path / "checkpoint.pt").exists():
+        raise FileNotFoundError(f"shipped policy {spec!r}: {path} is missing (shipped policies come with a "
+                                "source checkout, installed with `pip install -e .`)")
+    return str(path)
+
+
 def resolve_policy(spec: str, device: torch.device | str = "cpu", deterministic: bool = False, **kwargs):
-    """A built-in policy by name, or a trained policy from a run folder or checkpoint path (its
-    sampled actions, or with ``deterministic`` the mean)."""
+    """A built-in policy by name, a shipped trained policy by name (SHIPPED_POLICIES), or a trained
+    policy from a run folder or checkpoint path (its sampled actions, or with ``deterministic`` the mean)."""
     if spec in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[spec](**kwargs)
-    path = Path(spec)
+    path = Path(shipped_path(spec))
     if path.exists():
         from dualcl.train.checkpoint import load_policy
         return load_policy(path, device=device, deterministic=deterministic)
     if "/" in spec or spec.endswith((".pt", ".safetensors", ".json")):
         raise FileNotFoundError(f"policy {spec!r}: no such run folder or checkpoint")
-    raise ValueError(f"unknown policy {spec!r}; built-in policies: {', '.join(sorted(BUILTIN_POLICIES))}, "
-                     "or give a run folder / checkpoint path")
+    raise ValueError(f"unknown policy {spec!r}; built-in policies: {', '.join(sorted(BUILTIN_POLICIES))}; "
+                     f"shipped: {', '.join(sorted(SHIPPED_POLICIES))}; or give a run folder / checkpoint path")

@@ -63,17 +63,79 @@ def keep_run(run: str | Path, dest: str | Path) -> dict:
             "files": [CHECKPOINT_NAME, META_NAME] + kept}
 
 
+def _csv_rows(path: Path) -> list[dict]:
+    import csv
+    return list(csv.DictReader(path.open())) if path.exists() else []
+
+
+def describe_run(run: str | Path, command: str) -> str:
+    """A README for a kept or shipped run folder: how it was trained (``command``, seed, world),
+    how far (frames, updates, the trainer's wall-clock, phase), its last evaluations, the settings
+    changed on resume and the machine it last ran on; every figure read from the folder's files."""
+    run = Path(run)
+    meta = json.loads((run / META_NAME).read_text())
+    c, cfg = meta["counters"], meta["config"]
+    cur, ev, changes = (_csv_rows(run / n) for n in ("curriculum.csv", "eval.csv", "changes.csv"))
+    prec = json.loads((run / "precision.json").read_text()) if (run / "precision.json").exists() else {}
+    task = cfg.get("task", {})
+    lines = [f"# {run.name}: a training run's checkpoint at {c['frames']:,} frames", "",
+             f"- Command: `{command}` (seed {cfg.get('seed')}, world profile "
+             f"{(cfg.get('world') or {}).get('profile', 'release')}, curriculum "
+             f"{(cfg.get('curriculum') or {}).get('kind', 'none')}, target d_c {task.get('catch_radius')}, "
+             f"v_e {task.get('evader_speed')}).",
+             f"- {c['frames']:,} frames (env-steps), {c['updates']} updates, {float(c['wall_s']) / 60:.0f} min of "
+             f"training (the trainer's wall-clock, its evaluations included); checkpoint saved "
+             f"{meta.get('saved_at', '?')}."]
+    if cur:
+        from dualcl.curriculum.intrinsic import IntrinsicCurriculum
+        cc = cfg.get("curriculum") or {}
+        rows = cc.get("rows") or cc.get("schedule") or cc.get("mode", "paper")
+        schedule = IntrinsicCurriculum(rows).schedule
+        n, last = len(schedule), cur[-1]
+        now = int(last["new_phase"])  # the phase the run trains in now (the last row judged the one before)
+        passed = [r for r in cur if str(r.get("advanced", "")).strip() in ("1", "True", "true")]
+        lines.append(f"- Curriculum phase {now} of 0-{n - 1} (d_c {schedule[now][0]:g}, v_e {schedule[now][1]:g}; "
+                     f"phase {n - 1} is the target{', reached' if now == n - 1 else ', not reached yet'}); the last "
+                     f"phase evaluation {float(last['capture_rate']):.3f} (phase {last['phase']}) at "
+                     f"{int(last['frames']) / 1e6:.1f} M frames; {len(passed)} phases passed (`curriculum.csv`).")
+    if ev:
+        last = ev[-1]
+        lines.append(f"- Last evaluation at the target: capture rate {float(last['capture_rate']):.3f}, capture "
+                     f"timestep {float(last['capture_timestep']):.1f} at {int(last['frames']) / 1e6:.1f} M frames "
+                     f"({cfg.get('eval_episodes')} episodes; `eval.csv`).")
+    for r in changes:
+        lines.append(f"- Changed on resume at {int(r['frames']):,} frames ({r['utc']}): {r['key']} {r['old']} -> "
+                     f"{r['new']} (`changes.csv`).")
+    if prec:
+        m = prec.get("machine", {})
+        lines.append(f"- Last run on: {m.get('cpu', '?')}, torch {m.get('torch', '?')}, {cfg.get('workers')} workers x "
+                     f"{m.get('threads', '?')} thread; {'bf16' if prec.get('bf16') else 'fp32'} chosen by measurement "
+                     f"(bf16 {prec.get('bf16_gflops', 0):.0f} vs fp32 {prec.get('fp32_gflops', 0):.0f} GFLOP/s; "
+                     "`precision.json`).")
+    profile = (cfg.get("world") or {}).get("profile", "release")
+    lines.append(f"- Play it: `dualcl eval --policy {run} --profile {profile} --all-scenarios` (sampled actions as "
+                 f"trained; `--deterministic`: the mean), `dualcl render --policy {run} --profile {profile} "
+                 "--scenario 3-central-tower --out DIR`.")
+    lines.append(f"- Continue it: `dualcl train --resume {run}` (or copy the folder to runs/ first).")
+    return "\n".join(lines) + "\n"
+
+
 def register(subparsers) -> None:
     k = subparsers.add_parser(
         "keep", help="copy a run's resumable state (verified checkpoint, CSVs, config) to a folder to commit",
         description=__doc__.split("\n\n", 1)[1])
     k.add_argument("run", help="run folder (e.g. runs/dualcl-paper-s0)")
     k.add_argument("dest", help="destination folder, replaced whole (e.g. runs-kept/dualcl-paper-s0)")
+    k.add_argument("--readme-command", metavar="CMD",
+                   help="also write DEST/README.md (describe_run: frames, phase, evaluations, machine) naming "
+                        "CMD as the run's training command")
     k.set_defaults(fn=_main)
 
 
 def _main(args) -> int:
     out = keep_run(args.run, args.dest)
+    if args.readme_command:
+        (Path(args.dest) / "README.md").write_text(describe_run(args.dest, args.readme_command))
     print(f"kept {args.run} at {out['frames']} frames in {out['dest']} ({out['bytes'] / 1e6:.1f} MB checkpoint, "
           f"{len(out['files'])} files); continue it with: dualcl train --resume {out['dest']}")
     return 0

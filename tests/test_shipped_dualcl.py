@@ -1,0 +1,56 @@
+"""The shipped DualCL policy (docs/results/dualcl-policy, `--policy dualcl`, what `make run` plays):
+it loads by name in the world it trained in, is refused in the other, still captures on
+3-Central Tower in the current simulator, and its README is the one its own files describe."""
+import re
+from pathlib import Path
+
+import pytest
+
+from dualcl.env.pursuit import EnvConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "docs" / "results" / "dualcl-policy"
+
+
+def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
+    """3-Central Tower at the target (d_c 0.12, v_e 2.4), sampled actions as trained, 48 episodes:
+    >= 0.85. Measured for the shipped checkpoint: see its README and docs/results/dualcl.md
+    (0.985 over 200 episodes at 352.6 M frames); at p = 0.95 fewer than 41 of 48 has P < 0.01,
+    while a changed observation, dynamics or reward path drops it far below (the release world: ~0)."""
+    from dualcl.env.profiles import WorldConfig
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    from dualcl.eval.experiments import load_policy_spec
+    paper = EnvConfig(world=WorldConfig("paper"))
+    with pytest.raises(ValueError, match="trained in the 'paper' world profile"):
+        load_policy_spec("dualcl", config=EnvConfig())  # the release world: refused unless asked for
+    policy, info = load_policy_spec("dualcl", config=paper)
+    assert info["spec"] == "dualcl" and info["path"].endswith("docs/results/dualcl-policy")
+    assert info["trained_in_profile"] == "paper" and info["method"] == "dualcl"
+    res = evaluate(policy, get_scenario("3-central-tower", 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
+                   config=paper)
+    assert res["summary"]["capture_rate"]["mean"] >= 0.85
+
+
+def test_the_shipped_readme_is_what_its_files_describe(monkeypatch):
+    """`make ship` writes the README from the folder (dualcl.train.keep.describe_run): a checkpoint
+    replaced without it fails here."""
+    import json
+
+    from dualcl.train.keep import describe_run
+    text = (SHIPPED / "README.md").read_text()
+    command = re.search(r"- Command: `([^`]+)`", text).group(1)
+    assert command.startswith("dualcl train --config configs/dualcl-paper-world.yaml")
+    monkeypatch.chdir(ROOT)  # `make ship` runs in the repository root and names the folder relative to it
+    assert text == describe_run(SHIPPED.relative_to(ROOT), command)
+    frames = json.loads((SHIPPED / "checkpoint.json").read_text())["counters"]["frames"]
+    assert f"at {frames:,} frames" in text.splitlines()[0]
+
+
+def test_an_unknown_or_missing_shipped_name_is_named(monkeypatch, tmp_path):
+    from dualcl.policies import registry
+    with pytest.raises(ValueError, match="shipped: dualcl"):
+        registry.resolve_policy("dualcl-nope")
+    monkeypatch.setattr(registry, "SHIPPED_DIR", tmp_path)
+    with pytest.raises(FileNotFoundError, match="shipped policy 'dualcl'.*dualcl-policy is missing"):
+        registry.resolve_policy("dualcl")
