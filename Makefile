@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench results-dualcl keep ship resume clean
+.PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -70,6 +70,45 @@ resume: setup
 	test -d $(RUN) || { mkdir -p $(dir $(RUN)) && cp -r $(KEPT) $(RUN); }
 	nohup $(BIN)/dualcl train --resume $(RUN) >> $(RUN).log 2>&1 &
 	@echo "resumed $(RUN) in the background; log: $(RUN).log"
+
+# Issue 10: the comparison's learned baselines, one training seed each, in the DualCL run's world
+# (paper). `make baseline-NAME` (NAME: mappo-target, mappo-external, mappo-intrinsic, dacoop) starts
+# runs/NAME-paper-s0 in the background, or resumes it (from runs-kept/ where runs/ lacks it); log
+# runs/NAME-paper-s0.log; keep it with `make keep RUN=runs/NAME-paper-s0 TRAIN_CMD="..."`.
+# Frame budgets: MAPPO+Intrinsic the DualCL run's (set FRAMES_mappo-intrinsic to its final frames);
+# MAPPO and MAPPO+External 50 M (the paper reports ~0 for both: the curve has to show no progress,
+# not reach a number); DACOOP its config's 200 M.
+FRAMES_mappo-target ?= 50000000
+FRAMES_mappo-external ?= 50000000
+FRAMES_mappo-intrinsic ?= 600000000
+FRAMES_dacoop ?= 200000000
+baseline-%: setup
+	test -f configs/$*.yaml
+	test -e runs/$*-paper-s0 || test ! -d runs-kept/$*-paper-s0 || { mkdir -p runs && cp -r runs-kept/$*-paper-s0 runs/; }
+	if [ -f runs/$*-paper-s0/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --resume runs/$*-paper-s0 --frames $(FRAMES_$*) >> runs/$*-paper-s0.log 2>&1 & \
+	else \
+	  nohup $(BIN)/dualcl train --config configs/$*.yaml --set world.profile=paper --set frames=$(FRAMES_$*) \
+	    --run-dir runs/$*-paper-s0 >> runs/$*-paper-s0.log 2>&1 & \
+	fi
+	@echo "training runs/$*-paper-s0 in the background; log: runs/$*-paper-s0.log"
+
+# Issue 10's tables and figures once the baselines above are trained: Table I with every method,
+# Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,
+# and the four learning curves (capture at the target against frames) on one plot.
+COMPARE ?= docs/results/comparison
+LEARNERS := runs/mappo-target-paper-s0 runs/mappo-external-paper-s0 runs/mappo-intrinsic-paper-s0 $(RUN)
+results-comparison: setup
+	$(BIN)/dualcl experiment table --methods angelani janosov apf runs/dacoop-paper-s0 runs/mappo-intrinsic-paper-s0 $(RUN) \
+	  --out $(COMPARE) --compile --profile paper
+	$(BIN)/dualcl experiment obstacles --methods $(LEARNERS) --out $(COMPARE) --compile --profile paper
+	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf runs/dacoop-paper-s0 $(LEARNERS) \
+	  --out $(COMPARE) --compile --profile paper
+	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf runs/dacoop-paper-s0 $(LEARNERS) \
+	  --out $(COMPARE) --compile --profile paper
+	$(BIN)/python -m dualcl.train.curves --run "MAPPO=runs/mappo-target-paper-s0" \
+	  --run "MAPPO+External=runs/mappo-external-paper-s0" --run "MAPPO+Intrinsic=runs/mappo-intrinsic-paper-s0" \
+	  --run "DualCL=$(RUN)" --out $(COMPARE)/learning-curves.png
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
