@@ -116,7 +116,8 @@ def describe_run(run: str | Path, command: str) -> str:
     lines.append(f"- Play it: `dualcl eval --policy {run} --profile {profile} --all-scenarios` (sampled actions as "
                  f"trained; `--deterministic`: the mean), `dualcl render --policy {run} --profile {profile} "
                  "--scenario 3-central-tower --out DIR`.")
-    lines.append(f"- Continue it: `dualcl train --resume {run}` (or copy the folder to runs/ first).")
+    lines.append(f"- Continue it on a copy, so this folder stays what it records: `cp -r {run} runs/{run.name}`, "
+                 f"then `dualcl train --resume runs/{run.name}`.")
     return "\n".join(lines) + "\n"
 
 
