@@ -14,10 +14,11 @@ SHIPPED = ROOT / "docs" / "results" / "dualcl-policy"
 
 def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
     """3-Central Tower at the target (d_c 0.12, v_e 2.4), sampled actions as trained, 48 episodes:
-    >= 0.20. Measured for the shipped checkpoint (531.2 M frames, AMD EPYC): 16 / 48 here, 0.496
-    (0.018) over 3 x 1000 episodes (docs/results/dualcl-policy-eval/table.md); at p = 0.45 fewer than
-    10 of 48 has P < 0.001, while a broken observation, dynamics or reward path gives ~0 (so does the
-    release world). The bar is low because this policy is: phase 18 of 20, not the target phase."""
+    >= 0.70. Measured for the shipped checkpoint (617.5 M frames, AMD EPYC): 44 / 48 here, 0.919
+    (0.012) over 3 x 1000 episodes (docs/results/dualcl-policy-eval/table.md). Fewer than 34 of 48:
+    P = 0.003 for a policy at 0.85, P < 1e-5 at 0.919; a broken observation, dynamics or reward path
+    gives ~0 (so does the release world). Phase 19 of 20, not the target phase: re-measure when the
+    shipped checkpoint changes."""
     from dualcl.env.profiles import WorldConfig
     from dualcl.env.scenarios import get_scenario
     from dualcl.eval.evaluate import evaluate
@@ -30,7 +31,7 @@ def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
     assert info["trained_in_profile"] == "paper" and info["method"] == "dualcl"
     res = evaluate(policy, get_scenario("3-central-tower", 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
                    config=paper)
-    assert res["summary"]["capture_rate"]["mean"] >= 0.20
+    assert res["summary"]["capture_rate"]["mean"] >= 0.70
 
 
 def test_the_shipped_readme_is_what_its_files_describe(monkeypatch):

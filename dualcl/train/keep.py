@@ -138,5 +138,6 @@ def _main(args) -> int:
     if args.readme_command:
         (Path(args.dest) / "README.md").write_text(describe_run(args.dest, args.readme_command))
     print(f"kept {args.run} at {out['frames']} frames in {out['dest']} ({out['bytes'] / 1e6:.1f} MB checkpoint, "
-          f"{len(out['files'])} files); continue it with: dualcl train --resume {out['dest']}")
+          f"{len(out['files'])} files); continue it on a copy: cp -r {out['dest']} runs/{Path(out['dest']).name} "
+          f"&& dualcl train --resume runs/{Path(out['dest']).name}")
     return 0
