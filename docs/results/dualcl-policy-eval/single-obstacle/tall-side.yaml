@@ -1,0 +1,8 @@
+name: tall-side
+obstacles:
+- x: 0.6
+  y: 0.0
+  height: 1.2
+  radius: 0.3
+drones: grid
+evader: grid
