@@ -75,12 +75,12 @@ resume: setup
 # (paper). `make baseline-NAME` (NAME: mappo-target, mappo-external, mappo-intrinsic, dacoop) starts
 # runs/NAME-paper-s0 in the background, or resumes it (from runs-kept/ where runs/ lacks it); log
 # runs/NAME-paper-s0.log; keep it with `make keep RUN=runs/NAME-paper-s0 TRAIN_CMD="..."`.
-# Frame budgets: MAPPO+Intrinsic the DualCL run's (set FRAMES_mappo-intrinsic to its final frames);
+# Frame budgets: MAPPO+Intrinsic the DualCL run's final 617,480,192 frames (its 480 min);
 # MAPPO and MAPPO+External 50 M (the paper reports ~0 for both: the curve has to show no progress,
 # not reach a number); DACOOP its config's 200 M.
 FRAMES_mappo-target ?= 50000000
 FRAMES_mappo-external ?= 50000000
-FRAMES_mappo-intrinsic ?= 600000000
+FRAMES_mappo-intrinsic ?= 617480192
 FRAMES_dacoop ?= 200000000
 baseline-%: setup
 	test -f configs/$*.yaml
