@@ -62,3 +62,17 @@ def test_keep_writes_a_readme_from_the_runs_own_files(tmp_path):
     assert "Curriculum phase 2 of 0-20 (d_c 0.9, v_e 0.48; phase 20 is the target, not reached yet)" in text
     assert f"(phase 1) at {2 * PER_ITER / 1e6:.1f} M frames" in text
     assert "2 phases passed" in text and "Last evaluation at the target" not in text  # no eval.csv
+
+
+def test_the_readme_of_an_archive_only_run_names_no_phase(tmp_path):
+    """MAPPO+External has no intrinsic phases: it trains at the task's d_c / v_e (0.12, 2.4 here),
+    and its README says so instead of "phase 0 of 0-20 (d_c 0.9, v_e 0)"."""
+    from dualcl.train.keep import describe_run
+    from dualcl.train.trainer import train
+    train(_cfg(frames=2 * PER_ITER, curriculum={"kind": "external"}), tmp_path / "r", progress=False)
+    text = describe_run(tmp_path / "r", "dualcl train Y")
+    last = _rows(tmp_path / "r" / "curriculum.csv")[-1]
+    assert "Curriculum phase" not in text
+    assert (f"- No intrinsic phases (curriculum external): it trains at d_c 0.12, v_e 2.4; the last evaluation "
+            f"there {float(last['capture_rate']):.3f} at {2 * PER_ITER / 1e6:.1f} M frames, archive "
+            f"{last['archive_size']} tasks") in text

@@ -86,7 +86,14 @@ def describe_run(run: str | Path, command: str) -> str:
              f"- {c['frames']:,} frames (env-steps), {c['updates']} updates, {float(c['wall_s']) / 60:.0f} min of "
              f"training (the trainer's wall-clock, its evaluations included); checkpoint saved "
              f"{meta.get('saved_at', '?')}."]
-    if cur:
+    kind = (cfg.get("curriculum") or {}).get("kind", "none")
+    if cur and kind not in ("intrinsic", "dualcl"):  # no phases: the archive's run trains at the target
+        last = cur[-1]
+        lines.append(f"- No intrinsic phases (curriculum {kind}): it trains at d_c {float(last['d_c']):g}, v_e "
+                     f"{float(last['v_e']):g}; the last evaluation there {float(last['capture_rate']):.3f} at "
+                     f"{int(last['frames']) / 1e6:.1f} M frames, archive {last.get('archive_size', '?')} tasks "
+                     "(`curriculum.csv`).")
+    elif cur:
         from dualcl.curriculum.intrinsic import IntrinsicCurriculum
         cc = cfg.get("curriculum") or {}
         rows = cc.get("rows") or cc.get("schedule") or cc.get("mode", "paper")
