@@ -68,6 +68,12 @@ def _csv_rows(path: Path) -> list[dict]:
     return list(csv.DictReader(path.open())) if path.exists() else []
 
 
+def continue_command(folder: str | Path) -> str:
+    """How to continue a kept or shipped run without rewriting the committed folder: resume a copy."""
+    folder = Path(folder)
+    return f"cp -r {folder} runs/{folder.name} && dualcl train --resume runs/{folder.name}"
+
+
 def describe_run(run: str | Path, command: str) -> str:
     """A README for a kept or shipped run folder: how it was trained (``command``, seed, world),
     how far (frames, updates, the trainer's wall-clock, phase), its last evaluations, the settings
@@ -123,8 +129,7 @@ def describe_run(run: str | Path, command: str) -> str:
     lines.append(f"- Play it: `dualcl eval --policy {run} --profile {profile} --all-scenarios` (sampled actions as "
                  f"trained; `--deterministic`: the mean), `dualcl render --policy {run} --profile {profile} "
                  "--scenario 3-central-tower --out DIR`.")
-    lines.append(f"- Continue it on a copy, so this folder stays what it records: `cp -r {run} runs/{run.name}`, "
-                 f"then `dualcl train --resume runs/{run.name}`.")
+    lines.append(f"- Continue it on a copy, so this folder stays what it records: `{continue_command(run)}`.")
     return "\n".join(lines) + "\n"
 
 
@@ -145,6 +150,5 @@ def _main(args) -> int:
     if args.readme_command:
         (Path(args.dest) / "README.md").write_text(describe_run(args.dest, args.readme_command))
     print(f"kept {args.run} at {out['frames']} frames in {out['dest']} ({out['bytes'] / 1e6:.1f} MB checkpoint, "
-          f"{len(out['files'])} files); continue it on a copy: cp -r {out['dest']} runs/{Path(out['dest']).name} "
-          f"&& dualcl train --resume runs/{Path(out['dest']).name}")
+          f"{len(out['files'])} files); continue it on a copy: {continue_command(out['dest'])}")
     return 0
