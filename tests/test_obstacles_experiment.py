@@ -45,3 +45,32 @@ def test_experiment_obstacles_writes_rates_by_count_with_the_papers(tmp_path, ca
     assert "| 3 | " in md and "0.965" in md and "DualCL (paper)" in md  # the paper's DualCL at 3 obstacles
     assert (out / "obstacles.png").stat().st_size > 0 and not (out / "obstacles-curves.png").exists()
     assert main(["experiment", "obstacles", "--scenarios", "empty", "--methods", "hover", "--out", str(out)]) == 2
+
+
+def _cell(mean, std):
+    return {"mean": mean, "std": std, "text": f"{mean:.3f} ({std:.3f})"}
+
+
+def test_differences_from_the_paper_larger_than_the_seeds_spread_are_listed():
+    """Table I and Fig. 5 pages list every cell whose distance to the paper exceeds std ours + std paper.
+    Hand-computed: DualCL on 3-Central Tower 0.919 (0.012) against the paper's 0.961 (0.024) is 0.042
+    apart, spread 0.036: listed; 0.950 (0.010) is 0.011 apart, spread 0.034: not listed. Fig. 5 has no
+    paper std: DualCL with 0 obstacles 0.001 (0.001) against 0.989 is listed, 0.985 (0.005) is not."""
+    from dualcl.eval.experiments import obstacles_markdown, table_markdown
+    info = {"kind": "checkpoint", "method": "dualcl"}
+    def table(rate):
+        return table_markdown({"methods": ["run"], "scenarios": ["3-central-tower"], "policies": {"run": info},
+                               "results": {"run": {"3-central-tower": {
+                                   "capture_rate": _cell(rate, 0.012 if rate < 0.93 else 0.010),
+                                   "capture_timestep": _cell(362.0, 1.0), "collision_rate": _cell(0.1, 0.0)}}}})
+    far = table(0.919)
+    assert "1 of 2 cells" in far
+    assert "- 3-central-tower, run, capture rate: ours 0.919 against 0.961 (-0.042; spread 0.036)" in far
+    assert "No cell differs" in table(0.950)  # and the timestep 362.0 equals the paper's
+    def fig5(rate0, std0):
+        scen = [f"training:{k}" for k in range(4)]
+        rates = [(rate0, std0), (0.976, 0.002), (0.962, 0.002), (0.965, 0.002)]
+        return obstacles_markdown({"methods": ["run"], "scenarios": scen, "policies": {"run": info},
+                                   "results": {"run": {s: {"capture_rate": _cell(*r)} for s, r in zip(scen, rates)}}})
+    assert "- 0 obstacles, run, capture rate: ours 0.001 against 0.989 (-0.988; spread 0.001)" in fig5(0.001, 0.001)
+    assert "No cell differs" in fig5(0.985, 0.005)

@@ -299,11 +299,45 @@ def obstacles_markdown(result: dict) -> str:
     head = "| obstacles | " + " | ".join(f"{m} (ours)" for m in methods) + " | " + \
         " | ".join(f"{k} (paper)" for k in PAPER_FIG5) + " |"
     lines = [head, "|" + " --- |" * (1 + len(methods) + len(PAPER_FIG5))]
+    rows = []
     for k, s in enumerate(result["scenarios"]):
         ours = [result["results"][m][s]["capture_rate"]["text"] for m in methods]
         paper = [f"{v[k]:.3f}" for v in PAPER_FIG5.values()]
         lines.append(f"| {k} | " + " | ".join(ours) + " | " + " | ".join(paper) + " |")
-    return "\n".join(lines) + "\n"
+        for m in methods:  # the paper's Fig. 5 gives means only: its spread counts as 0
+            key = FIG5_KEY.get(_method_of(result, m))
+            if key is not None:
+                cell = result["results"][m][s]["capture_rate"]
+                rows.append((f"{k} obstacles", m, "capture rate", cell["mean"], cell["std"], PAPER_FIG5[key][k], 0.0))
+    return "\n".join(lines) + "\n" + differences_markdown(rows)
+
+
+#: method_of_meta's names -> PAPER_FIG5's keys.
+FIG5_KEY = {"mappo": "MAPPO", "mappo+external": "MAPPO+External", "mappo+intrinsic": "MAPPO+Intrinsic",
+            "dualcl": "DualCL"}
+
+
+def _method_of(result: dict, m: str) -> str:
+    """The paper's method a result column plays: a trained run's from its checkpoint, a heuristic's its name."""
+    return (result.get("policies", {}).get(m) or {}).get("method") or m
+
+
+def differences_markdown(rows) -> str:
+    """The cells where ours and the paper's differ by more than the seeds' spread, as a list to write a
+    sentence about. rows: (where, method, metric, ours mean, ours std, paper mean, paper std). The spread
+    is std(ours) + std(paper) over seeds: two means inside it are not told apart by the seeds."""
+    far = [r for r in rows if abs(r[3] - r[5]) > r[4] + r[6]]
+    if not rows:
+        return ""
+    if not far:
+        return "\nNo cell differs from the paper by more than the seeds' spread (std ours + std paper).\n"
+    out = [f"\nDifferences from the paper larger than the seeds' spread (|ours - paper| > std ours + std paper), "
+           f"{len(far)} of {len(rows)} cells:\n"]
+    for where, m, metric, om, os_, pm, ps in far:
+        fmt = "{:.3f}" if "rate" in metric else "{:.1f}"
+        out.append(f"- {where}, {m}, {metric}: ours {fmt.format(om)} against {fmt.format(pm)} "
+                   f"({'+' if om > pm else '-'}{fmt.format(abs(om - pm))}; spread {fmt.format(os_ + ps)})")
+    return "\n".join(out) + "\n"
 
 
 # ---------------------------------------------------------------------- Table I
@@ -338,6 +372,7 @@ def table_markdown(result: dict) -> str:
     methods, scenarios = result["methods"], result["scenarios"]
     head = "| scenario | metric | " + " | ".join(f"{m} (ours) | {m} (paper)" for m in methods) + " |"
     lines = [head, "|" + " --- |" * (2 + 2 * len(methods))]
+    rows = []
     for s in scenarios:
         for metric, label in (("capture_rate", "capture rate ↑"), ("capture_timestep", "capture timestep ↓"),
                               ("collision_rate", "collision rate")):
@@ -345,11 +380,16 @@ def table_markdown(result: dict) -> str:
             for m in methods:
                 ours = result["results"][m][s][metric]["text"]
                 # a trained run's paper row is its method (its checkpoint's config); a heuristic's its name
-                method = (result.get("policies", {}).get(m) or {}).get("method") or m
+                method = _method_of(result, m)
                 paper = _paper_text(s, method, metric) if metric != "collision_rate" else "—"
                 cells += [ours, paper]
+                entry = PAPER_TABLE_I.get(s, {}).get(method)
+                if entry is not None and metric != "collision_rate" and "mean" in result["results"][m][s][metric]:
+                    (pm, ps) = entry[0] if metric == "capture_rate" else entry[1]
+                    cell = result["results"][m][s][metric]
+                    rows.append((s, m, metric.replace("_", " "), cell["mean"], cell["std"], pm, ps))
             lines.append(f"| {s} | {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + differences_markdown(rows)
 
 
 # ---------------------------------------------------------------------- Fig. 4 sweeps
