@@ -82,6 +82,25 @@ FRAMES_mappo-target ?= 50000000
 FRAMES_mappo-external ?= 50000000
 FRAMES_mappo-intrinsic ?= 617480192
 FRAMES_dacoop ?= 200000000
+# MAPPO+Intrinsic follows the DualCL run's recipe frame for frame, its one hand-made change included:
+# the learning rate 5e-4 -> 2e-4 from 354,942,976 frames (runs-kept/dualcl-paper-s0/changes.csv).
+# Each call starts or resumes it to the next stop: to the drop, then on at the lower rate.
+LR_DROP_FRAMES ?= 354942976
+LR_DROP ?= 0.0002
+baseline-mappo-intrinsic: setup
+	test -e runs/mappo-intrinsic-paper-s0 || test ! -d runs-kept/mappo-intrinsic-paper-s0 || \
+	  { mkdir -p runs && cp -r runs-kept/mappo-intrinsic-paper-s0 runs/; }
+	if [ ! -f runs/mappo-intrinsic-paper-s0/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --config configs/mappo-intrinsic.yaml --set world.profile=paper --set frames=$(LR_DROP_FRAMES) \
+	    --run-dir runs/mappo-intrinsic-paper-s0 >> runs/mappo-intrinsic-paper-s0.log 2>&1 & \
+	elif [ $$($(BIN)/python -c "import json; print(json.load(open('runs/mappo-intrinsic-paper-s0/checkpoint.json'))['counters']['frames'])") -lt $(LR_DROP_FRAMES) ]; then \
+	  nohup $(BIN)/dualcl train --resume runs/mappo-intrinsic-paper-s0 --frames $(LR_DROP_FRAMES) >> runs/mappo-intrinsic-paper-s0.log 2>&1 & \
+	else \
+	  nohup $(BIN)/dualcl train --resume runs/mappo-intrinsic-paper-s0 --frames $(FRAMES_mappo-intrinsic) --set ppo.lr=$(LR_DROP) \
+	    >> runs/mappo-intrinsic-paper-s0.log 2>&1 & \
+	fi
+	@echo "training runs/mappo-intrinsic-paper-s0 in the background; log: runs/mappo-intrinsic-paper-s0.log"
+
 baseline-%: setup
 	test -f configs/$*.yaml
 	test -e runs/$*-paper-s0 || test ! -d runs-kept/$*-paper-s0 || { mkdir -p runs && cp -r runs-kept/$*-paper-s0 runs/; }
