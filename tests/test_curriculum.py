@@ -116,6 +116,21 @@ def test_advance_threshold_clamp_and_phase_parameters():
     last = IntrinsicCurriculum("release", start_phase=19)
     assert not last.observe_eval(1.0) and last.phase == 19
 
+
+def test_judged_by_count_every_obstacle_count_must_pass_too():
+    """curriculum.judge_by_count: the DualCL run's phase 18 passed at 0.988 with the open arena at
+    ~0.90 (0.904 at d_c 0.276 on 1000 open-arena episodes); judged by count it would not have."""
+    phase18 = {0: 0.904, 1: 0.983, 2: 1.0, 3: 1.0}
+    judged = IntrinsicCurriculum("paper", start_phase=18)
+    assert not judged.observe_eval(0.988, phase18) and judged.phase == 18
+    assert not judged.observe_eval(0.97, {0: 0.99, 1: 0.99, 2: 0.99, 3: 0.99})  # the mixed rate still counts
+    assert judged.observe_eval(0.985, {0: 0.98, 1: 0.983, 2: 1.0, 3: 0.99}) and judged.phase == 19  # >= in paper
+    release = IntrinsicCurriculum("release")
+    assert not release.observe_eval(0.99, {0: 0.98, 1: 1.0})  # strict > there, per count as well
+    assert IntrinsicCurriculum("paper", start_phase=18).observe_eval(0.988)  # unjudged: the paper's rule
+    cur = make_curriculum("dualcl", "paper")
+    assert not cur.observe_eval(0.99, {0: 0.5}) and cur.observe_eval(0.99, {0: 0.99})
+
     cur = make_curriculum("dualcl", "paper")
     archived = VALID.sample(40, seeded(1))  # archive rows at (0.12, 2.4), unlike the early phases
     cur.external.archive.admit(archived)

@@ -55,6 +55,27 @@ def test_resumed_curriculum_run_is_the_uninterrupted_one(tmp_path, workers):
     assert ma["counters"]["curriculum_evals"] == 4
 
 
+def test_a_run_judged_by_count_writes_each_counts_rate_and_waits_for_all(tmp_path):
+    """curriculum.judge_by_count: curriculum-by-count.csv holds each obstacle count's rate of the phase
+    evaluation, weighted back to its mixed rate; with threshold 0 every count passes (the phase
+    advances as unjudged); with 0.9 the phase advances exactly when the mixed rate and every count's do."""
+    from dualcl.train.trainer import train
+    train(_cfg(frames=2 * PER_ITER, curriculum={"judge_by_count": True, "eval_episodes": 20}), tmp_path / "a",
+          progress=False)
+    rows, mixed = _rows(tmp_path / "a" / "curriculum-by-count.csv"), _rows(tmp_path / "a" / "curriculum.csv")
+    assert len(rows) == 2 and [r["advanced"] for r in rows] == ["1", "1"] == [m["advanced"] for m in mixed]
+    for r, m in zip(rows, mixed):
+        n = [int(r[f"episodes_{k}"]) for k in range(4)]
+        assert sum(n) == 20 and r["capture_rate"] == m["capture_rate"]
+        weighted = sum(float(r[f"rate_{k}"]) * n[k] for k in range(4) if n[k]) / 20
+        assert abs(weighted - float(m["capture_rate"])) < 1e-4
+    train(_cfg(frames=4 * PER_ITER, curriculum={"judge_by_count": True, "threshold": 0.9, "eval_episodes": 20}),
+          tmp_path / "b", progress=False)
+    for r in _rows(tmp_path / "b" / "curriculum-by-count.csv"):
+        rates = [float(r["capture_rate"])] + [float(r[f"rate_{k}"]) for k in range(4) if int(r[f"episodes_{k}"])]
+        assert r["advanced"] == str(int(all(x >= 0.9 for x in rates)))
+
+
 def test_progress_is_visible_and_the_archive_fills(tmp_path):
     from dualcl.curriculum.intrinsic import paper_schedule
     from dualcl.train.trainer import train

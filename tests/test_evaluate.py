@@ -226,6 +226,25 @@ def test_shared_evaluation_plays_every_task_exactly_once():
             assert abs(total - getattr(whole, field) * 7) < 1e-9, name
 
 
+def test_shared_evaluation_by_obstacle_count_partitions_its_episodes():
+    """run_seed_shared(by_count=True): per obstacle count, the episodes and captures of the same
+    tasks; they add up to the whole (7 episodes, 2 workers) and to the task batch's own counts."""
+    from dualcl.eval.evaluate import run_seed, run_seed_shared
+    from dualcl.train.trainer import TaskConfig, make_sampler
+    sampler = make_sampler(TaskConfig(scenario="train", catch_radius=0.3, evader_speed=2.4), "cpu")
+    apf, cfg = make_heuristic("apf"), EnvConfig(episode_length=60)
+    whole = run_seed(apf, sampler, 7, seed=11, config=cfg)
+    tasks = sampler.sample(7, torch.Generator().manual_seed(11))
+    expected = torch.bincount(tasks.obstacle_active.sum(1), minlength=6).double()
+    alone, counts = run_seed_shared(lambda off: apf, sampler, 7, 11, _Share(1, 0), config=cfg, by_count=True)
+    assert {**vars(alone), "wall_s": 0} == {**vars(whole), "wall_s": 0}  # the same result beside the counts
+    assert torch.equal(counts[:, 0], expected) and counts[:, 1].sum() == round(whole.capture_rate * 7)
+    assert (counts[:, 1] <= counts[:, 0]).all()
+    halves = [run_seed_shared(lambda off: apf, sampler, 7, 11, _Share(2, r), config=cfg, by_count=True)[1]
+              for r in (0, 1)]
+    assert torch.equal(halves[0] + halves[1], counts)
+
+
 def test_eval_record_says_whether_the_env_was_compiled_and_robustness_refuses_it(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert main(["eval", "--policy", "hover", "--scenario", "empty", "--episodes", "2", "--seeds", "0",

@@ -50,9 +50,10 @@ class CurriculumSampler:
         """Hand the env's ``info["episode"]`` to the archive; return the rows it stored."""
         return self.external.observe(episode, generator) if self.external is not None else 0
 
-    def observe_eval(self, rate: float) -> bool:
-        """An evaluation capture rate at the current phase; return whether the phase advanced."""
-        if self.intrinsic is None or not self.intrinsic.observe_eval(rate):
+    def observe_eval(self, rate: float, rates_by_count: dict | None = None) -> bool:
+        """An evaluation capture rate at the current phase (and, judged by count, each obstacle
+        count's: IntrinsicCurriculum.observe_eval); return whether the phase advanced."""
+        if self.intrinsic is None or not self.intrinsic.observe_eval(rate, rates_by_count):
             return False
         if self.external is not None:
             self.external.on_phase_advance()

@@ -113,9 +113,13 @@ class IntrinsicCurriculum:
             return self.mode != "release"  # paper and custom: >=
         return rate > self.threshold
 
-    def observe_eval(self, rate: float) -> bool:
-        """Advance one phase when ``rate`` passes (never past the last); return whether it advanced."""
+    def observe_eval(self, rate: float, rates_by_count: dict | None = None) -> bool:
+        """Advance one phase when ``rate`` passes (never past the last); return whether it advanced.
+        ``rates_by_count`` {obstacle count: capture rate} (curriculum.judge_by_count; not the paper's
+        Alg. 1, which judges the one mixed rate): every count's rate must pass too."""
         if self.at_last_phase or not self.passes(float(rate)):
+            return False
+        if rates_by_count and not all(self.passes(float(r)) for r in rates_by_count.values()):
             return False
         self.phase += 1
         return True

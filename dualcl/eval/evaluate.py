@@ -18,6 +18,7 @@ import torch
 from tqdm import tqdm
 
 from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
+from dualcl.sim.geometry import MAX_OBSTACLES
 
 METRICS = ("capture_rate", "capture_timestep", "collision_rate", "collisions", "min_distance", "out_of_arena_rate",
            "drone_contacts")
@@ -55,13 +56,15 @@ RANK_SEED_STRIDE = 1_000_003
 
 
 def run_seed_shared(policy_for, sampler, episodes: int, seed: int, world, device: torch.device | str = "cpu",
-                    config: EnvConfig | None = None) -> SeedResult:
+                    config: EnvConfig | None = None, by_count: bool = False):
     """run_seed shared by data-parallel workers (collective: every worker of ``world`` calls it;
     ``world`` has ``size``, ``rank`` and ``all_reduce_sum``, dualcl.train.parallel.World). Every worker
     draws the same ``episodes`` tasks from ``seed`` and plays its contiguous share, with the policy
     ``policy_for(offset)`` and env seed ``seed + offset``, offset = rank * RANK_SEED_STRIDE; the sums
     are added. With one worker this is run_seed's result (policy_for(0) being its policy); with W
-    workers the policy noise and env draws, hence the number, depend on W."""
+    workers the policy noise and env draws, hence the number, depend on W.
+    ``by_count``: also the episodes and captures of each obstacle count 0..MAX_OBSTACLES, returned as
+    (SeedResult, float64 [MAX_OBSTACLES + 1, 2]) (the phase judge of curriculum.judge_by_count)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     start = time.perf_counter()
@@ -69,10 +72,27 @@ def run_seed_shared(policy_for, sampler, episodes: int, seed: int, world, device
     tasks = sampler.sample(episodes, torch.Generator(device=device).manual_seed(seed))
     lo, hi = world.rank * episodes // world.size, (world.rank + 1) * episodes // world.size
     sums = torch.zeros(len(SUM_FIELDS), dtype=torch.float64)
+    per_count = torch.zeros(MAX_OBSTACLES + 1, 2, dtype=torch.float64)
     if hi > lo:
         offset = world.rank * RANK_SEED_STRIDE
-        sums = episode_sums(play_tasks(policy_for(offset), tasks[lo:hi], seed + offset, device, config))
-    return seed_result(seed, world.all_reduce_sum(sums), time.perf_counter() - start)
+        ep = play_tasks(policy_for(offset), tasks[lo:hi], seed + offset, device, config)
+        sums = episode_sums(ep)
+        if by_count:
+            per_count = count_sums(tasks[lo:hi].obstacle_active.sum(1), ep["captured"])
+    if not by_count:  # (one collective of the same size as ever: an unchanged run stays bitwise)
+        return seed_result(seed, world.all_reduce_sum(sums), time.perf_counter() - start)
+    total = world.all_reduce_sum(torch.cat([sums, per_count.flatten()]))
+    return (seed_result(seed, total[:len(SUM_FIELDS)], time.perf_counter() - start),
+            total[len(SUM_FIELDS):].reshape(MAX_OBSTACLES + 1, 2))
+
+
+def count_sums(counts: torch.Tensor, captured: torch.Tensor) -> torch.Tensor:
+    """float64 [MAX_OBSTACLES + 1, 2] on the CPU: (episodes, captures) of each obstacle count."""
+    out = torch.zeros(MAX_OBSTACLES + 1, 2, dtype=torch.float64)
+    counts = counts.long().cpu()
+    out[:, 0].index_add_(0, counts, torch.ones(len(counts), dtype=torch.float64))
+    out[:, 1].index_add_(0, counts, captured.double().cpu())
+    return out
 
 
 def play_tasks(policy, tasks, env_seed: int, device: torch.device | str = "cpu", config: EnvConfig | None = None,

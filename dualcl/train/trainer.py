@@ -98,6 +98,11 @@ class CurriculumConfig:
     # episodes: sampled 0.995, mean action 0.977 -- the mean action had held the phase below 0.98 for
     # 260 M frames while the sampled policy cleared it (docs/results/dualcl.md)
     eval_deterministic: bool = False
+    # Not the paper (its Alg. 1 judges one mixed rate): the phase also needs the threshold in each
+    # obstacle count 0-3 among the same evaluation episodes (~250 each of 1000), written to
+    # RUN/curriculum-by-count.csv. Why: the mixed rate let the obstacle-wall pockets carry phase 18
+    # with the open arena at ~0.90 (docs/results/dualcl.md), and the open arena is what the run lacks.
+    judge_by_count: bool = False
     p: float = 0.7  # share of tasks replayed from the archive
     capacity: int = 2000  # archive rows (per worker)
     admission: str | None = None  # paper (uncaptured episodes) | release (closest approach rule)
@@ -199,7 +204,7 @@ SPEED_KEYS = ("ppo.bf16", "ppo.bf16_rollout", "ppo.compile", "ppo.micro_batch", 
 PHASES_DIR = "phases"
 #: How the curriculum judges a phase, not what the run has trained so far: `dualcl train --resume
 #: RUN --set KEY=VALUE` may change them (recorded in RUN/changes.csv by dualcl.train.commands).
-JUDGE_KEYS = ("curriculum.eval_deterministic",)
+JUDGE_KEYS = ("curriculum.eval_deterministic", "curriculum.judge_by_count")
 #: Optimiser settings a resumed run may change from its checkpoint's frame on: a schedule made by
 #: hand (a learning-rate drop on a plateau; the paper's PPO runs at a constant rate). Recorded like
 #: JUDGE_KEYS in RUN/changes.csv; the learner applies the new rate to the restored Adam state.
@@ -542,13 +547,14 @@ class Trainer:
             self.learner.actor.train()
         return result
 
-    def _split_eval(self, sampler, episodes: int, seed: int, deterministic: bool, policy_seed: int):
+    def _split_eval(self, sampler, episodes: int, seed: int, deterministic: bool, policy_seed: int,
+                    by_count: bool = False):
         """One seed of an evaluation shared by the workers (collective; dualcl.eval.evaluate.run_seed_shared).
         Why split: a worker waiting in a collective spins (gloo: ~90 % of a core, measured), so rank 0
         evaluating alone got one of the two cores; split, both play."""
         try:
             return run_seed_shared(lambda offset: self.eval_policy(deterministic, seed=policy_seed + offset), sampler,
-                                   episodes, seed, self.world, self.device, env_config(self.cfg))
+                                   episodes, seed, self.world, self.device, env_config(self.cfg), by_count)
         finally:
             self.learner.actor.train()
 
@@ -568,11 +574,21 @@ class Trainer:
         seed = cfg.curriculum.eval_seed + c["curriculum_evals"]
         sampler = self.curriculum.eval_sampler(self.device, layout_weighting=env_config(cfg).world.layout_weighting)
         # float32 as the unsplit evaluation's mean was, so a 1-worker run's phases are unchanged
-        rate = float(torch.tensor(self._split_eval(sampler, cfg.curriculum.eval_episodes, seed,
-                                                   cfg.curriculum.eval_deterministic, seed).capture_rate,
-                                  dtype=torch.float32))
+        by_count = cfg.curriculum.judge_by_count
+        result = self._split_eval(sampler, cfg.curriculum.eval_episodes, seed, cfg.curriculum.eval_deterministic,
+                                  seed, by_count)
+        result, per_count = result if by_count else (result, None)
+        rate = float(torch.tensor(result.capture_rate, dtype=torch.float32))
+        rates = None
+        if per_count is not None:  # the counts the training distribution draws (0-3); empty counts are no test
+            rates = {k: float(per_count[k, 1] / per_count[k, 0]) for k in range(len(per_count)) if per_count[k, 0] > 0}
         before = self.curriculum.stats()
-        advanced = self.curriculum.observe_eval(rate)
+        advanced = self.curriculum.observe_eval(rate, rates)
+        if rates is not None and self.world.is_main:
+            self._append("curriculum-by-count.csv", {
+                "update": c["updates"], "frames": c["frames"], "phase": before["phase"], "capture_rate": round(rate, 5),
+                **{f"rate_{k}": round(rates.get(k, float("nan")), 5) for k in range(4)},
+                **{f"episodes_{k}": int(per_count[k, 0]) for k in range(4)}, "advanced": int(advanced)})
         c["curriculum_evals"] += 1
         c["last_curriculum_rate"] = rate
         c["next_curriculum_eval_frames"] += cfg.curriculum.eval_every_frames
