@@ -116,18 +116,20 @@ baseline-%: setup
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,
 # and the four learning curves (capture at the target against frames) on one plot.
 COMPARE ?= docs/results/comparison
-LEARNERS := runs/mappo-target-paper-s0 runs/mappo-external-paper-s0 runs/mappo-intrinsic-paper-s0 $(RUN)
+# by name: the kept baselines (runs-kept/, dualcl.policies.registry.BASELINE_POLICIES) and the shipped
+# DualCL policy (docs/results/dualcl-policy), i.e. what is committed, not a session's runs/
+LEARNERS := mappo-target mappo-external mappo-intrinsic dualcl
 results-comparison: setup
-	$(BIN)/dualcl experiment table --methods angelani janosov apf runs/dacoop-paper-s0 runs/mappo-intrinsic-paper-s0 $(RUN) \
+	$(BIN)/dualcl experiment table --methods angelani janosov apf dacoop mappo-intrinsic dualcl \
 	  --out $(COMPARE) --compile --profile paper
 	$(BIN)/dualcl experiment obstacles --methods $(LEARNERS) --out $(COMPARE) --compile --profile paper
-	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf runs/dacoop-paper-s0 $(LEARNERS) \
+	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf dacoop $(LEARNERS) \
 	  --out $(COMPARE) --compile --profile paper
-	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf runs/dacoop-paper-s0 $(LEARNERS) \
+	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf dacoop $(LEARNERS) \
 	  --out $(COMPARE) --compile --profile paper
-	$(BIN)/python -m dualcl.train.curves --run "MAPPO=runs/mappo-target-paper-s0" \
-	  --run "MAPPO+External=runs/mappo-external-paper-s0" --run "MAPPO+Intrinsic=runs/mappo-intrinsic-paper-s0" \
-	  --run "DualCL=$(RUN)" --out $(COMPARE)/learning-curves.png
+	$(BIN)/python -m dualcl.train.curves --run "MAPPO=runs-kept/mappo-target-paper-s0" \
+	  --run "MAPPO+External=runs-kept/mappo-external-paper-s0" --run "MAPPO+Intrinsic=runs-kept/mappo-intrinsic-paper-s0" \
+	  --run "DualCL=docs/results/dualcl-policy" --out $(COMPARE)/learning-curves.png
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -47,6 +47,18 @@ def test_experiment_obstacles_writes_rates_by_count_with_the_papers(tmp_path, ca
     assert main(["experiment", "obstacles", "--scenarios", "empty", "--methods", "hover", "--out", str(out)]) == 2
 
 
+def test_a_kept_baseline_by_name_gets_its_learning_curve(tmp_path):
+    """`--methods mappo-target` (a kept run, by name): its row, and its curve from the kept folder's eval.csv."""
+    from dualcl.policies import registry
+    if not (registry.KEPT_DIR / registry.BASELINE_POLICIES["mappo-target"] / "eval.csv").exists():
+        pytest.skip("mappo-target is not kept in this checkout")
+    out = tmp_path / "r"
+    assert main(["experiment", "obstacles", "--methods", "mappo-target", "--episodes", "2", "--steps", "3",
+                 "--seeds", "0", "--no-progress", "--profile", "paper", "--out", str(out)]) == 0
+    assert json.loads((out / "obstacles.json").read_text())["policies"]["mappo-target"]["method"] == "mappo"
+    assert (out / "obstacles-curves.png").stat().st_size > 10_000
+
+
 def _cell(mean, std):
     return {"mean": mean, "std": std, "text": f"{mean:.3f} ({std:.3f})"}
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import EnvConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,3 +57,20 @@ def test_an_unknown_or_missing_shipped_name_is_named(monkeypatch, tmp_path):
     monkeypatch.setattr(registry, "SHIPPED_DIR", tmp_path)
     with pytest.raises(FileNotFoundError, match="shipped policy 'dualcl'.*dualcl-policy is missing"):
         registry.resolve_policy("dualcl")
+
+
+def test_the_kept_baselines_load_by_name_and_a_missing_one_says_how_to_train_it(monkeypatch, tmp_path):
+    """`--methods mappo-target mappo-external ...`: the comparison's kept runs by name, each labelled
+    with its method (the paper row it stands beside); a name whose run is not kept yet names the
+    make target that trains it."""
+    from dualcl.eval.experiments import load_policy_spec
+    from dualcl.policies import registry
+    for name, method in (("mappo-target", "mappo"), ("mappo-external", "mappo+external")):
+        if not (registry.KEPT_DIR / registry.BASELINE_POLICIES[name] / "checkpoint.pt").exists():
+            pytest.skip(f"{name} is not kept in this checkout")
+        _, info = load_policy_spec(name, config=EnvConfig(world=WorldConfig("paper")))
+        assert info["kind"] == "checkpoint" and info["method"] == method
+        assert info["trained_in_profile"] == "paper" and info["spec"] == name
+    monkeypatch.setattr(registry, "KEPT_DIR", tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"baseline 'dacoop'.*make baseline-dacoop"):
+        registry.resolve_policy("dacoop")

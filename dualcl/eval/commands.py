@@ -479,7 +479,9 @@ def cmd_experiment(args) -> int:
         result["experiment"], result["paper"] = "obstacles", {m: list(v) for m, v in PAPER_FIG5.items()}
         png = plot_obstacles(result, out / f"{name}.png")
         body = obstacles_markdown(result) + f"\n![{name}]({png.name})\n"
-        curves = plot_learning_curves({Path(m).name: m for m in args.methods if Path(m).is_dir()},
+        from dualcl.policies.registry import shipped_path  # names (dualcl, mappo-target, ...) -> their folders
+        folders = {Path(m).name: shipped_path(m) for m in args.methods if Path(shipped_path(m)).is_dir()}
+        curves = plot_learning_curves(folders,
                                       out / f"{name}-curves.png")
         if curves is not None:
             body += (f"\nLearning curves (capture rate at each run's target task, its periodic "

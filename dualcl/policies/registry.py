@@ -1,7 +1,8 @@
 """Turn a policy spec from the command line into a callable obs [E, N, OBS_DIM] -> actions [E, N, 4].
 
 A spec is either a built-in name (scripted policies, heuristics), the name of a trained policy
-shipped in docs/results/ (``dualcl``), or a path to a trained run folder / checkpoint file. Built-ins register here; trained policies load through
+shipped in docs/results/ (``dualcl``) or of a kept baseline run in runs-kept/ (``mappo-target``,
+``mappo-external``, ``mappo-intrinsic``, ``dacoop``), or a path to a trained run folder / checkpoint file. Built-ins register here; trained policies load through
 ``dualcl.train.checkpoint.load_policy`` (which checks the checkpoint against the observation
 layout).
 """
@@ -22,11 +23,24 @@ from dualcl.policies.heuristics import HEURISTICS; BUILTIN_POLICIES.update(HEURI
 #: under docs/results/ (each has a README with its training command, seed, frames and machine).
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 SHIPPED_POLICIES = {"dualcl": "dualcl-policy"}
+#: The comparison's learned baselines (issue 10), by name: name -> their kept run folder under
+#: runs-kept/ (each with its README: command, seed, frames, machine), trained in the paper world as
+#: the DualCL run; `make baseline-NAME` trains the ones not kept yet.
+KEPT_DIR = SHIPPED_DIR.parents[1] / "runs-kept"
+BASELINE_POLICIES = {"mappo-target": "mappo-target-paper-s0", "mappo-external": "mappo-external-paper-s0",
+                     "mappo-intrinsic": "mappo-intrinsic-paper-s0", "dacoop": "dacoop-paper-s0"}
 
 
 def shipped_path(spec: str) -> str:
-    """The run folder of a shipped policy's name; any other spec unchanged. FileNotFoundError when
-    the folder is missing (an installation without the source tree's docs/results/)."""
+    """The run folder of a shipped policy's or a kept baseline's name; any other spec unchanged.
+    FileNotFoundError when the folder is missing (an installation without the source tree, or a
+    baseline not trained yet)."""
+    if spec in BASELINE_POLICIES:
+        path = KEPT_DIR / BASELINE_POLICIES[spec]
+        if not (path / "checkpoint.pt").exists():
+            raise FileNotFoundError(f"baseline {spec!r}: {path} is missing (not trained and kept yet: "
+                                    f"`make baseline-{spec}`, then `make keep RUN=runs/{path.name}`)")
+        return str(path)
     if spec not in SHIPPED_POLICIES:
         return spec
     path = SHIPPED_DIR / SHIPPED_POLICIES[spec]
@@ -48,4 +62,5 @@ def resolve_policy(spec: str, device: torch.device | str = "cpu", deterministic:
     if "/" in spec or spec.endswith((".pt", ".safetensors", ".json")):
         raise FileNotFoundError(f"policy {spec!r}: no such run folder or checkpoint")
     raise ValueError(f"unknown policy {spec!r}; built-in policies: {', '.join(sorted(BUILTIN_POLICIES))}; "
-                     f"shipped: {', '.join(sorted(SHIPPED_POLICIES))}; or give a run folder / checkpoint path")
+                     f"shipped: {', '.join(sorted(SHIPPED_POLICIES))}; kept baselines: "
+                     f"{', '.join(sorted(BASELINE_POLICIES))}; or give a run folder / checkpoint path")
