@@ -77,11 +77,12 @@ resume: setup
 # runs/NAME-paper-s0.log; keep it with `make keep RUN=runs/NAME-paper-s0 TRAIN_CMD="..."`.
 # Frame budgets: MAPPO+Intrinsic the DualCL run's final 617,480,192 frames (its 480 min);
 # MAPPO and MAPPO+External 50 M (the paper reports ~0 for both: the curve has to show no progress,
-# not reach a number); DACOOP its config's 200 M.
+# not reach a number); DACOOP 400 M: its config's 200 M, extended because its curve was still rising
+# there (target evaluations 0.065 -> 0.16 over its last 20 M frames; 3 x 1000 at 200 M: 0.156 (0.011)).
 FRAMES_mappo-target ?= 50000000
 FRAMES_mappo-external ?= 50000000
 FRAMES_mappo-intrinsic ?= 617480192
-FRAMES_dacoop ?= 200000000
+FRAMES_dacoop ?= 400000000
 # MAPPO+Intrinsic follows the DualCL run's recipe frame for frame, its one hand-made change included:
 # the learning rate 5e-4 -> 2e-4 from 354,942,976 frames (runs-kept/dualcl-paper-s0/changes.csv).
 # Each call starts or resumes it to the next stop: to the drop, then on at the lower rate.

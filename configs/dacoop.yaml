@@ -8,13 +8,17 @@
 # d_c = 0.12, v_e = 2.4, no curriculum. Why: DACOOP is the paper's learned baseline *without* the
 # curricula (Table I sets it beside MAPPO+Intrinsic and DualCL), and unlike plain MAPPO it needs none to
 # get a learning signal: every action flies an APF, which already captures at the target (our APF:
-# 0.703 in 3-central-tower, docs/results/table.md), so the sparse capture reward is reached from the first
-# rollout. The release has no DACOOP training config (its DACOOP path, APF_convert, is commented out
+# 0.703 in 3-central-tower, docs/results/table.md; paper world 0.456, docs/results/paper-profile/table.md),
+# so the sparse capture reward is reached from the first rollout. Measured in the paper world, the
+# collision term wins first: the learner drops from 0.06 to ~0.03 capture at the target in its first
+# 10 M frames while it learns to spread (lambda up; docs/results/dacoop-grid.py: every action held
+# fixed), and the captures come back from ~170 M frames (0.156 (0.011) at 200 M). The release has no DACOOP training config (its DACOOP path, APF_convert, is commented out
 # in the deleted hideandseek_circle_baseline.py), so this choice is ours, not the authors'.
 # The APF's other weights (v_p, ranges, controller gains) are read from the profile's tuned weights
 # file when the run starts and when its checkpoint is evaluated: retuning APF changes this run.
 # Frame budget: 200 M (the DACOOP policy starts from APF's competence; extend with
-# `dualcl train --resume RUN --frames N`).
+# `dualcl train --resume RUN --frames N`). The project's run was extended to 400 M (`make baseline-dacoop`):
+# it was still rising at 200 M.
 # The paper's / release's MAPPO hyperparameters (configs/mappo.yaml) on the CPU fast path
 # (configs/mappo-cpu-fast.yaml: 2 workers, heads critic, compile, micro-batches), precision chosen by
 # measurement (auto_precision), in the release world profile (the authors' code's world).
