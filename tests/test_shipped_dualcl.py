@@ -20,7 +20,6 @@ def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
     P = 0.003 for a policy at 0.85, P < 1e-5 at 0.919; a broken observation, dynamics or reward path
     gives ~0 (so does the release world). Phase 19 of 20, not the target phase: re-measure when the
     shipped checkpoint changes."""
-    from dualcl.env.profiles import WorldConfig
     from dualcl.env.scenarios import get_scenario
     from dualcl.eval.evaluate import evaluate
     from dualcl.eval.experiments import load_policy_spec
