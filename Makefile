@@ -122,14 +122,17 @@ COMPARE ?= docs/results/comparison
 # by name: the kept baselines (runs-kept/, dualcl.policies.registry.BASELINE_POLICIES) and the shipped
 # DualCL policy (docs/results/dualcl-policy), i.e. what is committed, not a session's runs/
 LEARNERS := mappo-target mappo-external mappo-intrinsic dualcl
+# EVAL_ARGS: extra evaluation flags, e.g. a smoke run: make results-comparison COMPARE=/tmp/cmp
+# EVAL_ARGS="--episodes 4 --seeds 0" (the default is the paper's 3 seeds x 1000 episodes)
+EVAL_ARGS ?=
 results-comparison: setup
 	$(BIN)/dualcl experiment table --methods angelani janosov apf dacoop mappo-intrinsic dualcl \
-	  --out $(COMPARE) --compile --profile paper
-	$(BIN)/dualcl experiment obstacles --methods $(LEARNERS) --out $(COMPARE) --compile --profile paper
+	  --out $(COMPARE) --compile --profile paper $(EVAL_ARGS)
+	$(BIN)/dualcl experiment obstacles --methods $(LEARNERS) --out $(COMPARE) --compile --profile paper $(EVAL_ARGS)
 	$(BIN)/dualcl experiment sweep-radius --methods angelani janosov apf dacoop $(LEARNERS) \
-	  --out $(COMPARE) --compile --profile paper
+	  --out $(COMPARE) --compile --profile paper $(EVAL_ARGS)
 	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf dacoop $(LEARNERS) \
-	  --out $(COMPARE) --compile --profile paper
+	  --out $(COMPARE) --compile --profile paper $(EVAL_ARGS)
 	$(BIN)/python -m dualcl.train.curves --run "MAPPO=runs-kept/mappo-target-paper-s0" \
 	  --run "MAPPO+External=runs-kept/mappo-external-paper-s0" --run "MAPPO+Intrinsic=runs-kept/mappo-intrinsic-paper-s0" \
 	  --run "DualCL=docs/results/dualcl-policy" --out $(COMPARE)/learning-curves.png
