@@ -18,7 +18,8 @@
 # file when the run starts and when its checkpoint is evaluated: retuning APF changes this run.
 # Frame budget: 200 M (the DACOOP policy starts from APF's competence; extend with
 # `dualcl train --resume RUN --frames N`). The project's run was extended to 400 M (`make baseline-dacoop`):
-# it was still rising at 200 M.
+# it was still rising at 200 M; it was stopped by hand at 261.8 M, level from 225 M (training capture
+# 0.23-0.25 in every 5 M bin; 3 x 1000 at the target: 0.219 (0.011); runs-kept/dacoop-paper-s0).
 # The paper's / release's MAPPO hyperparameters (configs/mappo.yaml) on the CPU fast path
 # (configs/mappo-cpu-fast.yaml: 2 workers, heads critic, compile, micro-batches), precision chosen by
 # measurement (auto_precision), in the release world profile (the authors' code's world).
