@@ -64,7 +64,8 @@ def test_the_kept_baselines_load_by_name_and_a_missing_one_says_how_to_train_it(
     make target that trains it."""
     from dualcl.eval.experiments import load_policy_spec
     from dualcl.policies import registry
-    for name, method in (("mappo-target", "mappo"), ("mappo-external", "mappo+external")):
+    for name, method in (("mappo-target", "mappo"), ("mappo-external", "mappo+external"),
+                         ("mappo-intrinsic", "mappo+intrinsic"), ("dacoop", "dacoop")):
         if not (registry.KEPT_DIR / registry.BASELINE_POLICIES[name] / "checkpoint.pt").exists():
             pytest.skip(f"{name} is not kept in this checkout")
         _, info = load_policy_spec(name, config=EnvConfig(world=WorldConfig("paper")))
