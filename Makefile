@@ -80,7 +80,7 @@ resume: setup
 # not reach a number); DACOOP 400 M: its config's 200 M, extended because its curve was still rising
 # there (target evaluations 0.065 -> 0.16 over its last 20 M frames; 3 x 1000 at 200 M: 0.156 (0.011)).
 # The kept run stopped by hand at 261.8 M, level from 225 M (training capture 0.23-0.25 in every 5 M
-# bin; 3 x 1000 at 261.8 M: 0.219 (0.011)); this target resumes it to 400 M if asked.
+# bin; 3 x 1000 at 261.8 M: 0.219 (0.011); AMD EPYC); this target resumes it to 400 M if asked.
 FRAMES_mappo-target ?= 50000000
 FRAMES_mappo-external ?= 50000000
 FRAMES_mappo-intrinsic ?= 617480192

@@ -12,14 +12,15 @@
 # so the sparse capture reward is reached from the first rollout. Measured in the paper world, the
 # collision term wins first: the learner drops from 0.06 to ~0.03 capture at the target in its first
 # 10 M frames while it learns to spread (lambda up; docs/results/dacoop-grid.py: every action held
-# fixed), and the captures come back from ~170 M frames (0.156 (0.011) at 200 M). The release has no DACOOP training config (its DACOOP path, APF_convert, is commented out
-# in the deleted hideandseek_circle_baseline.py), so this choice is ours, not the authors'.
+# fixed), and the captures come back from ~170 M frames (0.156 (0.011) at 200 M; AMD EPYC). The
+# release has no DACOOP training config (its DACOOP path, APF_convert, is commented out in the deleted
+# hideandseek_circle_baseline.py), so this choice is ours, not the authors'.
 # The APF's other weights (v_p, ranges, controller gains) are read from the profile's tuned weights
 # file when the run starts and when its checkpoint is evaluated: retuning APF changes this run.
 # Frame budget: 200 M (the DACOOP policy starts from APF's competence; extend with
 # `dualcl train --resume RUN --frames N`). The project's run was extended to 400 M (`make baseline-dacoop`):
 # it was still rising at 200 M; it was stopped by hand at 261.8 M, level from 225 M (training capture
-# 0.23-0.25 in every 5 M bin; 3 x 1000 at the target: 0.219 (0.011); runs-kept/dacoop-paper-s0).
+# 0.23-0.25 in every 5 M bin; 3 x 1000 at the target: 0.219 (0.011); AMD EPYC; runs-kept/dacoop-paper-s0).
 # The paper's / release's MAPPO hyperparameters (configs/mappo.yaml) on the CPU fast path
 # (configs/mappo-cpu-fast.yaml: 2 workers, heads critic, compile, micro-batches), precision chosen by
 # measurement (auto_precision), in the release world profile (the authors' code's world).
