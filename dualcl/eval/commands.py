@@ -465,6 +465,9 @@ def cmd_experiment(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = args.what
+    from dualcl.eval.cells import CellStore  # finished cells on disk at once; a rerun plays only the rest
+    from dualcl.eval.evaluate import run_metadata
+    cells = CellStore(out / f"{name}.cells.json", fresh=args.fresh, machine=run_metadata(device)["device_name"])
     parts = [name, "--methods " + " ".join(args.methods)]
     if args.what == "obstacles":  # Fig. 5: capture rate by obstacle count at the target, learning curves
         from dualcl.eval.experiments import OBSTACLE_SCENARIOS, obstacles_markdown
@@ -474,7 +477,7 @@ def cmd_experiment(args) -> int:
         command = _command("experiment", args, *parts)
         result = run_table(args.methods, OBSTACLE_SCENARIOS, args.episodes, args.seeds, device, config, weights,
                            progress=not args.no_progress, allow_profile_mismatch=args.allow_profile_mismatch,
-                           compile_env=args.compile)
+                           compile_env=args.compile, cells=cells)
         from dualcl.eval.experiments import PAPER_FIG5
         result["experiment"], result["paper"] = "obstacles", {m: list(v) for m, v in PAPER_FIG5.items()}
         png = plot_obstacles(result, out / f"{name}.png")
@@ -496,7 +499,8 @@ def cmd_experiment(args) -> int:
         from dualcl.eval.experiments import TABLE_SCENARIOS
         result = run_table(args.methods, args.scenarios or TABLE_SCENARIOS, args.episodes, args.seeds, device,
                            config, weights, progress=not args.no_progress,
-                           allow_profile_mismatch=args.allow_profile_mismatch, compile_env=args.compile)
+                           allow_profile_mismatch=args.allow_profile_mismatch, compile_env=args.compile,
+                           cells=cells)
         body = table_markdown(result)
         trained = any(r.get("kind") == "checkpoint" for r in result["policies"].values())
         title = f"Table I{'' if trained else ' (heuristic rows)'}: d_c = 0.12, v_e = 2.4"
@@ -510,12 +514,15 @@ def cmd_experiment(args) -> int:
         command = _command("experiment", args, *parts)
         result = run_sweep(kind, args.methods, args.values, args.episodes, args.seeds, "empty", device, config,
                            weights, progress=not args.no_progress,
-                           allow_profile_mismatch=args.allow_profile_mismatch, compile_env=args.compile)
+                           allow_profile_mismatch=args.allow_profile_mismatch, compile_env=args.compile,
+                           cells=cells)
         png = plot_sweep(result, out / f"{name}.png")
         body = sweep_markdown(result) + f"\n![{name}]({png.name})\n"
         fixed = ", ".join(f"{k} = {v:g}" for k, v in result["fixed"].items())
         title = f"Fig. 4 sweep in Empty: {'catch radius' if kind == 'radius' else 'evader speed'} ({fixed})"
     result["command"] = command
+    result["cells"] = {"file": cells.path.name, "reused": sorted(cells.reused.values()),
+                       "reused_wall_s": cells.reused_wall_s(), "reused_played_on": cells.reused_machines()}
     json_path = _write_json(result, out / f"{name}.json")
     from dualcl.policies.heuristics import default_weights_file
     weights_note = (f"tuned weights of configs/{default_weights_file(config.world.profile).name}"
@@ -528,6 +535,10 @@ def cmd_experiment(args) -> int:
           f"{len(args.seeds)} seeds x {args.episodes} episodes x {args.steps} steps per cell, "
           f"mean (std) over seeds; {weights_note}; commit {(result['git_commit'] or '?')[:10]}"
           f"{' + local changes' if result['git_dirty'] else ''}; {time.strftime('%Y-%m-%d')}.", "",
+          *([f"{len(cells.reused)} cells were played by an earlier run of this command and reused from "
+             f"[{cells.path.name}]({cells.path.name}) (same policy file, task, seeds, world and episode code; "
+             f"dualcl/eval/cells.py), {_fmt_minutes(cells.reused_wall_s())} of play then on "
+             f"{', '.join(cells.reused_machines())}, not in the wall-clock above.", ""] if cells.reused else []),
           body, f"Data: [{json_path.name}]({json_path.name})", ""]
     md_path = out / f"{name}.md"
     from dualcl.eval.experiments import atomic_write_text
@@ -591,6 +602,9 @@ def register(sub) -> None:
                                                       "training task; --scenarios NAME likewise)")
     x.add_argument("--evader-speed", type=float, help="robustness only: v_e [m/s] (default: likewise)")
     x.add_argument("--out", default=DEFAULT_RESULTS, help="output folder (default %(default)s)")
+    x.add_argument("--fresh", action="store_true", help="play every cell again, ignoring OUT/<what>.cells.json "
+                   "(by default a cell finished earlier with the same policy file, task, seeds, world and "
+                   "episode code is reused, so an interrupted experiment goes on where it stopped)")
     _common(x)
     _weights_arg(x)
     x.set_defaults(fn=cmd_experiment)

@@ -254,10 +254,13 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
                   device: torch.device | str = "cpu", config: EnvConfig | None = None,
                   weights_file="default", params: dict | None = None, progress: bool = True,
                   policy=None, policy_info: dict | None = None, allow_profile_mismatch: bool = False,
-                  deterministic: bool = False, on_scenario=None, compile_env: bool = False) -> dict:
+                  deterministic: bool = False, on_scenario=None, compile_env: bool = False,
+                  cells=None) -> dict:
     """``dualcl eval``: one policy on one or more scenarios; the full JSON record. ``on_scenario``
     (optional) is called with the record so far after each finished scenario (the CLI writes it to
-    disk there, so an interrupted evaluation keeps what it finished)."""
+    disk there, so an interrupted evaluation keeps what it finished). ``cells`` (a
+    dualcl.eval.cells.CellStore, optional): scenarios already played with the same key are taken from
+    it, and each newly finished one is written to it."""
     config = config or EnvConfig()
     start = time.perf_counter()
     if policy is None:
@@ -274,16 +277,34 @@ def evaluate_spec(spec: str, scenarios, catch_radius: float = TARGET_CATCH_RADIU
                 "results": results, "wall_s": time.perf_counter() - start, **run_metadata(device)}
     for name in scenarios:
         sampler = make_sampler(name, catch_radius, evader_speed, device, config)
-        t0 = time.perf_counter()
-        r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
-                     label=f"{spec} / {name}", compile_env=compile_env)
-        r["wall_s"] = time.perf_counter() - t0
-        # what was played: a scenario file's catch_radius / evader_speed win over the arguments
-        r["catch_radius"], r["evader_speed"] = float(sampler.catch_radius), float(sampler.evader_speed)
+        key = r = None
+        if cells is not None:
+            key = _cell_key(policy_info, name, sampler, episodes, seeds, config, compile_env, device)
+            r = cells.get(key, f"{spec} / {name}")
+        if r is None:
+            t0 = time.perf_counter()
+            r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
+                         label=f"{spec} / {name}", compile_env=compile_env)
+            r["wall_s"] = time.perf_counter() - t0
+            # what was played: a scenario file's catch_radius / evader_speed win over the arguments
+            r["catch_radius"], r["evader_speed"] = float(sampler.catch_radius), float(sampler.evader_speed)
+            if cells is not None:
+                cells.put(key, f"{spec} / {name}", r)
         results[str(name)] = r
         if on_scenario is not None:
             on_scenario(record())
     return record()
+
+
+def _cell_key(policy_info: dict, scenario, sampler, episodes, seeds, config: EnvConfig, compile_env: bool,
+              device) -> str:
+    """The CellStore key of one policy on one scenario / sweep point (a scenario file by its content)."""
+    from dualcl.eval.cells import cell_key, file_sha256
+    task = {"scenario": str(scenario), "catch_radius": float(sampler.catch_radius),
+            "evader_speed": float(sampler.evader_speed)}
+    if str(scenario).endswith((".yaml", ".yml")) and Path(scenario).is_file():
+        task["scenario_sha256"] = file_sha256(scenario)
+    return cell_key(policy_info, task, episodes, seeds, env_config_dict(config), compile_env, device)
 
 
 # ---------------------------------------------------------------------- Fig. 5: by obstacle count
@@ -343,12 +364,14 @@ def differences_markdown(rows) -> str:
 # ---------------------------------------------------------------------- Table I
 def run_table(methods=HEURISTIC_METHODS, scenarios=TABLE_SCENARIOS, episodes: int = 1000, seeds=(0, 1, 2),
               device: torch.device | str = "cpu", config: EnvConfig | None = None, weights_file="default",
-              progress: bool = True, allow_profile_mismatch: bool = False, compile_env: bool = False) -> dict:
-    """Every method on every scenario at d_c = 0.12, v_e = 2.4."""
+              progress: bool = True, allow_profile_mismatch: bool = False, compile_env: bool = False,
+              cells=None) -> dict:
+    """Every method on every scenario at d_c = 0.12, v_e = 2.4 (``cells``: see evaluate_spec)."""
     start = time.perf_counter()
     runs = {m: evaluate_spec(m, scenarios, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, episodes, seeds, device,
                              config, weights_file, None, progress,
-                             allow_profile_mismatch=allow_profile_mismatch, compile_env=compile_env) for m in methods}
+                             allow_profile_mismatch=allow_profile_mismatch, compile_env=compile_env, cells=cells)
+            for m in methods}
     return {"experiment": "table", "methods": list(methods), "scenarios": list(scenarios),
             "params": next(iter(runs.values()))["params"],
             "policies": {m: r["policy"] for m, r in runs.items()},
@@ -396,9 +419,9 @@ def table_markdown(result: dict) -> str:
 def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int = 1000, seeds=(0, 1, 2),
               scenario: str = "empty", device: torch.device | str = "cpu", config: EnvConfig | None = None,
               weights_file="default", progress: bool = True, allow_profile_mismatch: bool = False,
-              compile_env: bool = False) -> dict:
+              compile_env: bool = False, cells=None) -> dict:
     """Capture rate and timestep against d_c (kind "radius", v_e = 2.4) or v_e (kind "speed",
-    d_c = 0.2), one line per method."""
+    d_c = 0.2), one line per method (``cells``: see evaluate_spec)."""
     if kind not in SWEEP_FIXED:
         raise ValueError(f"unknown sweep {kind!r}; valid: {', '.join(SWEEP_FIXED)}")
     values = list(values or (RADIUS_SWEEP if kind == "radius" else SPEED_SWEEP))
@@ -416,11 +439,19 @@ def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int =
         for v in values:
             d_c, v_e = (v, fixed_value) if kind == "radius" else (fixed_value, v)
             sampler = make_sampler(scenario, d_c, v_e, device, config)
-            t0 = time.perf_counter()
-            r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
-                         label=f"{m} d_c={d_c:.3g} v_e={v_e:.3g}", compile_env=compile_env)
-            points.append({"value": v, "catch_radius": d_c, "evader_speed": v_e, "summary": r["summary"],
-                           "per_seed": r["per_seed"], "wall_s": time.perf_counter() - t0})
+            label, key, point = f"{m} d_c={d_c:.3g} v_e={v_e:.3g}", None, None
+            if cells is not None:
+                key = _cell_key(policies[m], scenario, sampler, episodes, seeds, config, compile_env, device)
+                point = cells.get(key, label)
+            if point is None:
+                t0 = time.perf_counter()
+                r = evaluate(policy, sampler, episodes, tuple(seeds), device, config, progress,
+                             label=label, compile_env=compile_env)
+                point = {"value": v, "catch_radius": d_c, "evader_speed": v_e, "summary": r["summary"],
+                         "per_seed": r["per_seed"], "wall_s": time.perf_counter() - t0}
+                if cells is not None:
+                    cells.put(key, label, point)
+            points.append(point)
         out[m] = points
     return {"experiment": f"sweep-{kind}", "kind": kind, "scenario": scenario, "methods": list(methods),
             "values": values, "fixed": {fixed_name: fixed_value}, "policies": policies,
