@@ -10,11 +10,13 @@ their cells and plays the new one.
 A cell is reused only when everything that decides its episodes is the same, which its key holds:
 the policy (a heuristic's class and weights; a trained policy's checkpoint file by content hash and
 whether it plays its mean), the task (scenario, d_c, v_e), episodes, seeds, the whole EnvConfig
-(world profile included), --compile, the device, torch's version and thread count, and a hash of
-the source files that run an episode (simulator, environment, policies, the evaluation loop). Any
-change to one of those plays the cell again. The CPU model is not in the key (another CPU's float
-kernels can round differently, which changes episodes but not their statistics); each cell records
-where it was played and the experiment's page names those machines.
+(world profile included), --compile, the device, torch's version, and a hash of the source files
+that run an episode (simulator, environment, policies, the evaluation loop). Any change to one of
+those plays the cell again. Not in the key: the CPU model (another CPU's float kernels can round
+differently, which changes episodes but not their statistics) and the torch thread count (the
+shipped DualCL policy, 200 episodes of 3-Central Tower, gave the same per-episode figures to the
+last bit with 1 and 2 threads, AMD EPYC); each cell records where and with how many threads it was
+played, and the experiment's page names those machines.
 """
 from __future__ import annotations
 
@@ -69,8 +71,7 @@ def cell_key(policy_info: dict, task: dict, episodes: int, seeds, env_config: di
     """A hex digest of everything that decides the cell's episodes (the module docstring's list)."""
     key = {"policy": policy_identity(policy_info), "task": task, "episodes": int(episodes),
            "seeds": [int(s) for s in seeds], "env_config": env_config, "compile_env": bool(compile_env),
-           "device": str(torch.device(device)), "torch": torch.__version__, "threads": torch.get_num_threads(),
-           "source": source_fingerprint()}
+           "device": str(torch.device(device)), "torch": torch.__version__, "source": source_fingerprint()}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -105,7 +106,7 @@ class CellStore:
         """Record a finished cell and write the file at once (atomically)."""
         from dualcl.eval.experiments import atomic_write_text
         import time
-        self.cells[key] = {"label": label, "played_on": self.machine,
+        self.cells[key] = {"label": label, "played_on": self.machine, "threads": torch.get_num_threads(),
                            "played_at": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "result": result}
         atomic_write_text(self.path, json.dumps({"about": "finished cells of `dualcl experiment` "
                                                  "(dualcl/eval/cells.py); a rerun reuses those whose key matches",
