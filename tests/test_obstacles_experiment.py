@@ -86,3 +86,32 @@ def test_differences_from_the_paper_larger_than_the_seeds_spread_are_listed():
                                    "results": {"run": {s: {"capture_rate": _cell(*r)} for s, r in zip(scen, rates)}}})
     assert "- 0 obstacles, run, capture rate: ours 0.001 against 0.989 (-0.988; spread 0.001)" in fig5(0.001, 0.001)
     assert "No cell differs" in fig5(0.985, 0.005)
+
+
+def test_the_papers_fig4_target_point_stands_beside_ours_in_the_sweep_and_empty_rows():
+    """Fig. 4's data gives DualCL 0.988 (timestep 353) and MAPPO+Intrinsic 0.924 (439) at d_c 0.12,
+    v_e 2.4 in Empty, means only. Hand-computed: DualCL 0.000 (0.000), 799.9 (0.2) is 0.988 and 446.9
+    away, both listed; a heuristic (no paper line) and the d_c 0.3 point get no paper cell."""
+    from dualcl.eval.experiments import sweep_markdown, table_markdown
+    info = {"kind": "checkpoint", "method": "dualcl"}
+
+    def point(d_c, rate, step):
+        return {"value": d_c, "catch_radius": d_c, "evader_speed": 2.4,
+                "summary": {"capture_rate": _cell(rate, 0.0), "capture_timestep": {"mean": step, "std": 0.2,
+                                                                                   "text": f"{step:.1f} (0.2)"}}}
+    sweep = {"kind": "radius", "scenario": "empty", "methods": ["run", "apf"], "values": [0.3, 0.12],
+             "policies": {"run": info, "apf": {"kind": "heuristic"}},
+             "results": {"run": [point(0.3, 0.9, 300.0), point(0.12, 0.0, 799.9)],
+                         "apf": [point(0.3, 0.1, 700.0), point(0.12, 0.0, 800.0)]}}
+    md = sweep_markdown(sweep)
+    assert "| run | 0.000 (0.000) | 0.988 | 799.9 (0.2) | 353.0 |" in md and "| apf |" not in md.split("Beside")[1]
+    assert "2 of 2 cells" in md
+    assert "- d_c 0.12, v_e 2.4, run, capture timestep: ours 799.9 against 353.0 (+446.9; spread 0.2)" in md
+    speed = dict(sweep, kind="speed", values=[2.4],
+                 results={"run": [dict(point(0.2, 0.5, 500.0), value=2.4)], "apf": [dict(point(0.2, 0.1, 700.0), value=2.4)]})
+    assert "Beside the paper" not in sweep_markdown(speed)  # d_c 0.2: Fig. 4 gives no value there
+    empty = table_markdown({"methods": ["run"], "scenarios": ["empty"], "policies": {"run": info},
+                            "results": {"run": {"empty": {"capture_rate": _cell(0.0, 0.0),
+                                                          "capture_timestep": _cell(799.9, 0.2),
+                                                          "collision_rate": _cell(0.0, 0.0)}}}})
+    assert "0.988 (Fig. 4)" in empty and "353.0 (Fig. 4)" in empty and "2 of 2 cells" in empty

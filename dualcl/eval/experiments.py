@@ -57,6 +57,10 @@ PAPER_TABLE_I = {
                         "mappo+intrinsic": ((0.519, 0.128), (617.1, 69.15)), "dualcl": ((0.886, 0.030), (476.7, 26.1))},
 }
 
+#: The paper's Fig. 4 at d_c = 0.12, v_e = 2.4 in Empty (the release's plotting script; means only, its
+#: only points of the learned lines in our copy): method -> (capture rate, capture timestep).
+PAPER_FIG4_TARGET = {"dualcl": (0.988, 353.0), "mappo+intrinsic": (0.924, 439.0)}
+
 #: Default grids of ``dualcl tune``: weight -> candidate values (the full product is searched).
 DEFAULT_GRIDS: dict[str, dict[str, list[float]]] = {
     "janosov": {"c_inter": [0.25, 0.5, 0.75, 1.0], "r_inter": [0.3, 0.4, 0.6, 0.8],
@@ -383,10 +387,22 @@ def run_table(methods=HEURISTIC_METHODS, scenarios=TABLE_SCENARIOS, episodes: in
             "wall_s": time.perf_counter() - start, **run_metadata(device)}
 
 
-def _paper_text(scenario: str, method: str, metric: str) -> str:
+def _paper_entry(scenario: str, method: str):
+    """((rate mean, std), (timestep mean, std)) of the paper for one Table I cell, None where it has none;
+    Empty (not in Table I) from Fig. 4's target point, means only (std 0)."""
     entry = PAPER_TABLE_I.get(scenario, {}).get(method)
+    if entry is None and scenario == "empty" and method in PAPER_FIG4_TARGET:
+        rate, timestep = PAPER_FIG4_TARGET[method]
+        entry = ((rate, 0.0), (timestep, 0.0))
+    return entry
+
+
+def _paper_text(scenario: str, method: str, metric: str) -> str:
+    entry = _paper_entry(scenario, method)
     if entry is None:
         return "—"
+    if scenario not in PAPER_TABLE_I:  # Fig. 4's mean, no spread given
+        return f"{entry[0][0]:.3f} (Fig. 4)" if metric == "capture_rate" else f"{entry[1][0]:.1f} (Fig. 4)"
     (m, s) = entry[0] if metric == "capture_rate" else entry[1]
     return f"{m:.3f} ({s:.3f})" if metric == "capture_rate" else f"{m:.1f} ({s:.1f})"
 
@@ -406,7 +422,7 @@ def table_markdown(result: dict) -> str:
                 method = _method_of(result, m)
                 paper = _paper_text(s, method, metric) if metric != "collision_rate" else "—"
                 cells += [ours, paper]
-                entry = PAPER_TABLE_I.get(s, {}).get(method)
+                entry = _paper_entry(s, method)
                 if entry is not None and metric != "collision_rate" and "mean" in result["results"][m][s][metric]:
                     (pm, ps) = entry[0] if metric == "capture_rate" else entry[1]
                     cell = result["results"][m][s][metric]
@@ -458,7 +474,9 @@ def run_sweep(kind: str, methods=HEURISTIC_METHODS, values=None, episodes: int =
             "params": {"episodes": episodes, "seeds": list(seeds), "episode_length": config.episode_length,
                        "profile": config.world.profile, "env_config": env_config_dict(config),
                        "compile_env": compile_env},
-            "results": out, "wall_s": time.perf_counter() - start, **run_metadata(device)}
+            "results": out, "paper": {"fig4_target_point": {m: {"capture_rate": v[0], "capture_timestep": v[1]}
+                                                          for m, v in PAPER_FIG4_TARGET.items()}},
+            "wall_s": time.perf_counter() - start, **run_metadata(device)}
 
 
 def sweep_markdown(result: dict) -> str:
@@ -472,7 +490,31 @@ def sweep_markdown(result: dict) -> str:
             lines.append(f"| {v:g} | " + " | ".join(result["results"][m][k]["summary"][metric]["text"]
                                                    for m in methods) + " |")
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines) + _sweep_paper_markdown(result)
+
+
+def _sweep_paper_markdown(result: dict) -> str:
+    """Ours beside the paper's Fig. 4 where its data has the point (d_c 0.12, v_e 2.4, Empty), with the
+    differences list; empty where the sweep has no such point or no method with a paper value."""
+    rows, lines = [], []
+    for m in result["methods"]:
+        paper = PAPER_FIG4_TARGET.get(_method_of(result, m))
+        for k, point in enumerate(result["results"][m]):
+            if paper is None or result.get("scenario", "empty") != "empty" or \
+                    abs(point["catch_radius"] - TARGET_CATCH_RADIUS) > 1e-9 or \
+                    abs(point["evader_speed"] - TARGET_EVADER_SPEED) > 1e-9:
+                continue
+            rate, step = point["summary"]["capture_rate"], point["summary"]["capture_timestep"]
+            lines.append(f"| {m} | {rate['text']} | {paper[0]:.3f} | {step['text']} | {paper[1]:.1f} |")
+            rows += [("d_c 0.12, v_e 2.4", m, "capture rate", rate["mean"], rate["std"], paper[0], 0.0),
+                     ("d_c 0.12, v_e 2.4", m, "capture timestep", step["mean"], step["std"], paper[1], 0.0)]
+    if not lines:
+        return ""
+    head = ["", "**Beside the paper** (Fig. 4's data at d_c 0.12, v_e 2.4, the only point of its learned lines "
+            "in the release's plotting script; means only; the heuristics fail there, the paper's text says)", "",
+            "| method | capture rate (ours) | (paper) | capture timestep (ours) | (paper) |",
+            "| --- | --- | --- | --- | --- |"]
+    return "\n".join(head + lines) + "\n" + differences_markdown(rows)
 
 
 # ---------------------------------------------------------------------- tuning
