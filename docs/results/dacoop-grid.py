@@ -4,7 +4,10 @@ reward (capture +10 per step, collision -1 per drone-step) asks of the learner: 
 4-11x with lambda while the captures vanish above lambda 0.3.
 
 Run: OMP_NUM_THREADS=1 .venv/bin/python docs/results/dacoop-grid.py  (300 episodes, seed 3; writes dacoop-grid.json)
+     OMP_NUM_THREADS=1 .venv/bin/python docs/results/dacoop-grid.py --scenario 2-curve-search
+     (a Table I scenario instead: writes dacoop-grid-2-curve-search.json)
 """
+import argparse
 import json
 import time
 from pathlib import Path
@@ -19,11 +22,14 @@ from dualcl.policies.dacoop import DACOOPConfig, dacoop_actions
 from dualcl.policies.heuristics import make_heuristic
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="training")
+    scenario = ap.parse_args().scenario
     torch.set_num_threads(1)
     start = time.perf_counter()
     cfg = EnvConfig(world=WorldConfig("paper"))
     apf, grid = make_heuristic("apf", world=cfg.world), DACOOPConfig()
-    sampler = make_sampler("training", config=cfg)
+    sampler = make_sampler(scenario, config=cfg)
     rows = []
     print("| index | mu | lambda | capture rate | collision rate | collisions (drone-steps per episode) |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: |")
@@ -36,6 +42,8 @@ if __name__ == "__main__":
         rows.append(row)
         print(f"| {i} | {row['mu']:g} | {row['lam']:g} | {row['capture_rate']:.3f} | {row['collision_rate']:.3f} | "
               f"{row['collisions']:.1f} |", flush=True)
-    Path(__file__).with_suffix(".json").write_text(json.dumps(
-        {"rows": rows, "wall_s": time.perf_counter() - start, **run_metadata("cpu"),
-         "command": "OMP_NUM_THREADS=1 .venv/bin/python docs/results/dacoop-grid.py"}, indent=1) + "\n")
+    suffix = "" if scenario == "training" else f"-{scenario}"
+    Path(__file__).with_name(f"dacoop-grid{suffix}.json").write_text(json.dumps(
+        {"scenario": scenario, "rows": rows, "wall_s": time.perf_counter() - start, **run_metadata("cpu"),
+         "command": "OMP_NUM_THREADS=1 .venv/bin/python docs/results/dacoop-grid.py"
+                    + (f" --scenario {scenario}" if suffix else "")}, indent=1) + "\n")
