@@ -136,6 +136,7 @@ results-comparison: setup
 	$(BIN)/python -m dualcl.train.curves --run "MAPPO=runs-kept/mappo-target-paper-s0" \
 	  --run "MAPPO+External=runs-kept/mappo-external-paper-s0" --run "MAPPO+Intrinsic=runs-kept/mappo-intrinsic-paper-s0" \
 	  --run "DualCL=docs/results/dualcl-policy" --out $(COMPARE)/learning-curves.png
+	test "$(COMPARE)" != docs/results/comparison || $(BIN)/python docs/results/comparison/summary.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

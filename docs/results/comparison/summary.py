@@ -1,0 +1,59 @@
+"""The comparison page's two compact tables (README.md, between its marker comments), rebuilt from
+table.json and obstacles.json of this folder: capture rate per method with the paper's beside it.
+
+Run: .venv/bin/python docs/results/comparison/summary.py   (the last step of `make results-comparison`)
+"""
+import json
+import re
+from pathlib import Path
+
+from dualcl.eval.experiments import FIG5_KEY, PAPER_FIG5, _method_of, _paper_text
+
+HERE = Path(__file__).resolve().parent
+NAMES = {"angelani": "Angelani", "janosov": "Janosov", "apf": "APF", "dacoop": "DACOOP", "mappo-target": "MAPPO",
+         "mappo-external": "MAPPO+External", "mappo-intrinsic": "MAPPO+Intrinsic", "dualcl": "DualCL"}
+
+
+def table_i(result: dict) -> str:
+    methods = result["methods"]
+    lines = ["| scenario | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
+             "| --- |" + " --- |" * len(methods)]
+    for s in result["scenarios"]:
+        cells = []
+        for m in methods:
+            ours = result["results"][m][s]["capture_rate"]["mean"]
+            paper = _paper_text(s, _method_of(result, m), "capture_rate").split(" ")[0]
+            cells.append(f"{ours:.3f} [{paper}]")
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fig5(result: dict) -> str:
+    methods = result["methods"]
+    lines = ["| obstacles | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
+             "| --- |" + " --- |" * len(methods)]
+    for k, s in enumerate(result["scenarios"]):
+        cells = []
+        for m in methods:
+            key = FIG5_KEY.get(_method_of(result, m))
+            paper = f"{PAPER_FIG5[key][k]:.3f}" if key else "—"
+            cells.append(f"{result['results'][m][s]['capture_rate']['text']} [{paper}]")
+        lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fill(text: str, marker: str, table: str) -> str:
+    """Replace what follows ``<!-- marker -->`` up to the next blank line with ``table``."""
+    pattern = re.compile(rf"(<!-- {re.escape(marker)} -->\n)(?:\|.*\n)*")
+    if not pattern.search(text):
+        raise ValueError(f"README.md has no '<!-- {marker} -->' line")
+    return pattern.sub(lambda m: m.group(1) + table + "\n", text, count=1)
+
+
+if __name__ == "__main__":
+    readme = HERE / "README.md"
+    text = readme.read_text()
+    text = fill(text, "comparison summary table", table_i(json.loads((HERE / "table.json").read_text())))
+    text = fill(text, "comparison fig5 table", fig5(json.loads((HERE / "obstacles.json").read_text())))
+    readme.write_text(text)
+    print(f"wrote the tables of {readme}")
