@@ -1,0 +1,38 @@
+"""docs/results/comparison/summary.py: the comparison page's compact tables from its JSON."""
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "results" / "comparison" / "summary.py"
+
+
+@pytest.fixture(scope="module")
+def summary():
+    spec = importlib.util.spec_from_file_location("comparison_summary", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _rate(mean):
+    return {"capture_rate": {"mean": mean, "std": 0.0, "text": f"{mean:.3f} (0.000)"}}
+
+
+def test_table_i_puts_the_papers_rate_beside_ours_and_fig4s_in_empty(summary):
+    result = {"methods": ["apf", "run"], "scenarios": ["empty", "3-central-tower"],
+              "policies": {"apf": {"kind": "heuristic"}, "run": {"kind": "checkpoint", "method": "dualcl"}},
+              "results": {"apf": {"empty": _rate(0.001), "3-central-tower": _rate(0.455)},
+                          "run": {"empty": _rate(0.0), "3-central-tower": _rate(0.919)}}}
+    table = summary.table_i(result)
+    assert "| empty | 0.001 [—] | 0.000 [0.988] |" in table  # Fig. 4's DualCL point; APF has none
+    assert "| 3-central-tower | 0.455 [0.460] | 0.919 [0.961] |" in table  # Table I's APF and DualCL
+
+
+def test_fill_replaces_only_the_table_after_its_marker_and_is_idempotent(summary):
+    text = "intro\n<!-- t -->\n| old |\n| --- |\n\nafter\n"
+    once = summary.fill(text, "t", "| new |\n| --- |")
+    assert once == "intro\n<!-- t -->\n| new |\n| --- |\n\nafter\n"
+    assert summary.fill(once, "t", "| new |\n| --- |") == once
+    with pytest.raises(ValueError, match="no '<!-- other -->'"):
+        summary.fill(text, "other", "| x |")
