@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean
+.PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -87,22 +87,27 @@ FRAMES_mappo-intrinsic ?= 617480192
 FRAMES_dacoop ?= 400000000
 # MAPPO+Intrinsic follows the DualCL run's recipe frame for frame, its one hand-made change included:
 # the learning rate 5e-4 -> 2e-4 from 354,942,976 frames (runs-kept/dualcl-paper-s0/changes.csv).
-# Each call starts or resumes it to the next stop: to the drop, then on at the lower rate.
+# One call runs both legs in the background: to the drop, then (only where the first leg got there, not
+# where it was stopped: a SIGTERM'd run exits 0 too) on at the lower rate to the end.
 LR_DROP_FRAMES ?= 354942976
 LR_DROP ?= 0.0002
+MI_RUN := runs/mappo-intrinsic-paper-s0
+MI_FRAMES = $$($(BIN)/python -c "import json; print(json.load(open('$(MI_RUN)/checkpoint.json'))['counters']['frames'])")
 baseline-mappo-intrinsic: setup
-	test -e runs/mappo-intrinsic-paper-s0 || test ! -d runs-kept/mappo-intrinsic-paper-s0 || \
+	test -e $(MI_RUN) || test ! -d runs-kept/mappo-intrinsic-paper-s0 || \
 	  { mkdir -p runs && cp -r runs-kept/mappo-intrinsic-paper-s0 runs/; }
-	if [ ! -f runs/mappo-intrinsic-paper-s0/checkpoint.json ]; then \
-	  nohup $(BIN)/dualcl train --config configs/mappo-intrinsic.yaml --set world.profile=paper --set frames=$(LR_DROP_FRAMES) \
-	    --run-dir runs/mappo-intrinsic-paper-s0 >> runs/mappo-intrinsic-paper-s0.log 2>&1 & \
-	elif [ $$($(BIN)/python -c "import json; print(json.load(open('runs/mappo-intrinsic-paper-s0/checkpoint.json'))['counters']['frames'])") -lt $(LR_DROP_FRAMES) ]; then \
-	  nohup $(BIN)/dualcl train --resume runs/mappo-intrinsic-paper-s0 --frames $(LR_DROP_FRAMES) >> runs/mappo-intrinsic-paper-s0.log 2>&1 & \
-	else \
-	  nohup $(BIN)/dualcl train --resume runs/mappo-intrinsic-paper-s0 --frames $(FRAMES_mappo-intrinsic) --set ppo.lr=$(LR_DROP) \
-	    >> runs/mappo-intrinsic-paper-s0.log 2>&1 & \
-	fi
+	mkdir -p runs && nohup $(MAKE) --no-print-directory mappo-intrinsic-legs >> $(MI_RUN).log 2>&1 &
 	@echo "training runs/mappo-intrinsic-paper-s0 in the background; log: runs/mappo-intrinsic-paper-s0.log"
+
+mappo-intrinsic-legs:
+	if [ ! -f $(MI_RUN)/checkpoint.json ]; then \
+	  $(BIN)/dualcl train --config configs/mappo-intrinsic.yaml --set world.profile=paper \
+	    --set frames=$(LR_DROP_FRAMES) --run-dir $(MI_RUN); \
+	elif [ $(MI_FRAMES) -lt $(LR_DROP_FRAMES) ]; then \
+	  $(BIN)/dualcl train --resume $(MI_RUN) --frames $(LR_DROP_FRAMES); fi
+	if [ -f $(MI_RUN)/checkpoint.json ] && [ $(MI_FRAMES) -ge $(LR_DROP_FRAMES) ]; then \
+	  $(BIN)/dualcl train --resume $(MI_RUN) --frames $(FRAMES_mappo-intrinsic) --set ppo.lr=$(LR_DROP); \
+	else echo "mappo-intrinsic-legs: stopped before $(LR_DROP_FRAMES) frames; make baseline-mappo-intrinsic goes on"; fi
 
 baseline-%: setup
 	test -f configs/$*.yaml
