@@ -49,6 +49,7 @@ def no_files(folder):
     (["experiment", "sweep-radius", "--methods", "chase", "--values", "nan"], ["--values nan"]),
     (["experiment", "sweep-speed", "--methods", "chase", "--values", "-1"], ["--values -1", "v_e"]),
     (["experiment", "sweep-speed", "--methods", "chase", "--values", "inf"], ["--values inf"]),
+    (["experiment", "robustness", "--methods", "chase", "--fresh"], ["--fresh", "robustness"]),
 ])
 def test_experiment_refuses_bad_methods_and_values_before_episodes(argv, needles, tmp_path, capsys, no_episodes):
     out = tmp_path / "out"

@@ -20,6 +20,7 @@ played, and the experiment's page names those machines.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -31,8 +32,10 @@ PACKAGE = Path(__file__).resolve().parents[1]
 EPISODE_SOURCES = ("sim", "env", "policies", "eval/evaluate.py", "eval/rollout.py", "train/checkpoint.py")
 
 
+@functools.lru_cache(maxsize=1)
 def source_fingerprint() -> str:
-    """sha256 (16 hex digits) over the EPISODE_SOURCES .py files, names and contents, in sorted order."""
+    """sha256 (16 hex digits) over the EPISODE_SOURCES .py files, names and contents, in sorted order
+    (once per process: the code that runs is the code that was imported)."""
     h = hashlib.sha256()
     files = []
     for part in EPISODE_SOURCES:

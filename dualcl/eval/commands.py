@@ -445,6 +445,9 @@ def _check_experiment(args, device, config, weights) -> None:
 
 def cmd_experiment(args) -> int:
     if args.what == "robustness":  # one policy against one sim-to-real perturbation at a time
+        if args.fresh:
+            raise ValueError("--fresh applies to table, obstacles and the sweeps (their cells are kept); "
+                             "`experiment robustness` plays every cell each time")
         from dualcl.eval.robustness import cmd_robustness
         return cmd_robustness(args)
     from dualcl.eval.experiments import run_sweep, run_table, sweep_markdown, table_markdown
@@ -535,7 +538,7 @@ def cmd_experiment(args) -> int:
           f"{len(args.seeds)} seeds x {args.episodes} episodes x {args.steps} steps per cell, "
           f"mean (std) over seeds; {weights_note}; commit {(result['git_commit'] or '?')[:10]}"
           f"{' + local changes' if result['git_dirty'] else ''}; {time.strftime('%Y-%m-%d')}.", "",
-          *([f"{len(cells.reused)} cells were played by an earlier run of this command and reused from "
+          *([f"{len(cells.reused)} cells were played by an earlier run and reused from "
              f"[{cells.path.name}]({cells.path.name}) (same policy file, task, seeds, world and episode code; "
              f"dualcl/eval/cells.py), {_fmt_minutes(cells.reused_wall_s())} of play then on "
              f"{', '.join(cells.reused_machines())}, not in the wall-clock above.", ""] if cells.reused else []),
