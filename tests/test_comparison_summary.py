@@ -36,3 +36,18 @@ def test_fill_replaces_only_the_table_after_its_marker_and_is_idempotent(summary
     assert summary.fill(once, "t", "| new |\n| --- |") == once
     with pytest.raises(ValueError, match="no '<!-- other -->'"):
         summary.fill(text, "other", "| x |")
+
+
+def _point(d_c, v_e, rate):
+    return {"catch_radius": d_c, "evader_speed": v_e, "summary": _rate(rate)}
+
+
+def test_fig4_lists_every_point_and_the_papers_value_only_at_the_target(summary):
+    result = {"kind": "radius", "methods": ["apf", "run"], "values": [0.5, 0.12],
+              "policies": {"apf": {"kind": "heuristic"}, "run": {"kind": "checkpoint", "method": "dualcl"}},
+              "results": {"apf": [_point(0.5, 2.4, 0.946), _point(0.12, 2.4, 0.0)],
+                          "run": [_point(0.5, 2.4, 1.0), _point(0.12, 2.4, 0.004)]}}
+    table = summary.fig4(result).splitlines()
+    assert table[0] == "| d_c [m] | APF | run |"  # a run folder keeps its column name
+    assert table[2] == "| 0.5 | 0.946 | 1.000 |"  # no paper value off the target point
+    assert table[3] == "| 0.12 | 0.000 | 0.004 [0.988] |"  # Fig. 4's DualCL point; APF has none

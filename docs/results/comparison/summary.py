@@ -1,5 +1,6 @@
-"""The comparison page's two compact tables (README.md, between its marker comments), rebuilt from
-table.json and obstacles.json of this folder: capture rate per method with the paper's beside it.
+"""The comparison page's compact tables (README.md, between its marker comments), rebuilt from
+table.json, obstacles.json and sweep-*.json of this folder: capture rate per method with the paper's
+beside it where the paper has the number.
 
 Run: .venv/bin/python docs/results/comparison/summary.py   (the last step of `make results-comparison`)
 """
@@ -7,7 +8,8 @@ import json
 import re
 from pathlib import Path
 
-from dualcl.eval.experiments import FIG5_KEY, PAPER_FIG5, _method_of, _paper_text
+from dualcl.eval.experiments import (FIG5_KEY, PAPER_FIG4_TARGET, PAPER_FIG5, TARGET_CATCH_RADIUS,
+                                     TARGET_EVADER_SPEED, _method_of, _paper_text)
 
 HERE = Path(__file__).resolve().parent
 NAMES = {"angelani": "Angelani", "janosov": "Janosov", "apf": "APF", "dacoop": "DACOOP", "mappo-target": "MAPPO",
@@ -42,6 +44,27 @@ def fig5(result: dict) -> str:
     return "\n".join(lines)
 
 
+def fig4(result: dict) -> str:
+    """One sweep of Fig. 4 (Empty): capture rate per point and method; the paper's value in brackets at
+    the one point its data has (d_c 0.12, v_e 2.4, the learned lines only)."""
+    methods = result["methods"]
+    sym = "d_c [m]" if result["kind"] == "radius" else "v_e [m/s]"
+    lines = [f"| {sym} | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
+             "| --- |" + " --- |" * len(methods)]
+    for k, v in enumerate(result["values"]):
+        cells = []
+        for m in methods:
+            point = result["results"][m][k]
+            cell = f"{point['summary']['capture_rate']['mean']:.3f}"
+            paper = PAPER_FIG4_TARGET.get(_method_of(result, m))
+            if paper and abs(point["catch_radius"] - TARGET_CATCH_RADIUS) < 1e-9 and \
+                    abs(point["evader_speed"] - TARGET_EVADER_SPEED) < 1e-9:
+                cell += f" [{paper[0]:.3f}]"
+            cells.append(cell)
+        lines.append(f"| {v:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def fill(text: str, marker: str, table: str) -> str:
     """Replace what follows ``<!-- marker -->`` up to the next blank line with ``table``."""
     pattern = re.compile(rf"(<!-- {re.escape(marker)} -->\n)(?:\|.*\n)*")
@@ -55,5 +78,9 @@ if __name__ == "__main__":
     text = readme.read_text()
     text = fill(text, "comparison summary table", table_i(json.loads((HERE / "table.json").read_text())))
     text = fill(text, "comparison fig5 table", fig5(json.loads((HERE / "obstacles.json").read_text())))
+    for kind in ("radius", "speed"):
+        sweep = HERE / f"sweep-{kind}.json"
+        if sweep.exists():
+            text = fill(text, f"comparison fig4 {kind} table", fig4(json.loads(sweep.read_text())))
     readme.write_text(text)
     print(f"wrote the tables of {readme}")
