@@ -3,6 +3,7 @@ import json
 import sys
 import types
 
+import pytest
 import torch
 import yaml
 
@@ -253,3 +254,42 @@ def test_eval_record_says_whether_the_env_was_compiled_and_robustness_refuses_it
     assert main(["experiment", "robustness", "--methods", "apf", "--episodes", "2", "--seeds", "0", "--steps", "3",
                  "--compile", "--no-progress", "--out", str(tmp_path / "rob")]) == 2
     assert "--compile: not for robustness" in capsys.readouterr().err
+
+
+def _sampled_policies():
+    from dualcl.env.pursuit import OBS_DIM
+    from dualcl.policies.dacoop import DACOOPPolicy
+    from dualcl.policies.networks import Actor, CategoricalActor, TrainedPolicy
+    torch.manual_seed(0)
+    gaussian = Actor(OBS_DIM, hidden=(32,), init_log_std=0.0)
+    categorical = CategoricalActor(OBS_DIM, 12, [32])
+    return {"trained": lambda det: TrainedPolicy(gaussian, deterministic=det),
+            "dacoop": lambda det: DACOOPPolicy(categorical, deterministic=det)}
+
+
+@pytest.mark.parametrize("kind", ["trained", "dacoop"])
+def test_a_seed_of_a_sampled_policy_does_not_depend_on_what_it_played_before(kind):
+    """run_seed restarts a noisy policy's generator from the seed (reseed): seed 1 alone, seed 1 after
+    seed 0, and seed 1 after another scenario's episodes are the same episodes, to the bit. Before,
+    the noise went on from where the last evaluation left it, so an experiment's cell depended on the
+    cells the process had played before it (Table I's DACOOP Empty cell read 0.050, the same task as
+    the radius sweep's last point 0.038). The mean policy plays other episodes, so the noise matters
+    here and the equality is not that of a policy without noise."""
+    from dualcl.eval.evaluate import run_seed
+    from dualcl.train.trainer import TaskConfig, make_sampler
+    make = _sampled_policies()[kind]
+    sampler = make_sampler(TaskConfig(scenario="train", catch_radius=0.3, evader_speed=2.4), "cpu")
+    other = make_sampler(TaskConfig(scenario="empty", catch_radius=0.5, evader_speed=1.0), "cpu")
+    cfg = EnvConfig(episode_length=40)
+    policy = make(False)
+
+    def fields(r):
+        return {**(r if isinstance(r, dict) else vars(r)), "wall_s": 0}
+
+    alone = fields(run_seed(policy, sampler, 6, seed=1, config=cfg))
+    after_seed_0 = fields(evaluate(policy, sampler, episodes=6, seeds=(0, 1), config=cfg, progress=False)["per_seed"][1])
+    run_seed(policy, other, 6, seed=5, config=cfg)
+    after_other = fields(run_seed(policy, sampler, 6, seed=1, config=cfg))
+    assert alone == after_seed_0 == after_other
+    mean = fields(run_seed(make(True), sampler, 6, seed=1, config=cfg))
+    assert mean["min_distance"] != alone["min_distance"]

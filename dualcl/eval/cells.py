@@ -12,7 +12,9 @@ the policy (a heuristic's class and weights; a trained policy's checkpoint file 
 whether it plays its mean), the task (scenario, d_c, v_e), episodes, seeds, the whole EnvConfig
 (world profile included), --compile, the device, torch's version, and a hash of the source files
 that run an episode (simulator, environment, policies, the evaluation loop). Any change to one of
-those plays the cell again. Not in the key: the CPU model (another CPU's float kernels can round
+those plays the cell again. A cell does not depend on the cells played before it in the process: a
+sampled policy's noise restarts from each evaluation seed (dualcl.eval.evaluate.run_seed), so a rerun
+that reuses some cells plays the others as an uninterrupted run would. Not in the key: the CPU model (another CPU's float kernels can round
 differently, which changes episodes but not their statistics) and the torch thread count (the
 shipped DualCL policy, 200 episodes of 3-Central Tower, gave the same per-episode figures to the
 last bit with 1 and 2 threads, AMD EPYC); each cell records where and with how many threads it was

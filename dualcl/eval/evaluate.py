@@ -41,10 +41,15 @@ class SeedResult:
 def run_seed(policy, sampler, episodes: int, seed: int, device: torch.device | str = "cpu",
              config: EnvConfig | None = None, progress: tqdm | None = None, compile_env: bool = False) -> SeedResult:
     """Play ``episodes`` episodes of tasks drawn from ``sampler`` with ``seed``, all in parallel
-    (``compile_env``: the env step through torch.compile, see play_tasks)."""
+    (``compile_env``: the env step through torch.compile, see play_tasks). A policy with action noise
+    (``reseed``: TrainedPolicy, DACOOPPolicy, RandomPolicy) has it restarted from ``seed`` first, so a
+    seed's episodes are the same whatever the policy played before (another seed, another scenario,
+    an experiment's earlier cells): ``--seeds 1`` alone gives seed 1 of ``--seeds 0 1 2``."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     start = time.perf_counter()
+    if hasattr(policy, "reseed"):
+        policy.reseed(seed)
     tasks = sampler.sample(episodes, torch.Generator(device=torch.device(device)).manual_seed(seed))
     sums = episode_sums(play_tasks(policy, tasks, seed, device, config, progress, compile_env))
     return seed_result(seed, sums, time.perf_counter() - start)
@@ -61,7 +66,9 @@ def run_seed_shared(policy_for, sampler, episodes: int, seed: int, world, device
     ``world`` has ``size``, ``rank`` and ``all_reduce_sum``, dualcl.train.parallel.World). Every worker
     draws the same ``episodes`` tasks from ``seed`` and plays its contiguous share, with the policy
     ``policy_for(offset)`` and env seed ``seed + offset``, offset = rank * RANK_SEED_STRIDE; the sums
-    are added. With one worker this is run_seed's result (policy_for(0) being its policy); with W
+    are added. The policies are played as ``policy_for`` made them (no reseed: the trainer builds a fresh
+    one per call). With one worker this is run_seed's result where policy_for(0) is a policy without
+    noise or one that run_seed's reseed(seed) would restart the same (built with seed ``seed``); with W
     workers the policy noise and env draws, hence the number, depend on W.
     ``by_count``: also the episodes and captures of each obstacle count 0..MAX_OBSTACLES, returned as
     (SeedResult, float64 [MAX_OBSTACLES + 1, 2]) (the phase judge of curriculum.judge_by_count)."""

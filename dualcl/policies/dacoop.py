@@ -223,6 +223,10 @@ class DACOOPPolicy:
         self.deterministic, self.seed = deterministic, seed
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
+    def reseed(self, eval_seed: int) -> None:
+        """Restart the index sampling for evaluation seed ``eval_seed`` (as TrainedPolicy.reseed)."""
+        self.generator = torch.Generator(device=self.device).manual_seed(self.seed + eval_seed)
+
     @torch.no_grad()
     def indices(self, obs: torch.Tensor) -> torch.Tensor:
         """The grid index [E, N] (long) of every drone for these observations."""

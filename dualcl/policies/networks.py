@@ -215,7 +215,8 @@ class TrainedPolicy:
     clipped (the env's world profile clips them, paper, or maps them as the release does).
 
     ``deterministic=False`` (default): the policy as trained, actions sampled from N(mean, std),
-    from its own generator seeded with ``seed`` (so an evaluation is reproducible);
+    from its own generator seeded with ``seed``, restarted at ``seed + eval_seed`` by run_seed for
+    every evaluation seed (so each seed's episodes are reproducible on their own);
     ``deterministic=True``: the mean. Policies trained here can depend on their noise: the
     Empty d_c = 0.3 run captured in 100% of episodes sampled and 29% with the mean
     (docs/results/mappo.md), so sampled is the default."""
@@ -226,6 +227,11 @@ class TrainedPolicy:
         self.device = next(actor.parameters()).device
         self.deterministic, self.seed = deterministic, seed
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def reseed(self, eval_seed: int) -> None:
+        """Restart the action noise for evaluation seed ``eval_seed`` (run_seed calls it): the noise of
+        a fresh policy built with seed ``seed + eval_seed``."""
+        self.generator = torch.Generator(device=self.device).manual_seed(self.seed + eval_seed)
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:

@@ -24,11 +24,16 @@ class RandomPolicy:
 
     def __init__(self, seed: int = 0):
         self.seed = seed
+        self.eval_seed = 0
         self.generator = None
+
+    def reseed(self, eval_seed: int) -> None:
+        """Restart the draws for evaluation seed ``eval_seed`` (run_seed calls it)."""
+        self.eval_seed, self.generator = eval_seed, None
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         if self.generator is None or self.generator.device != obs.device:
-            self.generator = torch.Generator(device=obs.device).manual_seed(self.seed)
+            self.generator = torch.Generator(device=obs.device).manual_seed(self.seed + self.eval_seed)
         return torch.rand(*obs.shape[:2], 4, generator=self.generator, device=obs.device) * 2 - 1
 
 
