@@ -28,6 +28,26 @@ def test_a_kept_run_resumes_as_the_uninterrupted_run(tmp_path):
     assert strip(_rows(tmp_path / "a" / "curriculum.csv")) == strip(_rows(kept / "curriculum.csv"))
 
 
+def test_the_kept_copy_leaves_out_the_rows_logged_after_its_checkpoint(tmp_path):
+    """A live run logs between checkpoints: rows of updates past the checkpoint describe a later
+    policy than the one kept, so the copy (and the README written from it) stops at the checkpoint,
+    as the trainer's resume drops them; the run's own CSVs are left as they are."""
+    import json
+    from dualcl.train.trainer import train
+    train(_cfg(frames=3 * PER_ITER), tmp_path / "r", progress=False)
+    run = tmp_path / "r"
+    meta = json.loads((run / "checkpoint.json").read_text())
+    assert meta["counters"]["updates"] == 3
+    meta["counters"]["updates"] = 2  # as if update 3 had logged but not yet saved
+    (run / "checkpoint.json").write_text(json.dumps(meta))
+    rows = _rows(run / "curriculum.csv")
+    assert [r["update"] for r in rows] == ["1", "2", "3"]
+    keep_run(run, tmp_path / "kept")
+    assert _rows(tmp_path / "kept" / "curriculum.csv") == rows[:2]
+    assert [r["update"] for r in _rows(tmp_path / "kept" / "metrics.csv")] == ["1", "2"]
+    assert len(_rows(run / "curriculum.csv")) == 3
+
+
 def test_keep_refuses_a_corrupt_checkpoint_and_leaves_dest_alone(tmp_path):
     from dualcl.train.trainer import train
     train(_cfg(frames=PER_ITER), tmp_path / "r", progress=False)

@@ -3,7 +3,8 @@
 A session's checkout may be fresh (``runs/`` is not committed), so a training run that spans
 sessions lives on as a kept copy: the checkpoint (read verified against its SHA-256, so a save in
 flight is never copied half-way), checkpoint.json and every other top-level file of the run folder
-(config, metrics / eval / curriculum CSVs, curve, precision, changes, warm-start chain). Left out:
+(config, metrics / eval / curriculum CSVs without the rows logged after the checkpoint, curve,
+precision, changes, warm-start chain). Left out:
 ``tb/`` (TensorBoard events, rebuilt from the CSVs on resume) and ``phases/`` (one checkpoint per
 passed phase and per best evaluation, ~6 MB each; they are restart points, not needed to resume).
 DEST is itself a run folder: ``dualcl train --resume DEST`` continues it, or copy it back to
@@ -19,6 +20,24 @@ from dualcl.train.checkpoint import CHECKPOINT_NAME, META_NAME, STAGED_NAME, rea
 from dualcl.train.lock import LOCK_NAME
 
 SKIPPED = {LOCK_NAME, CHECKPOINT_NAME, STAGED_NAME, META_NAME}
+#: The run's CSVs, one row per update that logged; rows past the checkpoint's update are of lost work.
+RUN_CSVS = ("metrics.csv", "eval.csv", "curriculum.csv")
+
+
+def drop_rows_after(folder: str | Path, updates: int) -> None:
+    """Drop the rows of ``folder``'s CSVs logged after update ``updates`` (the checkpoint's): the
+    iterations a resume repeats (the trainer, on resume) or that a kept copy does not hold (keep)."""
+    import csv
+    for name in RUN_CSVS:
+        path = Path(folder) / name
+        if path.exists():
+            rows = list(csv.DictReader(path.open()))
+            keep = [r for r in rows if int(r["update"]) <= updates]
+            if rows and len(keep) != len(rows):
+                with path.open("w", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+                    w.writeheader()
+                    w.writerows(keep)
 
 
 def keep_run(run: str | Path, dest: str | Path) -> dict:
@@ -49,6 +68,9 @@ def keep_run(run: str | Path, dest: str | Path) -> dict:
             kept.append(f.name)
     (staging / CHECKPOINT_NAME).write_bytes(data)
     (staging / META_NAME).write_text(meta_text)
+    meta = json.loads(meta_text)
+    # rows the run logged after this checkpoint describe a later policy than the one kept
+    drop_rows_after(staging, int(meta.get("counters", {}).get("updates", 0)))
     read_verified(staging)  # the copy is what checkpoint.json records
     old = dest.with_name(dest.name + ".old")
     if dest.exists():
@@ -58,7 +80,6 @@ def keep_run(run: str | Path, dest: str | Path) -> dict:
     staging.rename(dest)
     if old.exists():
         shutil.rmtree(old)
-    meta = json.loads(meta_text)
     return {"dest": str(dest), "frames": meta.get("counters", {}).get("frames"), "bytes": len(data),
             "files": [CHECKPOINT_NAME, META_NAME] + kept}
 

@@ -65,6 +65,7 @@ from dualcl.eval.evaluate import evaluate, run_seed_shared, summarise
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv, RewardConfig
 from dualcl.train import checkpoint as ckpt
 from dualcl.train import lock as run_lock
+from dualcl.train.keep import drop_rows_after
 from dualcl.train.mappo import MAPPO, MAPPOConfig, RolloutStorage, collect_rollout, from_dict, to_dict
 from dualcl.train.parallel import SOLO, World
 from dualcl.yamlio import read_yaml_mapping
@@ -486,16 +487,7 @@ class Trainer:
         if not self.world.is_main:
             return
         # metrics rows written after the checkpoint belong to the lost iterations: drop them
-        for name in ("metrics.csv", "eval.csv", "curriculum.csv"):
-            path = self.run_dir / name
-            if path.exists():
-                rows = list(csv.DictReader(path.open()))
-                keep = [r for r in rows if int(r["update"]) <= self.counters["updates"]]
-                if rows and len(keep) != len(rows):
-                    with path.open("w", newline="") as f:
-                        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-                        w.writeheader()
-                        w.writerows(keep)
+        drop_rows_after(self.run_dir, self.counters["updates"])
 
     # -- logging
     def _append(self, name: str, row: dict) -> None:
