@@ -51,3 +51,27 @@ def test_fig4_lists_every_point_and_the_papers_value_only_at_the_target(summary)
     assert table[0] == "| d_c [m] | APF | run |"  # a run folder keeps its column name
     assert table[2] == "| 0.5 | 0.946 | 1.000 |"  # no paper value off the target point
     assert table[3] == "| 0.12 | 0.000 | 0.004 [0.988] |"  # Fig. 4's DualCL point; APF has none
+
+
+def test_the_still_team_is_the_last_column_where_it_was_played_and_must_match_the_points(summary):
+    """still-team/ (the `hover` policy) gives the floor: its rate is appended to each row, from its own
+    JSON (a sweep's points in order, a table's scenarios by name), and a sweep played at other points
+    is refused rather than misaligned."""
+    result = {"kind": "radius", "methods": ["apf"], "values": [0.5, 0.12], "policies": {"apf": {"kind": "heuristic"}},
+              "results": {"apf": [_point(0.5, 2.4, 0.907), _point(0.12, 2.4, 0.001)]}}
+    still = {"kind": "radius", "methods": ["hover"], "values": [0.5, 0.12], "policies": {"hover": {"kind": "scripted"}},
+             "results": {"hover": [_point(0.5, 2.4, 0.42), _point(0.12, 2.4, 0.0)]}}
+    table = summary.fig4(result, still).splitlines()
+    assert table[0] == "| d_c [m] | APF | still team |"
+    assert table[2] == "| 0.5 | 0.907 | 0.420 |"
+    assert table[3] == "| 0.12 | 0.001 | 0.000 |"
+    assert summary.fig4(result).splitlines()[0] == "| d_c [m] | APF |"  # not played: no column
+    with pytest.raises(ValueError, match=r"points \[0.5, 0.3\]"):
+        summary.fig4(result, dict(still, values=[0.5, 0.3]))
+    rows = {"methods": ["apf"], "scenarios": ["3-central-tower", "empty"], "policies": {"apf": {"kind": "heuristic"}},
+            "results": {"apf": {"empty": _rate(0.001), "3-central-tower": _rate(0.455)}}}
+    still_rows = {"methods": ["hover"], "scenarios": ["empty", "3-central-tower"],
+                  "results": {"hover": {"empty": _rate(0.002), "3-central-tower": _rate(0.0)}}}
+    assert "| empty | 0.001 [—] | 0.002 |" in summary.table_i(rows, still_rows)
+    with pytest.raises(ValueError, match="scenarios"):
+        summary.table_i(rows, dict(still_rows, scenarios=["empty"]))

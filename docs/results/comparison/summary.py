@@ -1,6 +1,8 @@
 """The comparison page's compact tables (README.md, between its marker comments), rebuilt from
 table.json, obstacles.json and sweep-*.json of this folder: capture rate per method with the paper's
-beside it where the paper has the number.
+beside it where the paper has the number. Where still-team/ holds the same experiment played with the
+`hover` policy (a team that holds its spawn: thrust to hover, zero body rates), its capture rate is the
+last column, "still team": what the spawns alone catch, the floor below which a rate means nothing.
 
 Run: .venv/bin/python docs/results/comparison/summary.py   (the last step of `make results-comparison`)
 """
@@ -16,16 +18,34 @@ NAMES = {"angelani": "Angelani", "janosov": "Janosov", "apf": "APF", "dacoop": "
          "mappo-external": "MAPPO+External", "mappo-intrinsic": "MAPPO+Intrinsic", "dualcl": "DualCL"}
 
 
-def table_i(result: dict) -> str:
+STILL = HERE / "still-team"
+
+
+def still_team(name: str) -> dict | None:
+    """still-team/<name>.json (the `hover` policy's experiment), or None where it was not played."""
+    path = STILL / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def header(first: str, methods, still: dict | None) -> list[str]:
+    names = [NAMES.get(m, m) for m in methods] + (["still team"] if still else [])
+    return [f"| {first} | " + " | ".join(names) + " |", "| --- |" + " --- |" * len(names)]
+
+
+def table_i(result: dict, still: dict | None = None) -> str:
     methods = result["methods"]
-    lines = ["| scenario | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
-             "| --- |" + " --- |" * len(methods)]
+    if still and not set(result["scenarios"]) <= set(still["scenarios"]):
+        raise ValueError(f"still-team/table.json has the scenarios {still['scenarios']}, the table "
+                         f"{result['scenarios']}; play it again (make results-comparison)")
+    lines = header("scenario", methods, still)
     for s in result["scenarios"]:
         cells = []
         for m in methods:
             ours = result["results"][m][s]["capture_rate"]["mean"]
             paper = _paper_text(s, _method_of(result, m), "capture_rate").split(" ")[0]
             cells.append(f"{ours:.3f} [{paper}]")
+        if still:
+            cells.append(f"{still['results']['hover'][s]['capture_rate']['mean']:.3f}")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -44,13 +64,15 @@ def fig5(result: dict) -> str:
     return "\n".join(lines)
 
 
-def fig4(result: dict) -> str:
+def fig4(result: dict, still: dict | None = None) -> str:
     """One sweep of Fig. 4 (Empty): capture rate per point and method; the paper's value in brackets at
     the one point its data has (d_c 0.12, v_e 2.4, the learned lines only)."""
     methods = result["methods"]
     sym = "d_c [m]" if result["kind"] == "radius" else "v_e [m/s]"
-    lines = [f"| {sym} | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
-             "| --- |" + " --- |" * len(methods)]
+    if still and [float(v) for v in still["values"]] != [float(v) for v in result["values"]]:
+        raise ValueError(f"still-team/sweep-{result['kind']}.json has the points {still['values']}, "
+                         f"the sweep {result['values']}; play it again (make results-comparison)")
+    lines = header(sym, methods, still)
     for k, v in enumerate(result["values"]):
         cells = []
         for m in methods:
@@ -61,6 +83,8 @@ def fig4(result: dict) -> str:
                     abs(point["evader_speed"] - TARGET_EVADER_SPEED) < 1e-9:
                 cell += f" [{paper[0]:.3f}]"
             cells.append(cell)
+        if still:
+            cells.append(f"{still['results']['hover'][k]['summary']['capture_rate']['mean']:.3f}")
         lines.append(f"| {v:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -76,11 +100,13 @@ def fill(text: str, marker: str, table: str) -> str:
 if __name__ == "__main__":
     readme = HERE / "README.md"
     text = readme.read_text()
-    text = fill(text, "comparison summary table", table_i(json.loads((HERE / "table.json").read_text())))
+    text = fill(text, "comparison summary table", table_i(json.loads((HERE / "table.json").read_text()),
+                                                              still_team("table")))
     text = fill(text, "comparison fig5 table", fig5(json.loads((HERE / "obstacles.json").read_text())))
     for kind in ("radius", "speed"):
         sweep = HERE / f"sweep-{kind}.json"
         if sweep.exists():
-            text = fill(text, f"comparison fig4 {kind} table", fig4(json.loads(sweep.read_text())))
+            text = fill(text, f"comparison fig4 {kind} table", fig4(json.loads(sweep.read_text()),
+                                                                         still_team(f"sweep-{kind}")))
     readme.write_text(text)
     print(f"wrote the tables of {readme}")
