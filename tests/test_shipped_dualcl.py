@@ -15,9 +15,10 @@ SHIPPED = ROOT / "docs" / "results" / "dualcl-policy"
 
 def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
     """3-Central Tower at the target (d_c 0.12, v_e 2.4), sampled actions as trained, 48 episodes:
-    >= 0.70. Measured for the shipped checkpoint (617.5 M frames, AMD EPYC): 44 / 48 here, 0.919
-    (0.012) over 3 x 1000 episodes (docs/results/dualcl-policy-eval/table.md). Fewer than 34 of 48:
-    P = 0.003 for a policy at 0.85, P < 1e-5 at 0.919; a broken observation, dynamics or reward path
+    >= 0.70. Measured for the shipped checkpoint (617.5 M frames, AMD EPYC, after the reseed fix of
+    run_seed): 41 / 48 here, 0.924 (0.009) over 3 x 1000 episodes
+    (docs/results/dualcl-policy-eval/table.md). Fewer than 34 of 48: P = 0.003 for a policy at 0.85,
+    P < 1e-5 at 0.924; a broken observation, dynamics or reward path
     gives ~0 (so does the release world). Phase 19 of 20, not the target phase: re-measure when the
     shipped checkpoint changes."""
     from dualcl.env.scenarios import get_scenario
