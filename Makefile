@@ -139,7 +139,7 @@ results-comparison: setup
 	$(BIN)/dualcl experiment sweep-speed --methods angelani janosov apf dacoop $(LEARNERS) \
 	  --out $(COMPARE) --compile --profile paper $(EVAL_ARGS)
 	# the floor: a team that holds its spawn (`hover`), whose captures are the spawns' (still-team/)
-	for what in table sweep-radius sweep-speed; do $(BIN)/dualcl experiment $$what --methods hover \
+	for what in table obstacles sweep-radius sweep-speed; do $(BIN)/dualcl experiment $$what --methods hover \
 	  --out $(COMPARE)/still-team --compile --profile paper $(EVAL_ARGS) || exit 1; done
 	$(BIN)/python -m dualcl.train.curves --run "MAPPO=runs-kept/mappo-target-paper-s0" \
 	  --run "MAPPO+External=runs-kept/mappo-external-paper-s0" --run "MAPPO+Intrinsic=runs-kept/mappo-intrinsic-paper-s0" \

@@ -75,3 +75,11 @@ def test_the_still_team_is_the_last_column_where_it_was_played_and_must_match_th
     assert "| empty | 0.001 [—] | 0.002 |" in summary.table_i(rows, still_rows)
     with pytest.raises(ValueError, match="scenarios"):
         summary.table_i(rows, dict(still_rows, scenarios=["empty"]))
+    by_count = {"methods": ["run"], "scenarios": ["training:0", "training:1"],
+                "policies": {"run": {"kind": "checkpoint", "method": "dualcl"}},
+                "results": {"run": {"training:0": _rate(0.001), "training:1": _rate(0.799)}}}
+    still_count = {"methods": ["hover"], "scenarios": ["training:0", "training:1"],
+                   "results": {"hover": {"training:0": _rate(0.0), "training:1": _rate(0.003)}}}
+    fig5 = summary.fig5(by_count, still_count).splitlines()
+    assert fig5[0] == "| obstacles | run | still team |"
+    assert fig5[3] == "| 1 | 0.799 (0.000) [0.976] | 0.003 |"  # Fig. 5's DualCL, 1 obstacle

@@ -50,16 +50,20 @@ def table_i(result: dict, still: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-def fig5(result: dict) -> str:
+def fig5(result: dict, still: dict | None = None) -> str:
     methods = result["methods"]
-    lines = ["| obstacles | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
-             "| --- |" + " --- |" * len(methods)]
+    if still and not set(result["scenarios"]) <= set(still["scenarios"]):
+        raise ValueError(f"still-team/obstacles.json has {still['scenarios']}, the experiment "
+                         f"{result['scenarios']}; play it again (make results-comparison)")
+    lines = header("obstacles", methods, still)
     for k, s in enumerate(result["scenarios"]):
         cells = []
         for m in methods:
             key = FIG5_KEY.get(_method_of(result, m))
             paper = f"{PAPER_FIG5[key][k]:.3f}" if key else "—"
             cells.append(f"{result['results'][m][s]['capture_rate']['text']} [{paper}]")
+        if still:
+            cells.append(f"{still['results']['hover'][s]['capture_rate']['mean']:.3f}")
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -102,7 +106,8 @@ if __name__ == "__main__":
     text = readme.read_text()
     text = fill(text, "comparison summary table", table_i(json.loads((HERE / "table.json").read_text()),
                                                               still_team("table")))
-    text = fill(text, "comparison fig5 table", fig5(json.loads((HERE / "obstacles.json").read_text())))
+    text = fill(text, "comparison fig5 table", fig5(json.loads((HERE / "obstacles.json").read_text()),
+                                                          still_team("obstacles")))
     for kind in ("radius", "speed"):
         sweep = HERE / f"sweep-{kind}.json"
         if sweep.exists():
