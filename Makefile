@@ -10,7 +10,8 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs
+.PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
+  dualcl-narrow
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -119,6 +120,24 @@ baseline-%: setup
 	    --run-dir runs/$*-paper-s0 >> runs/$*-paper-s0.log 2>&1 & \
 	fi
 	@echo "training runs/$*-paper-s0 in the background; log: runs/$*-paper-s0.log"
+
+# Issue 9, item 5: DualCL with the narrower [128, 64, 64] actor and critic (1.83x the paper width's
+# env-steps/s in bf16, 2.39x in fp32, docs/results/train-bench.md), otherwise the DualCL run's config
+# and seed: does the narrow network reach the paper width's phases and capture rates, in fewer minutes?
+# Starts runs/dualcl-narrow-paper-s0 in the background or resumes it (from runs-kept/ where runs/ lacks
+# it); log runs/dualcl-narrow-paper-s0.log.
+NARROW_RUN := runs/dualcl-narrow-paper-s0
+NARROW_NET := --set 'ppo.actor_hidden=[128,64,64]' --set 'ppo.critic_hidden=[128,64,64]'
+dualcl-narrow: setup
+	test -e $(NARROW_RUN) || test ! -d runs-kept/dualcl-narrow-paper-s0 || \
+	  { mkdir -p runs && cp -r runs-kept/dualcl-narrow-paper-s0 runs/; }
+	mkdir -p runs; if [ -f $(NARROW_RUN)/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --resume $(NARROW_RUN) >> $(NARROW_RUN).log 2>&1 & \
+	else \
+	  nohup $(BIN)/dualcl train --config configs/dualcl-paper-world.yaml $(NARROW_NET) \
+	    --run-dir $(NARROW_RUN) >> $(NARROW_RUN).log 2>&1 & \
+	fi
+	@echo "training $(NARROW_RUN) in the background; log: $(NARROW_RUN).log"
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,
