@@ -122,7 +122,8 @@ baseline-%: setup
 	@echo "training runs/$*-paper-s0 in the background; log: runs/$*-paper-s0.log"
 
 # Issue 9, item 5: DualCL with the narrower [128, 64, 64] actor and critic (1.83x the paper width's
-# env-steps/s in bf16, 2.39x in fp32, docs/results/train-bench.md), otherwise the DualCL run's config
+# env-steps/s in bf16, 2.39x in fp32 on an Intel Xeon with AMX, docs/results/train-bench.md; 1.64x in
+# bf16 on an AMD EPYC with AVX-512 BF16, docs/results/dualcl.md), otherwise the DualCL run's config
 # and seed: does the narrow network reach the paper width's phases and capture rates, in fewer minutes?
 # Starts runs/dualcl-narrow-paper-s0 in the background or resumes it (from runs-kept/ where runs/ lacks
 # it); log runs/dualcl-narrow-paper-s0.log.
