@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
 .PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
-  dualcl-narrow
+  dualcl-narrow dualcl-posts
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -139,6 +139,28 @@ dualcl-narrow: setup
 	    --run-dir $(NARROW_RUN) >> $(NARROW_RUN).log 2>&1 & \
 	fi
 	@echo "training $(NARROW_RUN) in the background; log: $(NARROW_RUN).log"
+
+# DualCL with a demonstration (issue 9; not the paper's method): the shipped DualCL policy, which never
+# learned to catch in the open arena, taught the scripted posts team's open-arena skill by DAgger
+# (`dualcl distill`, dualcl/train/distill.py; its own actions stay the target where there are
+# obstacles), then PPO on from phase 19 (d_c 0.198) at the DualCL run's last learning rate (2e-4).
+# The distilled start is kept in runs-kept/distill-posts-s0 (made here when missing, ~30-45 min on 2
+# cores); the run starts in the background or resumes (from runs-kept/ where runs/ lacks it); log
+# runs/dualcl-posts-paper-s0.log.
+POSTS_START := runs-kept/distill-posts-s0
+POSTS_RUN := runs/dualcl-posts-paper-s0
+dualcl-posts: setup
+	test -f $(POSTS_START)/checkpoint.pt || $(BIN)/dualcl distill --source dualcl --out $(POSTS_START) \
+	  --envs 1024 --rounds 8 --epochs 3 --threads 2
+	test -e $(POSTS_RUN) || test ! -d runs-kept/dualcl-posts-paper-s0 || \
+	  { mkdir -p runs && cp -r runs-kept/dualcl-posts-paper-s0 runs/; }
+	mkdir -p runs; if [ -f $(POSTS_RUN)/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --resume $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
+	else \
+	  nohup $(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(POSTS_START) \
+	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --run-dir $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
+	fi
+	@echo "training $(POSTS_RUN) in the background; log: $(POSTS_RUN).log"
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,

@@ -134,7 +134,7 @@ def cmd_bench(args) -> int:
 # `register(subparsers)`; list the module here.
 SUBCOMMAND_MODULES: list[str] = ["dualcl.eval.commands", "dualcl.train.commands", "dualcl.deploy.commands",
                                    "dualcl.eval.replay", "dualcl.eval.behaviour", "dualcl.train.sweep",
-                                   "dualcl.train.keep"]
+                                   "dualcl.train.keep", "dualcl.train.distill"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,11 +1,14 @@
-"""Simple built-in policies: hover, random, chase. A policy maps observations [E, N, OBS_DIM] to
+"""Simple built-in policies: hover, random, chase, posts. A policy maps observations [E, N, OBS_DIM] to
 CTBR actions [E, N, 4]; it sees only what a learned policy sees."""
 from __future__ import annotations
+
+import itertools
+import math
 
 import torch
 
 from dualcl.env.pursuit import OBS_LAYOUT
-from dualcl.policies.control import VelocityController
+from dualcl.policies.control import VelocityController, VelocityGains
 from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.sim.geometry import ARENA_RADIUS, MAX_OBSTACLES
 
@@ -73,5 +76,61 @@ class ChasePolicy:
         return self.controller(obs, self.desired_velocity(obs))
 
 
-POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy}
+class WallPostsPolicy:
+    """An open-arena strategy, not learned: three drones hold posts on the ring R - ``wall_gap`` at
+    azimuths 0, a, 2a (a = ``spacing_deg``, each at the evader's height), the fourth chases (ChasePolicy's
+    velocity). The evader, which orbits near the wall, is turned back by the posts and caught in the
+    pocket a post makes with the wall and the chaser (docs/results/dualcl.md, "The open arena is
+    catchable here"; the teacher of ``dualcl distill``).
+
+    The roles come from the state, the same for every drone, so one shared actor can imitate it (no
+    drone index in the observation): the chaser is the drone nearest the evader, and the other three
+    take the posts in the order that makes their summed distance to them smallest. Each drone works the
+    assignment out from its own observation (own position, the others' relative positions, the
+    evader's position) and flies its own part. ``gains``: the velocity loop's; the default (k_vel 6,
+    k_att 6) is softer in attitude than VelocityController's (6, 12), which a network imitates badly:
+    measured in the paper world, Empty-like training layouts, d_c 0.198, v_e 2.4, 200 episodes, seed 7:
+    (6, 12) 0.94, (6, 6) 0.865, (4, 6) 0.065 (the posts need the fast velocity loop).
+    """
+
+    PERMUTATIONS = torch.tensor(list(itertools.permutations(range(3))))  # the 6 orders of 3 posts
+
+    def __init__(self, spacing_deg: float = 100.0, wall_gap: float = 0.25, gains: VelocityGains | None = None):
+        if not 0 < wall_gap < ARENA_RADIUS:
+            raise ValueError(f"wall_gap must be in (0, {ARENA_RADIUS}) m, got {wall_gap}")
+        if not 0 < spacing_deg <= 180:
+            raise ValueError(f"spacing_deg must be in (0, 180], got {spacing_deg}")
+        self.controller = VelocityController(gains=gains or VelocityGains(k_vel=6.0, k_att=6.0))
+        self.chase = ChasePolicy(controller=self.controller)
+        az = torch.tensor([math.radians(k * spacing_deg) for k in range(3)], dtype=torch.float64)
+        self.posts = torch.stack([az.cos(), az.sin()], -1).float() * (ARENA_RADIUS - wall_gap)  # [3, 2]
+
+    def roles(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(is_chaser [E, N] bool, post xy [E, N, 2]; the post is meaningless for the chaser)."""
+        E, N, _ = obs.shape
+        pos = obs[..., OBS_LAYOUT["pos"]]
+        others = obs[..., OBS_LAYOUT["others_rel_pos"]].reshape(E, N, N - 1, 3) + pos[:, :, None]
+        team = torch.cat([pos[:, :, None], others], 2)  # each drone's view of the team, itself first
+        chaser = (team - obs[..., None, OBS_LAYOUT["evader_pos"]]).norm(dim=-1).argmin(-1)  # [E, N], 0 = me
+        view = torch.arange(N, device=obs.device).expand(E, N, N)
+        rest = view[view != chaser[..., None]].reshape(E, N, N - 1)  # the three post holders, in view order
+        rest_xy = torch.gather(team[..., :2], 2, rest[..., None].expand(-1, -1, -1, 2))  # [E, N, 3, 2]
+        posts, perms = self.posts.to(obs.device), self.PERMUTATIONS.to(obs.device)
+        cost = (rest_xy[:, :, None] - posts[perms][None, None]).norm(dim=-1).sum(-1)  # [E, N, 6]
+        order = perms[cost.argmin(-1)]  # [E, N, 3]: post of each holder
+        mine = (rest == 0).long()  # which holder am I (none for the chaser)
+        return chaser == 0, posts[(order * mine).sum(-1)]
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        is_chaser, post = self.roles(obs)
+        pos = obs[..., OBS_LAYOUT["pos"]]
+        target = torch.cat([post, obs[..., OBS_LAYOUT["evader_pos"]][..., 2:]], -1)
+        d = target - pos
+        n = torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp(min=1e-6)
+        to_post = d / n * torch.clamp(n / 0.1, max=1.0)  # 1 m/s, slowing in the last 0.1 m
+        v = torch.where(is_chaser[..., None], self.chase.desired_velocity(obs), to_post)
+        return self.controller(obs, v)
+
+
+POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, "posts": WallPostsPolicy}
 

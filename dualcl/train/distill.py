@@ -1,0 +1,235 @@
+"""``dualcl distill``: teach a trained actor a scripted skill by DAgger, keeping what it already does.
+
+Why it exists: the DualCL run in the paper's world never learned to catch in the open arena (0.160 at
+d_c 0.198, 0.001 at the target) although its archive was full of open-arena tasks, while a scripted
+team of wall posts and a chaser catches ~0.9 there at d_c 0.198 (docs/results/dualcl.md). This copies
+that skill into the trained actor so that PPO can go on from it (``dualcl train --set init_from=OUT``).
+It is not part of the paper's method: a run warm-started from a distilled actor is "DualCL with a
+demonstration", and its results pages say so.
+
+The teacher, per episode: the built-in ``teacher`` policy (default ``posts``,
+dualcl.policies.scripted.WallPostsPolicy) where the layout has no obstacle, and the source actor's own
+mean action elsewhere (so the obstacle skill is a target too, not something to forget). DAgger (Ross
+et al. 2011): round 0 plays the teacher; every later round plays the student (its sampled actions),
+labels the states it visits with the teacher's actions, and adds them to the data; the student's mean
+is fitted to all the data so far by mean squared error over the four action components (Adam, cosine
+learning-rate decay). Plain behaviour cloning (round 0 alone) does not work here: in the source run's
+measurements the clone catches 0.01 in the open arena, because its small errors put the drones in
+states the teacher never visited; with the student's states labelled it catches 0.48 after round 2 and
+0.87 after round 3.
+
+Everything is saved as it is produced: after every round OUT/checkpoint.pt (a run folder that
+``dualcl eval --policy OUT`` and ``init_from`` read: the source checkpoint with the actor replaced and
+the optimiser state dropped) and a row of OUT/distill.csv. An interrupted distillation is started again
+(it takes minutes, not hours).
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from dualcl.env.profiles import WorldConfig
+from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
+from dualcl.env.scenarios import TrainingTaskSampler
+from dualcl.eval.evaluate import evaluate, run_metadata
+from dualcl.eval.experiments import make_sampler
+from dualcl.policies.networks import TrainedPolicy
+from dualcl.sim.geometry import MAX_OBSTACLES
+from dualcl.train import checkpoint as ckpt
+
+CSV_NAME = "distill.csv"
+CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rate", "wall_s"]
+
+
+@dataclass
+class DistillConfig:
+    source: str  # run folder / checkpoint of a trained MAPPO actor: the student's start and the obstacle teacher
+    teacher: str = "posts"  # built-in policy that teaches the obstacle-free layouts
+    catch_radius: float = 0.198  # d_c of the tasks played (phase 19 of the paper schedule)
+    evader_speed: float = 2.4
+    rounds: int = 6  # DAgger rounds (round 0 plays the teacher)
+    envs: int = 512  # episodes per round, all in parallel
+    sample_every: int = 2  # keep every k-th step's observations
+    epochs: int = 4  # passes over all the data so far, per round
+    batch_size: int = 2048
+    lr: float = 1e-3  # Adam, cosine-decayed to 0 within each round
+    yaw_log_std: float | None = -3.0  # the student's yaw-rate log std (the teacher holds its heading); None: keep the source's
+    eval_episodes: int = 200  # per evaluation (open arena and the whole training distribution), sampled actions
+    seed: int = 0
+
+    def check(self) -> None:
+        """ValueError naming the bad value, before any work starts."""
+        for name in ("rounds", "envs", "sample_every", "epochs", "batch_size", "eval_episodes"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"distill: {name} must be >= 1, got {getattr(self, name)}")
+        if not (self.catch_radius > 0 and math.isfinite(self.catch_radius)):
+            raise ValueError(f"distill: catch_radius must be a positive number of metres, got {self.catch_radius}")
+        if not (self.evader_speed >= 0 and math.isfinite(self.evader_speed)):
+            raise ValueError(f"distill: evader_speed must be >= 0, got {self.evader_speed}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"distill: lr must be > 0, got {self.lr}")
+
+
+def open_layout(obs: torch.Tensor) -> torch.Tensor:
+    """[E, N] bool: the drone's layout has no active obstacle (its observation's obstacle slots)."""
+    slots = obs[..., OBS_LAYOUT["obstacles"]].reshape(*obs.shape[:2], MAX_OBSTACLES, -1)
+    return slots[..., -1].sum(-1) == 0
+
+
+class MixedTeacher:
+    """``open_teacher`` in obstacle-free layouts, ``actor``'s mean action elsewhere."""
+
+    def __init__(self, open_teacher, actor):
+        self.open_teacher, self.actor = open_teacher, actor
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.where(open_layout(obs)[..., None], self.open_teacher(obs), self.actor.mean(obs).float())
+
+
+def collect(student, teacher, sampler, envs: int, seed: int, config: EnvConfig, sample_every: int,
+            play_teacher: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """One round's data: ``envs`` episodes of tasks from ``sampler`` (seeded), played by the teacher
+    or by the student's sampled actions; returns (observations [M, OBS_DIM], teacher actions [M, 4])
+    of every ``sample_every``-th step."""
+    tasks = sampler.sample(envs, torch.Generator().manual_seed(seed))
+    env = PursuitEvasionEnv(envs, config, seed=seed)
+    obs, _ = env.reset(tasks, seed=seed)
+    noise = torch.Generator().manual_seed(seed + 1)
+    std = student.log_std.detach().exp()
+    xs, ys = [], []
+    for t in range(config.episode_length):
+        label = teacher(obs)
+        if t % sample_every == 0:
+            xs.append(obs.reshape(-1, obs.shape[-1]).clone())
+            ys.append(label.reshape(-1, label.shape[-1]).clone())
+        if play_teacher:
+            action = label
+        else:
+            with torch.no_grad():
+                mean = student.mean(obs).float()
+            action = mean + std * torch.randn(mean.shape, generator=noise)
+        obs = env.step(action).obs
+    return torch.cat(xs), torch.cat(ys)
+
+
+def fit(student, x: torch.Tensor, y: torch.Tensor, epochs: int, batch_size: int, lr: float, seed: int) -> float:
+    """Fit the student's mean to y by MSE; returns the last epoch's mean loss."""
+    params = [p for n, p in student.named_parameters() if n != "log_std"]
+    opt = torch.optim.Adam(params, lr=lr)
+    steps = epochs * math.ceil(len(x) / batch_size)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    g = torch.Generator().manual_seed(seed)
+    student.train()
+    for _ in range(epochs):
+        perm, total = torch.randperm(len(x), generator=g), 0.0
+        for i in range(0, len(x), batch_size):
+            idx = perm[i:i + batch_size]
+            loss = ((student.mean(x[idx]).float() - y[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += loss.item() * len(idx)
+    student.eval()
+    return total / len(x)
+
+
+def save_student(out: Path, student, tensors: dict, meta: dict, cfg: DistillConfig, row: dict) -> None:
+    """The source checkpoint with the student's actor (no optimiser state) and where it came from."""
+    learner = {k: v for k, v in tensors["learner"].items() if k != "optimizer"}
+    learner["actor"] = copy.deepcopy(student.state_dict())
+    meta = dict(meta, distilled={"config": asdict(cfg), "round": row})
+    ckpt.save_checkpoint(out, {**tensors, "learner": learner}, meta)
+
+
+def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress: bool = True) -> list[dict]:
+    """Run the DAgger rounds; returns the rows of OUT/distill.csv."""
+    cfg.check()
+    from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy, shipped_path
+    if cfg.teacher not in BUILTIN_POLICIES:
+        raise ValueError(f"distill: teacher {cfg.teacher!r} is not a built-in policy "
+                         f"({', '.join(sorted(BUILTIN_POLICIES))})")
+    source = resolve_policy(cfg.source)  # FileNotFoundError / ValueError name a bad source
+    if not isinstance(source, TrainedPolicy):
+        raise ValueError(f"distill: source {cfg.source!r} is not a trained MAPPO actor")
+    tensors, meta = ckpt.load_checkpoint(Path(shipped_path(cfg.source)))
+    out = Path(out)
+    if (out / ckpt.CHECKPOINT_NAME).exists():
+        raise ValueError(f"distill: {out} already holds a checkpoint; choose a new folder")
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(cfg.seed)
+    world = WorldConfig(**(meta["config"].get("world") or {"profile": "paper"}))
+    config = EnvConfig(world=world)
+    teacher = MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(source.actor).eval())
+    student = copy.deepcopy(source.actor)
+    if cfg.yaw_log_std is not None:
+        with torch.no_grad():
+            student.log_std[2] = cfg.yaw_log_std
+    sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=config.world.layout_weighting)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "distill.json").write_text(json.dumps({"config": asdict(cfg), **run_metadata("cpu")}, indent=2) + "\n")
+    rows, xs, ys, start = [], [], [], time.perf_counter()
+    with open(out / CSV_NAME, "w", newline="") as f:
+        writer = csv.DictWriter(f, CSV_FIELDS)
+        writer.writeheader()
+        for r in tqdm(range(cfg.rounds), desc="distill", unit=" round", disable=not progress):
+            x, y = collect(student, teacher, sampler, cfg.envs, cfg.seed + 1000 * r, config, cfg.sample_every,
+                           play_teacher=(r == 0))
+            xs.append(x)
+            ys.append(y)
+            mse = fit(student, torch.cat(xs), torch.cat(ys), cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed + r)
+            rates = {}
+            for key, scenario in (("open_capture_rate", "training:0"), ("mixed_capture_rate", "training")):
+                policy = TrainedPolicy(copy.deepcopy(student), deterministic=False, seed=cfg.seed)
+                s = evaluate(policy, make_sampler(scenario, cfg.catch_radius, cfg.evader_speed, config=config),
+                             episodes=cfg.eval_episodes, seeds=(cfg.seed + 7,), config=config, progress=False)
+                rates[key] = round(s["summary"]["capture_rate"]["mean"], 4)
+            row = {"round": r, "samples": sum(len(a) for a in xs), "mse": round(mse, 6), **rates,
+                   "wall_s": round(time.perf_counter() - start, 1)}
+            save_student(out, student, tensors, meta, cfg, row)
+            writer.writerow(row)
+            f.flush()
+            rows.append(row)
+            tqdm.write(f"round {r}: {row['samples']:,} samples, mse {mse:.4f}, capture rate open arena "
+                       f"{rates['open_capture_rate']:.3f}, training distribution {rates['mixed_capture_rate']:.3f} "
+                       f"(d_c {cfg.catch_radius}, v_e {cfg.evader_speed}; {row['wall_s']:.0f} s)")
+    return rows
+
+
+def cmd_distill(args) -> int:
+    fields = {k: getattr(args, k) for k in ("teacher", "catch_radius", "evader_speed", "rounds", "envs", "epochs",
+                                            "lr", "eval_episodes", "seed") if getattr(args, k) is not None}
+    cfg = DistillConfig(source=args.source, **fields)
+    rows = distill(cfg, Path(args.out), threads=args.threads, progress=not args.no_progress)
+    print(json.dumps({"out": args.out, "last_round": rows[-1]}))
+    return 0
+
+
+def register(subparsers) -> None:
+    d = subparsers.add_parser(
+        "distill", help="teach a trained actor the posts teacher's open-arena skill by DAgger (a warm start for training)",
+        description=__doc__.split("\n\n")[0] + " Then: dualcl train --config ... --set init_from=OUT.")
+    d.add_argument("--source", required=True, help="trained run folder / checkpoint, or dualcl (the shipped policy)")
+    d.add_argument("--out", required=True, help="new folder for the distilled checkpoint and distill.csv")
+    d.add_argument("--teacher", help="built-in policy for the obstacle-free layouts (default posts)")
+    d.add_argument("--catch-radius", type=float, help="d_c of the tasks played (default 0.198)")
+    d.add_argument("--evader-speed", type=float, help="v_e (default 2.4)")
+    d.add_argument("--rounds", type=int, help="DAgger rounds (default 6)")
+    d.add_argument("--envs", type=int, help="episodes per round (default 512)")
+    d.add_argument("--epochs", type=int, help="epochs over the data per round (default 4)")
+    d.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
+    d.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 200)")
+    d.add_argument("--seed", type=int)
+    d.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    d.add_argument("--no-progress", action="store_true")
+    d.set_defaults(fn=cmd_distill)

@@ -1,0 +1,121 @@
+"""The posts teacher (dualcl.policies.scripted.WallPostsPolicy) and `dualcl distill` (DAgger)."""
+import math
+
+import pytest
+import torch
+
+from dualcl.env.profiles import WorldConfig
+from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
+from dualcl.env.task import TaskBatch
+from dualcl.eval.evaluate import evaluate
+from dualcl.eval.experiments import make_sampler
+from dualcl.policies.registry import SHIPPED_DIR, SHIPPED_POLICIES, resolve_policy
+from dualcl.policies.scripted import WallPostsPolicy
+from dualcl.sim.geometry import ARENA_RADIUS
+from dualcl.train.checkpoint import load_checkpoint, load_policy
+from dualcl.train.distill import CSV_NAME, DistillConfig, MixedTeacher, distill, open_layout
+
+Z = 0.6
+SHIPPED = SHIPPED_DIR / SHIPPED_POLICIES["dualcl"]
+
+
+def observe(drones, evader, obstacles=()):
+    env = PursuitEvasionEnv(1, EnvConfig(world=WorldConfig("paper")))
+    obs, _ = env.reset(TaskBatch.single(drones, evader, obstacles, evader_speed=0.0))
+    return obs
+
+
+def test_posts_roles_chaser_is_nearest_and_each_post_is_held_once():
+    # Posts (100 deg spacing, ring 0.65 m) at azimuths 0, 100, 200 deg. Drone 2 is nearest the evader
+    # (0.1 m); drone 0 sits on post 0 (0.65, 0), drone 1 near post 1, drone 3 near post 2, so the
+    # cheapest assignment is the obvious one whatever order the drones are listed in.
+    ring = ARENA_RADIUS - 0.25
+    post = [(ring * math.cos(math.radians(a)), ring * math.sin(math.radians(a))) for a in (0, 100, 200)]
+    drones = [[post[0][0], post[0][1], Z], [post[1][0] + 0.05, post[1][1], Z], [0.1, -0.5, Z],
+              [post[2][0], post[2][1] - 0.05, Z]]
+    is_chaser, target = WallPostsPolicy().roles(observe(drones, [0.2, -0.5, Z]))
+    assert is_chaser[0].tolist() == [False, False, True, False]
+    for drone, k in ((0, 0), (1, 1), (3, 2)):
+        assert target[0, drone].tolist() == pytest.approx(list(post[k]), abs=1e-5)
+
+
+def test_posts_policy_flies_to_its_post_and_the_chaser_to_the_evader():
+    policy = WallPostsPolicy()
+    drones = [[0.0, 0.0, Z], [-0.3, 0.3, Z], [0.4, -0.4, Z], [-0.3, -0.3, Z]]
+    obs = observe(drones, [0.5, -0.5, Z])
+    is_chaser, target = policy.roles(obs)
+    assert is_chaser[0].tolist() == [False, False, True, False]
+    # the chaser's desired velocity points at the evader (no obstacle, 0.15 m from the wall at most ...)
+    v = policy.chase.desired_velocity(obs)[0, 2]
+    assert v.tolist() == pytest.approx([1 / math.sqrt(2), -1 / math.sqrt(2), 0.0], abs=1e-4)
+    # the three post holders' posts are distinct
+    held = {tuple(round(c, 4) for c in target[0, d].tolist()) for d in (0, 1, 3)}
+    assert len(held) == 3
+
+
+def test_posts_rejects_a_bad_geometry():
+    with pytest.raises(ValueError, match="wall_gap"):
+        WallPostsPolicy(wall_gap=-0.1)
+    with pytest.raises(ValueError, match="spacing_deg"):
+        WallPostsPolicy(spacing_deg=270)
+
+
+def test_posts_catches_in_the_open_arena_where_a_lone_chaser_does_not():
+    # Measured (AMD EPYC, 200 episodes, seed 7, paper world, d_c 0.198, v_e 2.4): posts 0.890, and the
+    # DualCL policy 0.160 / every heuristic ~0 there; 100 episodes here, so a margin of ~3 std.
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    sampler = make_sampler("training:0", catch_radius=0.198, evader_speed=2.4, config=cfg)
+    posts = evaluate(WallPostsPolicy(), sampler, episodes=100, seeds=(7,), config=cfg, progress=False)
+    chase = evaluate(resolve_policy("chase"), sampler, episodes=100, seeds=(7,), config=cfg, progress=False)
+    assert posts["summary"]["capture_rate"]["mean"] >= 0.75
+    assert chase["summary"]["capture_rate"]["mean"] <= 0.2
+
+
+def test_open_layout_reads_the_obstacle_slots():
+    assert open_layout(observe([[0.5, 0, Z], [0, 0.5, Z], [-0.5, 0, Z], [0, -0.5, Z]], [0.3, 0.3, Z])).all()
+    with_tower = observe([[0.5, 0, Z], [0, 0.5, Z], [-0.5, 0, Z], [0, -0.5, Z]], [0.3, 0.3, Z], [(0.0, 0.0, 1.2)])
+    assert not open_layout(with_tower).any()
+
+
+@pytest.mark.skipif(not (SHIPPED / "checkpoint.pt").exists(), reason="shipped DualCL policy missing")
+def test_mixed_teacher_is_the_source_where_there_are_obstacles_and_posts_where_there_are_none():
+    source = load_policy(SHIPPED, deterministic=True)
+    teacher = MixedTeacher(WallPostsPolicy(), source.actor)
+    drones = [[0.5, 0, Z], [0, 0.5, Z], [-0.5, 0, Z], [0, -0.5, Z]]
+    obstacle = observe(drones, [0.3, 0.3, Z], [(0.0, 0.0, 1.2)])
+    empty = observe(drones, [0.3, 0.3, Z])
+    assert torch.equal(teacher(obstacle), source(obstacle))
+    assert torch.equal(teacher(empty), WallPostsPolicy()(empty))
+
+
+def test_distill_config_names_the_bad_value(tmp_path):
+    with pytest.raises(ValueError, match="rounds must be >= 1, got 0"):
+        distill(DistillConfig(source="dualcl", rounds=0), tmp_path / "d")
+    with pytest.raises(ValueError, match="catch_radius .* got -0.1"):
+        distill(DistillConfig(source="dualcl", catch_radius=-0.1), tmp_path / "d")
+    with pytest.raises(ValueError, match="teacher 'nobody'"):
+        distill(DistillConfig(source="dualcl", teacher="nobody"), tmp_path / "d")
+    with pytest.raises(FileNotFoundError, match="no-such-run"):
+        distill(DistillConfig(source=str(tmp_path / "no-such-run")), tmp_path / "d")
+
+
+@pytest.mark.skipif(not (SHIPPED / "checkpoint.pt").exists(), reason="shipped DualCL policy missing")
+def test_distill_writes_a_checkpoint_per_round_that_eval_and_init_from_read(tmp_path):
+    out = tmp_path / "distilled"
+    cfg = DistillConfig(source="dualcl", rounds=2, envs=4, epochs=1, eval_episodes=4, sample_every=50)
+    rows = distill(cfg, out, progress=False)
+    assert [r["round"] for r in rows] == [0, 1]
+    # 4 envs x 4 drones x (800 / 50) kept steps per round, aggregated
+    assert [r["samples"] for r in rows] == [256, 512]
+    assert (out / CSV_NAME).read_text().count("\n") == 3
+    tensors, meta = load_checkpoint(out)
+    source, _ = load_checkpoint(SHIPPED)
+    assert meta["distilled"]["round"]["round"] == 1 and meta["config"] == _["config"]
+    assert "optimizer" not in tensors["learner"]
+    assert torch.equal(tensors["learner"]["critic"]["net.0.weight"], source["learner"]["critic"]["net.0.weight"])
+    changed = tensors["learner"]["actor"]["net.0.weight"] - source["learner"]["actor"]["net.0.weight"]
+    assert changed.abs().max() > 0
+    assert tensors["learner"]["actor"]["log_std"][2].item() == pytest.approx(-3.0)
+    assert load_policy(out)(observe([[0.5, 0, Z], [0, 0.5, Z], [-0.5, 0, Z], [0, -0.5, Z]], [0.3, 0.3, Z])).shape == (1, 4, 4)
+    with pytest.raises(ValueError, match="already holds a checkpoint"):
+        distill(cfg, out, progress=False)
