@@ -158,7 +158,7 @@ dualcl-posts: setup
 	  nohup $(BIN)/dualcl train --resume $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
 	else \
 	  nohup $(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(POSTS_START) \
-	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --run-dir $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
+	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --set auto_precision=false --run-dir $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
 	fi
 	@echo "training $(POSTS_RUN) in the background; log: $(POSTS_RUN).log"
 

@@ -115,7 +115,7 @@ def test_distill_writes_a_checkpoint_per_round_that_eval_and_init_from_read(tmp_
     assert torch.equal(tensors["learner"]["critic"]["net.0.weight"], source["learner"]["critic"]["net.0.weight"])
     changed = tensors["learner"]["actor"]["net.0.weight"] - source["learner"]["actor"]["net.0.weight"]
     assert changed.abs().max() > 0
-    assert tensors["learner"]["actor"]["log_std"][2].item() == pytest.approx(-3.0)
+    assert torch.equal(tensors["learner"]["actor"]["log_std"], source["learner"]["actor"]["log_std"])  # only the mean is fitted
     assert load_policy(out)(observe([[0.5, 0, Z], [0, 0.5, Z], [-0.5, 0, Z], [0, -0.5, Z]], [0.3, 0.3, Z])).shape == (1, 4, 4)
     with pytest.raises(ValueError, match="already holds a checkpoint"):
         distill(cfg, out, progress=False)

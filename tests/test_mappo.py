@@ -95,6 +95,24 @@ def test_one_update_lowers_the_loss_on_a_fixed_batch(critic_input):
     assert set(stats) >= {"policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "std"}
 
 
+def test_actor_lr_scale_zero_freezes_the_actor_and_the_critic_still_learns():
+    learner, st = _batch(MAPPOConfig(**SMALL, actor_lr_scale=0.0))
+    batch = learner.prepare(st)
+    actor = [p.detach().clone() for p in learner.actor.parameters()]
+    critic = [p.detach().clone() for p in learner.critic.parameters()]
+    before = learner.losses(batch)["value_loss"].item()
+    learner.update(batch)
+    assert all(torch.equal(a, p) for a, p in zip(actor, learner.actor.parameters()))
+    assert any(not torch.equal(c, p) for c, p in zip(critic, learner.critic.parameters()))
+    assert learner.losses(batch)["value_loss"].item() < before
+    # a resumed learner takes the configured rates: actor lr x scale, critic lr
+    half = MAPPO(MAPPOConfig(**SMALL, lr=2e-4, actor_lr_scale=0.5), OBS_DIM, STATE_DIM, 4, seed=0)
+    half.load_state_dict(learner.state_dict())
+    assert [g["lr"] for g in half.optimizer.param_groups] == [1e-4, 2e-4]
+    with pytest.raises(ValueError, match="actor_lr_scale must be a number >= 0, got -1"):
+        MAPPOConfig(**SMALL, actor_lr_scale=-1.0)
+
+
 def test_actions_clipped_for_the_env_but_stored_unclipped():
     cfg = MAPPOConfig(**SMALL, init_log_std=1.0)  # wide: many samples fall outside [-1, 1]
     learner, st = _batch(cfg)

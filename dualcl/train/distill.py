@@ -13,10 +13,10 @@ mean action elsewhere (so the obstacle skill is a target too, not something to f
 et al. 2011): round 0 plays the teacher; every later round plays the student (its sampled actions),
 labels the states it visits with the teacher's actions, and adds them to the data; the student's mean
 is fitted to all the data so far by mean squared error over the four action components (Adam, cosine
-learning-rate decay). Plain behaviour cloning (round 0 alone) does not work here: in the source run's
-measurements the clone catches 0.01 in the open arena, because its small errors put the drones in
-states the teacher never visited; with the student's states labelled it catches 0.48 after round 2 and
-0.87 after round 3.
+learning-rate decay). Plain behaviour cloning (round 0 alone) does not work here: the clone catches
+0.01 in the open arena, because its small errors put the drones in states the teacher never visits;
+with the student's states labelled it catches 0.48 after round 2 and 0.87 after round 3 (an
+open-arena-only run, d_c 0.198; docs/results/dualcl.md, "DualCL with a demonstration").
 
 Everything is saved as it is produced: after every round OUT/checkpoint.pt (a run folder that
 ``dualcl eval --policy OUT`` and ``init_from`` read: the source checkpoint with the actor replaced and
@@ -61,7 +61,12 @@ class DistillConfig:
     epochs: int = 4  # passes over all the data so far, per round
     batch_size: int = 2048
     lr: float = 1e-3  # Adam, cosine-decayed to 0 within each round
-    yaw_log_std: float | None = -3.0  # the student's yaw-rate log std (the teacher holds its heading); None: keep the source's
+    # log std of the yaw-rate noise in the DAgger rollouts (the teacher holds its heading; the source's
+    # is 1.70 = e^0.53); None: the source's. The student keeps the source's std (only its mean is fitted):
+    # a yaw-rate std of 0.05 made PPO from the distilled actor clip half its samples (clipfrac 0.45-0.65
+    # against the source run's 0.13), and the distilled actor catches the same with either (0.845 / 0.835
+    # in the open arena at d_c 0.198, 200 episodes)
+    rollout_yaw_log_std: float | None = -3.0
     eval_episodes: int = 200  # per evaluation (open arena and the whole training distribution), sampled actions
     seed: int = 0
 
@@ -96,7 +101,7 @@ class MixedTeacher:
 
 
 def collect(student, teacher, sampler, envs: int, seed: int, config: EnvConfig, sample_every: int,
-            play_teacher: bool) -> tuple[torch.Tensor, torch.Tensor]:
+            play_teacher: bool, rollout_yaw_log_std: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """One round's data: ``envs`` episodes of tasks from ``sampler`` (seeded), played by the teacher
     or by the student's sampled actions; returns (observations [M, OBS_DIM], teacher actions [M, 4])
     of every ``sample_every``-th step."""
@@ -104,7 +109,9 @@ def collect(student, teacher, sampler, envs: int, seed: int, config: EnvConfig, 
     env = PursuitEvasionEnv(envs, config, seed=seed)
     obs, _ = env.reset(tasks, seed=seed)
     noise = torch.Generator().manual_seed(seed + 1)
-    std = student.log_std.detach().exp()
+    std = student.log_std.detach().exp().clone()
+    if rollout_yaw_log_std is not None:  # the student's own std is kept; only the rollouts fly steadier
+        std[2] = math.exp(rollout_yaw_log_std)
     xs, ys = [], []
     for t in range(config.episode_length):
         label = teacher(obs)
@@ -172,9 +179,6 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
     config = EnvConfig(world=world)
     teacher = MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(source.actor).eval())
     student = copy.deepcopy(source.actor)
-    if cfg.yaw_log_std is not None:
-        with torch.no_grad():
-            student.log_std[2] = cfg.yaw_log_std
     sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=config.world.layout_weighting)
     out.mkdir(parents=True, exist_ok=True)
     (out / "distill.json").write_text(json.dumps({"config": asdict(cfg), **run_metadata("cpu")}, indent=2) + "\n")
@@ -184,7 +188,7 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
         writer.writeheader()
         for r in tqdm(range(cfg.rounds), desc="distill", unit=" round", disable=not progress):
             x, y = collect(student, teacher, sampler, cfg.envs, cfg.seed + 1000 * r, config, cfg.sample_every,
-                           play_teacher=(r == 0))
+                           play_teacher=(r == 0), rollout_yaw_log_std=cfg.rollout_yaw_log_std)
             xs.append(x)
             ys.append(y)
             mse = fit(student, torch.cat(xs), torch.cat(ys), cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed + r)

@@ -54,6 +54,10 @@ class MAPPOConfig:
     epochs: int = 4
     minibatches: int = 16
     lr: float = 5e-4  # Adam, actor and critic
+    # the actor's learning rate = lr x this (not the paper's; 1 = one rate for both). 0 freezes the
+    # actor while the critic learns: a warm start from a policy the critic was not trained on (a
+    # distilled actor, dualcl.train.distill) lost its capture rate in PPO's first updates otherwise
+    actor_lr_scale: float = 1.0
     adam_eps: float = 1e-5
     max_grad_norm: float = 10.0  # clipped per network
     normalize_advantages: bool = True
@@ -77,6 +81,8 @@ class MAPPOConfig:
         for k in ("num_envs", "rollout_steps", "epochs", "minibatches"):
             if getattr(self, k) < 1:
                 raise ValueError(f"ppo.{k} must be >= 1, got {getattr(self, k)}")
+        if not (self.actor_lr_scale >= 0 and math.isfinite(self.actor_lr_scale)):
+            raise ValueError(f"ppo.actor_lr_scale must be a number >= 0, got {self.actor_lr_scale}")
         if self.micro_batch < 0:
             raise ValueError(f"ppo.micro_batch must be >= 0 (0 = whole minibatch), got {self.micro_batch}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
@@ -242,8 +248,8 @@ class MAPPO:
         self.value_norm = ValueNorm(cfg.value_norm_beta).to(self.device) if cfg.value_norm else None
         self._actor_params, self._critic_params = list(self.actor.parameters()), list(self.critic.parameters())
         # fused Adam: one kernel for all parameters instead of ~10 small ops per tensor
-        self.optimizer = torch.optim.Adam([{"params": self._actor_params}, {"params": self._critic_params}],
-                                          lr=cfg.lr, eps=cfg.adam_eps, fused=True)
+        self.optimizer = torch.optim.Adam([{"params": self._actor_params, "lr": cfg.lr * cfg.actor_lr_scale},
+                                           {"params": self._critic_params}], lr=cfg.lr, eps=cfg.adam_eps, fused=True)
         # actions and minibatches; rank r > 0 draws its own stream (rank 0 = the single-process run)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1 + 7919 * world.rank)
         self._actor_net, self._critic_net, self._loss_fn = self.actor.net, self.critic.net, self._loss_terms
@@ -469,8 +475,9 @@ class MAPPO:
         if self.value_norm is not None:
             self.value_norm.load_state_dict(sd["value_norm"])
         self.optimizer.load_state_dict(sd["optimizer"])
-        for group in self.optimizer.param_groups:  # the configured rate, not the saved one: a resumed
-            group["lr"] = self.cfg.lr               # run may drop it (trainer.SCHEDULE_KEYS)
+        actor, critic = self.optimizer.param_groups  # the configured rates, not the saved ones: a
+        actor["lr"] = self.cfg.lr * self.cfg.actor_lr_scale  # resumed run may change them (trainer.SCHEDULE_KEYS)
+        critic["lr"] = self.cfg.lr
         self.generator.set_state(sd["generator"])
 
 

@@ -209,7 +209,7 @@ JUDGE_KEYS = ("curriculum.eval_deterministic", "curriculum.judge_by_count")
 #: Optimiser settings a resumed run may change from its checkpoint's frame on: a schedule made by
 #: hand (a learning-rate drop on a plateau; the paper's PPO runs at a constant rate). Recorded like
 #: JUDGE_KEYS in RUN/changes.csv; the learner applies the new rate to the restored Adam state.
-SCHEDULE_KEYS = ("ppo.lr", "ppo.entropy_coef")
+SCHEDULE_KEYS = ("ppo.lr", "ppo.entropy_coef", "ppo.actor_lr_scale")
 #: every key `dualcl train --resume RUN --set KEY=VALUE` may change and records
 RECORDED_KEYS = JUDGE_KEYS + SCHEDULE_KEYS
 
