@@ -143,10 +143,12 @@ dualcl-narrow: setup
 # DualCL with a demonstration (issue 9; not the paper's method): the shipped DualCL policy, which never
 # learned to catch in the open arena, taught the scripted posts team's open-arena skill by DAgger
 # (`dualcl distill`, dualcl/train/distill.py; its own actions stay the target where there are
-# obstacles), then PPO on from phase 19 (d_c 0.198) at the DualCL run's last learning rate (2e-4).
-# The distilled start is kept in runs-kept/distill-posts-s0 (made here when missing, ~30-45 min on 2
-# cores); the run starts in the background or resumes (from runs-kept/ where runs/ lacks it); log
-# runs/dualcl-posts-paper-s0.log.
+# obstacles), then PPO on from phase 19 (d_c 0.198) at the DualCL run's last learning rate (2e-4), in
+# fp32, the critic first learning alone for 29 updates (3.8 M frames, ppo.actor_lr_scale=0), then the
+# actor at a quarter of the rate (without the two, the capture rate fell 0.92 -> 0.71 in 2.5 M frames;
+# docs/results/dualcl.md, "DualCL with a demonstration"). The distilled start is kept in
+# runs-kept/distill-posts-s0 (made here when missing, ~30-45 min on 2 cores); the run starts in the
+# background or resumes (from runs-kept/ where runs/ lacks it); log runs/dualcl-posts-paper-s0.log.
 POSTS_START := runs-kept/distill-posts-s0
 POSTS_RUN := runs/dualcl-posts-paper-s0
 dualcl-posts: setup
@@ -157,8 +159,11 @@ dualcl-posts: setup
 	mkdir -p runs; if [ -f $(POSTS_RUN)/checkpoint.json ]; then \
 	  nohup $(BIN)/dualcl train --resume $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
 	else \
-	  nohup $(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(POSTS_START) \
-	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --set auto_precision=false --run-dir $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
+	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(POSTS_START) \
+	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
+	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(POSTS_RUN) && \
+	    $(BIN)/dualcl train --resume $(POSTS_RUN) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
+	    --set final_eval_episodes=1000' >> $(POSTS_RUN).log 2>&1 & \
 	fi
 	@echo "training $(POSTS_RUN) in the background; log: $(POSTS_RUN).log"
 
