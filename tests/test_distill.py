@@ -45,7 +45,7 @@ def test_posts_policy_flies_to_its_post_and_the_chaser_to_the_evader():
     obs = observe(drones, [0.5, -0.5, Z])
     is_chaser, target = policy.roles(obs)
     assert is_chaser[0].tolist() == [False, False, True, False]
-    # the chaser's desired velocity points at the evader (no obstacle, 0.15 m from the wall at most ...)
+    # the chaser flies straight at the evader (no obstacle, and over 0.15 m from the wall: no push)
     v = policy.chase.desired_velocity(obs)[0, 2]
     assert v.tolist() == pytest.approx([1 / math.sqrt(2), -1 / math.sqrt(2), 0.0], abs=1e-4)
     # the three post holders' posts are distinct
