@@ -89,7 +89,8 @@ class WallPostsPolicy:
     assignment out from its own observation (own position, the others' relative positions, the
     evader's position) and flies its own part. ``gains``: the velocity loop's; the default (k_vel 6,
     k_att 6) is softer in attitude than VelocityController's (6, 12), which a network imitates badly:
-    measured in the paper world, Empty-like training layouts, d_c 0.198, v_e 2.4, 200 episodes, seed 7:
+    measured in the paper world, obstacle-free training layouts, d_c 0.198, v_e 2.4, 200 episodes, seed 7,
+    AMD EPYC:
     (6, 12) 0.94, (6, 6) 0.865, (4, 6) 0.065 (the posts need the fast velocity loop).
     """
 

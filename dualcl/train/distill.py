@@ -51,21 +51,22 @@ CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rat
 
 @dataclass
 class DistillConfig:
+    # defaults: the run kept in runs-kept/distill-posts-s0 (its README)
     source: str  # run folder / checkpoint of a trained MAPPO actor: the student's start and the obstacle teacher
     teacher: str = "posts"  # built-in policy that teaches the obstacle-free layouts
     catch_radius: float = 0.198  # d_c of the tasks played (phase 19 of the paper schedule)
     evader_speed: float = 2.4
-    rounds: int = 6  # DAgger rounds (round 0 plays the teacher)
-    envs: int = 512  # episodes per round, all in parallel
+    rounds: int = 8  # DAgger rounds (round 0 plays the teacher)
+    envs: int = 1024  # episodes per round, all in parallel
     sample_every: int = 2  # keep every k-th step's observations
-    epochs: int = 4  # passes over all the data so far, per round
+    epochs: int = 3  # passes over all the data so far, per round
     batch_size: int = 2048
     lr: float = 1e-3  # Adam, cosine-decayed to 0 within each round
     # log std of the yaw-rate noise in the DAgger rollouts (the teacher holds its heading; the source's
     # is 1.70 = e^0.53); None: the source's. The student keeps the source's std (only its mean is fitted):
-    # a yaw-rate std of 0.05 made PPO from the distilled actor clip half its samples (clipfrac 0.45-0.65
-    # against the source run's 0.13), and the distilled actor catches the same with either (0.845 / 0.835
-    # in the open arena at d_c 0.198, 200 episodes)
+    # with the yaw-rate std of 0.05 kept, fp32 PPO from the distilled actor clipped 28-57 % of its samples,
+    # with the source's 11-24 %, and the distilled actor catches the same with either (0.845 / 0.835 in
+    # the open arena at d_c 0.198, 200 episodes; AMD EPYC, docs/results/dualcl.md)
     rollout_yaw_log_std: float | None = -3.0
     eval_episodes: int = 200  # per evaluation (open arena and the whole training distribution), sampled actions
     seed: int = 0
@@ -228,9 +229,9 @@ def register(subparsers) -> None:
     d.add_argument("--teacher", help="built-in policy for the obstacle-free layouts (default posts)")
     d.add_argument("--catch-radius", type=float, help="d_c of the tasks played (default 0.198)")
     d.add_argument("--evader-speed", type=float, help="v_e (default 2.4)")
-    d.add_argument("--rounds", type=int, help="DAgger rounds (default 6)")
-    d.add_argument("--envs", type=int, help="episodes per round (default 512)")
-    d.add_argument("--epochs", type=int, help="epochs over the data per round (default 4)")
+    d.add_argument("--rounds", type=int, help="DAgger rounds (default 8)")
+    d.add_argument("--envs", type=int, help="episodes per round (default 1024)")
+    d.add_argument("--epochs", type=int, help="epochs over the data per round (default 3)")
     d.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
     d.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 200)")
     d.add_argument("--seed", type=int)
