@@ -150,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="play one episode and write a PNG (top + side view) and a GIF")
     r.add_argument("--scenario", default="3-central-tower", help="scenario name or YAML file")
-    r.add_argument("--policy", default="chase", help="built-in policy name, dualcl (the shipped DualCL policy) or a trained run folder / checkpoint")
+    r.add_argument("--policy", default="chase", help="built-in policy name, dualcl (the shipped DualCL policy), dualcl-posts (DualCL with a demonstration) or a trained run folder / checkpoint")
     r.add_argument("--out", default="runs/render", help="output folder")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--catch-radius", type=float, default=0.12, help="d_c [m]")

@@ -75,3 +75,29 @@ def test_the_kept_baselines_load_by_name_and_a_missing_one_says_how_to_train_it(
     monkeypatch.setattr(registry, "KEPT_DIR", tmp_path)
     with pytest.raises(FileNotFoundError, match=r"baseline 'dacoop'.*make baseline-dacoop"):
         registry.resolve_policy("dacoop")
+
+
+def test_the_shipped_posts_policy_catches_in_the_open_arena_too(monkeypatch):
+    """`--policy dualcl-posts` (docs/results/dualcl-posts-policy: DualCL with a demonstration, not the
+    paper's method) at the target, sampled actions, 48 episodes of seed 11: 3-Central Tower >= 0.70
+    (measured 44 / 48; 0.961 (0.003) over 3 x 1000) and Empty >= 4 / 48 (measured 12 / 48; 0.193 (0.014)
+    over 3 x 1000, docs/results/dualcl-posts-eval/table.md), where the paper-faithful policy it was
+    distilled from catches 0.001 (P(>= 4 of 48) < 1e-6 at that rate; P(< 4) = 0.01 at 0.193): the
+    open-arena skill is what the demonstration added. Its README starts with what its files describe
+    (the paragraph after it names the chain it comes from)."""
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    from dualcl.eval.experiments import load_policy_spec
+    from dualcl.train.keep import describe_run
+    paper = EnvConfig(world=WorldConfig("paper"))
+    policy, info = load_policy_spec("dualcl-posts", config=paper)
+    assert info["path"].endswith("docs/results/dualcl-posts-policy") and info["trained_in_profile"] == "paper"
+    rates = {name: evaluate(policy, get_scenario(name, 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
+                            config=paper)["summary"]["capture_rate"]["mean"] for name in ("3-central-tower", "empty")}
+    assert rates["3-central-tower"] >= 0.70 and rates["empty"] >= 4 / 48, rates
+    folder = ROOT / "docs" / "results" / "dualcl-posts-policy"
+    text = (folder / "README.md").read_text()
+    command = re.search(r"- Command: `([^`]+)`", text).group(1)
+    monkeypatch.chdir(ROOT)
+    assert text.startswith(describe_run(folder.relative_to(ROOT), command))
+    assert "Not the paper's method" in text
