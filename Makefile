@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
 .PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
-  dualcl-narrow dualcl-posts
+  dualcl-narrow dualcl-posts dualcl-posts-target
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -166,6 +166,26 @@ dualcl-posts: setup
 	    --set final_eval_episodes=1000' >> $(POSTS_RUN).log 2>&1 & \
 	fi
 	@echo "training $(POSTS_RUN) in the background; log: $(POSTS_RUN).log"
+
+# The same, moved to the target phase by hand (issue 9; not the paper's method either): phase 19's judge
+# (0.98 at d_c 0.198) is out of reach while the lone central tower, ~5 % of the tasks, is caught by no
+# method here (docs/results/dualcl.md, "The lone central tower"), so this run starts from the shipped
+# dualcl-posts checkpoint (phase 19 evaluations 0.90-0.93) at the target phase 20 (d_c 0.12) and
+# trains there with the same two stages (critic alone for 3.8 M frames, then the actor at 0.25 x lr).
+POSTS_TARGET_RUN := runs/dualcl-posts-target-paper-s0
+dualcl-posts-target: setup
+	test -e $(POSTS_TARGET_RUN) || test ! -d runs-kept/dualcl-posts-target-paper-s0 || \
+	  { mkdir -p runs && cp -r runs-kept/dualcl-posts-target-paper-s0 runs/; }
+	mkdir -p runs; if [ -f $(POSTS_TARGET_RUN)/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --resume $(POSTS_TARGET_RUN) >> $(POSTS_TARGET_RUN).log 2>&1 & \
+	else \
+	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=docs/results/dualcl-posts-policy \
+	    --set curriculum.start_phase=20 --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
+	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(POSTS_TARGET_RUN) && \
+	    $(BIN)/dualcl train --resume $(POSTS_TARGET_RUN) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
+	    --set final_eval_episodes=1000' >> $(POSTS_TARGET_RUN).log 2>&1 & \
+	fi
+	@echo "training $(POSTS_TARGET_RUN) in the background; log: $(POSTS_TARGET_RUN).log"
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,
