@@ -18,9 +18,11 @@ The second part is static: the evader climbs Phi = sum log|x - p_i| + log(r - 0.
 log z + log(1.2 - z) (Eq. (1) of the paper world is its gradient, normalised), so with the drones
 held still it settles at a local maximum of Phi. Random placements of four drones within +-60 deg of
 the evader: the share where the point it settles at (400 steps of 2.4 m/s x 0.016 s) comes within
-d_c of a drone.
+d_c of a drone. And a cage in the corner of the wall and the floor (corner_pockets): where the
+evader settles among a pusher on the corner's diagonal and two blockers along the corner line.
 
-Run: OMP_NUM_THREADS=1 .venv/bin/python docs/results/central-tower-teams.py  (writes central-tower-teams.json)
+Run: OMP_NUM_THREADS=1 .venv/bin/python docs/results/central-tower-teams.py  (writes central-tower-teams.json;
+``--static-only``: only the static parts, into the existing record)
 """
 import json
 import math
@@ -92,6 +94,46 @@ def gates_team(gains=VelocityGains(6.0, 12.0), h_max=0.3, wait_arc=0.2):
     return policy
 
 
+def _settle(x, p, steps: int = 400):
+    """The evader (x [B, 3]) climbing Phi among fixed drones p [B, N, 3] at 2.4 m/s x 0.016 s per step;
+    returns the closest any drone came in the last 100 steps [B]."""
+    closest = torch.full((len(x),), float("inf"))
+    for step in range(steps):
+        d = x[:, None] - p
+        grad = (d / (d * d).sum(-1, keepdim=True)).sum(1)
+        r = x[:, :2].norm(dim=-1, keepdim=True)
+        u = x[:, :2] / r
+        grad[:, :2] += u / (r - TOWER).clamp(min=1e-3) - u / (WALL - r).clamp(min=1e-3)
+        grad[:, 2] += 1 / x[:, 2].clamp(min=1e-3) - 1 / (HEIGHT - x[:, 2]).clamp(min=1e-3)
+        x = x + 2.4 * 0.016 * grad / grad.norm(dim=-1, keepdim=True)
+        r = x[:, :2].norm(dim=-1, keepdim=True)
+        x[:, :2] = x[:, :2] / r * r.clamp(TOWER + 1e-3, WALL - 1e-3)
+        x[:, 2] = x[:, 2].clamp(1e-3, HEIGHT - 1e-3)
+        if step >= steps - 100:
+            closest = torch.minimum(closest, (x[:, None] - p).norm(dim=-1).min(-1).values)
+    return closest
+
+
+def _at(r, th, z):
+    return torch.stack([r * torch.cos(th), r * torch.sin(th), z], -1)
+
+
+def corner_pockets() -> list[dict]:
+    """Static part 2: a cage in the corner the wall makes with the floor. A pusher on the corner's
+    diagonal at distance D from the corner line, two blockers at height g and g from the wall, +-t
+    along the corner line (the fourth drone far away, across the tower); the evader starts at
+    (r 0.8, z 0.1) between them. Each cage where it settles within 0.198 m of a drone."""
+    grid = torch.cartesian_prod(torch.tensor([0.2, 0.25, 0.3, 0.35, 0.4, 0.5]), torch.tensor([0.05, 0.1, 0.15, 0.2]),
+                                torch.tensor([0.1, 0.15, 0.2, 0.25, 0.3]))
+    D, g, t = grid.unbind(-1)
+    zero, far = torch.zeros(len(grid)), torch.full((len(grid),), 0.6)
+    p = torch.stack([_at(WALL - D / math.sqrt(2), zero, D / math.sqrt(2)), _at(WALL - g, t / (WALL - g), g),
+                     _at(WALL - g, -t / (WALL - g), g), _at(far, zero + math.pi, far)], 1)
+    closest = _settle(_at(zero + 0.8, zero, zero + 0.1), p, steps=600)
+    return [dict(pusher_D=round(D[i].item(), 2), blocker_gap=round(g[i].item(), 2), blocker_t=round(t[i].item(), 2),
+                 closest=round(closest[i].item(), 3), cages=len(grid)) for i in torch.nonzero(closest < 0.198)[:, 0]]
+
+
 def settled_near_a_drone(dc: float, samples: int = 40000, seed: int = 0) -> float:
     """Static part: share of random 4-drone placements (within +-60 deg of the evader, none within 0.25 m
     of it) where the evader's settled point is within ``dc`` of a drone in its last 100 steps."""
@@ -106,27 +148,22 @@ def settled_near_a_drone(dc: float, samples: int = 40000, seed: int = 0) -> floa
     th = (torch.rand(samples, 4, generator=g) - 0.5) * 2 * math.radians(60)
     p = torch.stack([pr * th.cos(), pr * th.sin(), pz], -1)
     keep = (x[:, None] - p).norm(dim=-1).min(-1).values > 0.25
-    x, p = x[keep], p[keep]
-    closest = torch.full((len(x),), float("inf"))
-    for step in range(400):
-        d = x[:, None] - p
-        grad = (d / (d * d).sum(-1, keepdim=True)).sum(1)
-        r = x[:, :2].norm(dim=-1, keepdim=True)
-        u = x[:, :2] / r
-        grad[:, :2] += u / (r - TOWER).clamp(min=1e-3) - u / (WALL - r).clamp(min=1e-3)
-        grad[:, 2] += 1 / x[:, 2].clamp(min=1e-3) - 1 / (HEIGHT - x[:, 2]).clamp(min=1e-3)
-        x = x + 2.4 * 0.016 * grad / grad.norm(dim=-1, keepdim=True)
-        r = x[:, :2].norm(dim=-1, keepdim=True)
-        x[:, :2] = x[:, :2] / r * r.clamp(TOWER + 1e-3, WALL - 1e-3)
-        x[:, 2] = x[:, 2].clamp(1e-3, HEIGHT - 1e-3)
-        if step >= 300:
-            closest = torch.minimum(closest, (x[:, None] - p).norm(dim=-1).min(-1).values)
-    return (closest < dc).float().mean().item()
+    return (_settle(x[keep], p[keep]) < dc).float().mean().item()
 
 
 if __name__ == "__main__":
+    import sys
     torch.set_num_threads(1)
     start = time.perf_counter()
+    out = Path(__file__).with_suffix(".json")
+    if sys.argv[1:] == ["--static-only"]:  # redo the static parts into the existing record (seconds)
+        record = json.loads(out.read_text())
+        record["static_settled_within_dc"] = {str(dc): settled_near_a_drone(dc) for dc in (0.198, 0.12)}
+        record["corner_cages_within_0.198"] = corner_pockets()
+        record["static_command"] = "OMP_NUM_THREADS=1 .venv/bin/python docs/results/central-tower-teams.py --static-only"
+        print(record["static_settled_within_dc"], *record["corner_cages_within_0.198"], sep="\n")
+        out.write_text(json.dumps(record, indent=1) + "\n")
+        sys.exit(0)
     rows = []
     teams = {"ring": ring_team, "gates": gates_team, "chase": ChasePolicy,
              "posts (6, 12)": lambda: WallPostsPolicy(gains=VelocityGains(6.0, 12.0))}
@@ -140,8 +177,10 @@ if __name__ == "__main__":
                 print(f"| {profile} | {name} | {dc} | {s['capture_rate']['mean']:.3f} |", flush=True)
     static = {str(dc): settled_near_a_drone(dc) for dc in (0.198, 0.12)}
     print("static: share of placements where the settled evader is within d_c of a drone:", static)
-    out = Path(__file__).with_suffix(".json")
-    out.write_text(json.dumps({"rows": rows, "static_settled_within_dc": static, "wall_s": time.perf_counter() - start,
+    cages = corner_pockets()
+    print("corner cages where it settles within 0.198 m of a drone:", *cages, sep="\n")
+    out.write_text(json.dumps({"rows": rows, "static_settled_within_dc": static, "corner_cages_within_0.198": cages,
+                               "wall_s": time.perf_counter() - start,
                                **run_metadata("cpu"),
                                "command": "OMP_NUM_THREADS=1 .venv/bin/python docs/results/central-tower-teams.py"},
                               indent=1) + "\n")
