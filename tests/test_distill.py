@@ -1,5 +1,7 @@
-"""The posts teacher (dualcl.policies.scripted.WallPostsPolicy) and `dualcl distill` (DAgger)."""
+"""The posts and cage teachers (dualcl.policies.scripted.WallPostsPolicy, CentralCagePolicy) and
+`dualcl distill` (DAgger)."""
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -10,10 +12,11 @@ from dualcl.env.task import TaskBatch
 from dualcl.eval.evaluate import evaluate
 from dualcl.eval.experiments import make_sampler
 from dualcl.policies.registry import SHIPPED_DIR, SHIPPED_POLICIES, resolve_policy
-from dualcl.policies.scripted import WallPostsPolicy
+from dualcl.policies.scripted import CentralCagePolicy, WallPostsPolicy
 from dualcl.sim.geometry import ARENA_RADIUS
 from dualcl.train.checkpoint import load_checkpoint, load_policy
-from dualcl.train.distill import CSV_NAME, DistillConfig, MixedTeacher, distill, open_layout
+from dualcl.train.distill import (CSV_NAME, DistillConfig, MixedTeacher, SharedSampler, central_tower_layout, distill,
+                                  open_layout)
 
 Z = 0.6
 SHIPPED = SHIPPED_DIR / SHIPPED_POLICIES["dualcl"]
@@ -119,3 +122,71 @@ def test_distill_writes_a_checkpoint_per_round_that_eval_and_init_from_read(tmp_
     assert load_policy(out)(observe([[0.5, 0, Z], [0, 0.5, Z], [-0.5, 0, Z], [0, -0.5, Z]], [0.3, 0.3, Z])).shape == (1, 4, 4)
     with pytest.raises(ValueError, match="already holds a checkpoint"):
         distill(cfg, out, progress=False)
+
+
+def test_cage_roles_two_gates_and_the_drone_nearer_the_corner_blocks():
+    # Evader at azimuth 0 (r 0.6, z 0.3: below mid-height, so the wall-floor corner). Drones at azimuths
+    # -30 and -60 deg (ccw angles to the evader 30 and 60 deg: they come counter-clockwise) and +40, +90
+    # deg (ccw angles 320, 270: clockwise). In each gate the one nearer the corner (r 0.9, z 0) blocks:
+    # -30 deg at (0.8, 0.2) against -60 deg at (0.5, 0.9); +40 deg at (0.5, 1.0) against +90 at (0.85, 0.1).
+    pol = lambda r, a, z: [r * math.cos(math.radians(a)), r * math.sin(math.radians(a)), z]  # noqa: E731
+    drones = [pol(0.8, -30, 0.2), pol(0.5, -60, 0.9), pol(0.5, 40, 1.0), pol(0.85, 90, 0.1)]
+    obs = observe(drones, pol(0.6, 0, 0.3), [(0.0, 0.0, 1.2)])
+    ccw, blocker, lead_by = CentralCagePolicy().roles(obs)
+    assert ccw[0].tolist() == [True, True, False, False]
+    assert blocker[0].tolist() == [True, False, False, True]
+    # the drone ahead in its gate leads its partner by the arc between them, measured at its own radius:
+    # -30 deg leads -60 deg by 30 deg at r 0.8; +40 deg leads +90 deg by 50 deg at r 0.5
+    assert lead_by[0].tolist() == pytest.approx([0.8 * math.radians(30), 0.0, 0.5 * math.radians(50), 0.0], abs=1e-4)
+
+
+def test_cage_rejects_a_bad_value():
+    for name in ("blocker_arc", "pusher_offset", "gain", "wait_arc"):
+        with pytest.raises(ValueError, match=f"{name} must be > 0, got -1"):
+            CentralCagePolicy(**{name: -1})
+
+
+def test_cage_catches_round_a_lone_central_tower_where_chase_and_posts_do_not():
+    # Measured (AMD EPYC, paper world, 1-Central Tower, d_c 0.198, v_e 2.4): cage 0.998 (0.002) over
+    # 3 x 500 episodes; chase 0.020, posts (6, 12) 0.035 (200 episodes, docs/results/central-tower-teams.json).
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    sampler = make_sampler("1-central-tower", catch_radius=0.198, evader_speed=2.4, config=cfg)
+    cage = evaluate(CentralCagePolicy(), sampler, episodes=60, seeds=(7,), config=cfg, progress=False)
+    chase = evaluate(resolve_policy("chase"), sampler, episodes=60, seeds=(7,), config=cfg, progress=False)
+    assert cage["summary"]["capture_rate"]["mean"] >= 0.9
+    assert chase["summary"]["capture_rate"]["mean"] <= 0.2
+
+
+def test_central_tower_layout_is_one_tall_cylinder_in_the_centre_alone():
+    drones = [[0.5, 0.2, Z], [0.0, 0.5, Z], [-0.2, 0.3, Z], [0.0, -0.5, Z]]
+    assert central_tower_layout(observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 1.2)])).all()
+    assert not central_tower_layout(observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 0.6)])).any()  # low: flown over
+    assert not central_tower_layout(observe([[0.2, -0.3, Z]] + drones[1:], [-0.3, 0.3, Z], [(0.6, 0.0, 1.2)])).any()
+    assert not central_tower_layout(observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 1.2), (-0.6, 0.0, 1.2)])).any()
+    assert not central_tower_layout(observe(drones, [0.6, 0.3, Z])).any()
+
+
+@pytest.mark.skipif(not (SHIPPED / "checkpoint.pt").exists(), reason="shipped DualCL policy missing")
+def test_mixed_teacher_takes_the_central_teacher_only_round_a_lone_central_tower():
+    source = load_policy(SHIPPED, deterministic=True)
+    teacher = MixedTeacher(WallPostsPolicy(), source.actor, central_teacher=CentralCagePolicy())
+    drones = [[0.5, 0.2, Z], [0.0, 0.5, Z], [-0.2, 0.3, Z], [0.0, -0.5, Z]]
+    central = observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 1.2)])
+    two = observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 1.2), (-0.6, 0.0, 1.2)])
+    empty = observe(drones, [0.6, 0.3, Z])
+    assert torch.equal(teacher(central), CentralCagePolicy()(central))
+    assert torch.equal(teacher(two), source(two))
+    assert torch.equal(teacher(empty), WallPostsPolicy()(empty))
+
+
+def test_shared_sampler_takes_its_share_from_the_extra_sampler():
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    base = make_sampler("training:0", catch_radius=0.198, config=cfg)
+    extra = make_sampler("1-central-tower", catch_radius=0.198, config=cfg)
+    tasks = SharedSampler(base, extra, 0.25).sample(40, torch.Generator().manual_seed(0))
+    active = tasks.obstacle_active.sum(-1)
+    assert active[:30].tolist() == [0] * 30 and active[30:].tolist() == [1] * 10
+    with pytest.raises(ValueError, match="central_share must be in \\[0, 1\\), got 1.5"):
+        distill(DistillConfig(source="dualcl", central_teacher="cage", central_share=1.5), Path("unused"))
+    with pytest.raises(ValueError, match="central_teacher 'nobody'"):
+        distill(DistillConfig(source="dualcl", central_teacher="nobody"), Path("unused"))

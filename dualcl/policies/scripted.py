@@ -1,4 +1,4 @@
-"""Simple built-in policies: hover, random, chase, posts. A policy maps observations [E, N, OBS_DIM] to
+"""Simple built-in policies: hover, random, chase, posts, cage. A policy maps observations [E, N, OBS_DIM] to
 CTBR actions [E, N, 4]; it sees only what a learned policy sees."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch
 from dualcl.env.pursuit import OBS_LAYOUT
 from dualcl.policies.control import VelocityController, VelocityGains
 from dualcl.sim.crazyflie import CrazyflieParams
-from dualcl.sim.geometry import ARENA_RADIUS, MAX_OBSTACLES
+from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES
 
 
 class HoverPolicy:
@@ -133,5 +133,82 @@ class WallPostsPolicy:
         return self.controller(obs, v)
 
 
-POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, "posts": WallPostsPolicy}
+class CentralCagePolicy:
+    """A strategy for a lone central tower, not learned (docs/results/dualcl.md, "The lone central
+    tower"): the arena is then an annulus round which the evader circulates; two gates of two drones
+    come round it from both sides and close on the evader, and in each gate the drone nearer the
+    corner the wall makes with the floor (evader below mid-height) or the ceiling (above) blocks at
+    the evader's radius and height, the other pushes from the diagonal away from that corner, so the
+    evader is caged against the corner between the two gates.
+
+    Roles from the state, the same for every drone (as WallPostsPolicy): the two drones with the
+    smallest counter-clockwise angle to the evader come counter-clockwise (gate A), the other two
+    clockwise (gate B). Targets: blockers at the evader's (r, z), ``blocker_arc`` m short of it along
+    the ring; pushers ``pusher_offset`` m from it along the corner diagonal, half that arc short of
+    it. Each drone flies along the ring to its target azimuth (the drone ahead in its gate waiting
+    for the other over ``wait_arc`` m) and to the target's radius and height, velocity = ``gain`` x
+    the error, at most 1 m/s. Measured, paper world, 1-Central Tower (grid spawns), v_e 2.4, AMD EPYC,
+    `dualcl eval --policy cage --profile paper --scenario 1-central-tower --catch-radius 0.198
+    --episodes 500 --seeds 0 1 2`: 0.998 (0.002), capture timestep 348.7; at d_c 0.12 0.136 (seed 0);
+    a low central cylinder (0.6 m, flown over) 0.041 (0.008). The prototype of this class
+    (/work/scratch, not kept), 200 episodes of seed 7 at d_c 0.198: 1.000 with gain 5, 0.945 (6),
+    0.055 (4), 0.04 (8), 0.065 with k_att 6 instead of 12: a narrow band; at d_c 0.12 at most 0.33
+    (pusher_offset 0.1).
+    """
+
+    def __init__(self, blocker_arc: float = 0.2, pusher_offset: float = 0.15, gain: float = 5.0,
+                 wait_arc: float = 0.2, gains: VelocityGains | None = None):
+        for name, value in (("blocker_arc", blocker_arc), ("pusher_offset", pusher_offset), ("gain", gain),
+                            ("wait_arc", wait_arc)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        self.blocker_arc, self.pusher_offset, self.gain, self.wait_arc = blocker_arc, pusher_offset, gain, wait_arc
+        self.controller = VelocityController(gains=gains or VelocityGains(k_vel=6.0, k_att=12.0))
+
+    def roles(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(counter-clockwise gate [E, N] bool, blocker [E, N] bool, arc still to go to the evader's
+        azimuth of the drone ahead of me in my gate minus mine [E, N], >= 0 when I lead)."""
+        E, N, _ = obs.shape
+        pos, e = obs[..., OBS_LAYOUT["pos"]], obs[..., OBS_LAYOUT["evader_pos"]]
+        team = torch.cat([pos[:, :, None], obs[..., OBS_LAYOUT["others_rel_pos"]].reshape(E, N, N - 1, 3)
+                          + pos[:, :, None]], 2)  # each drone's view of the team, itself first
+        ccw_angle = torch.remainder(torch.atan2(e[..., 1], e[..., 0])[..., None]
+                                    - torch.atan2(team[..., 1], team[..., 0]), 2 * math.pi)  # [E, N, N]
+        ccw = ccw_angle.argsort(-1).argsort(-1) < 2
+        same = ccw == ccw[..., :1]  # in my gate, me included
+        corner_z = torch.where(e[..., 2] < 0.5 * ARENA_HEIGHT, 0.0, ARENA_HEIGHT)[..., None]
+        corner_d = torch.hypot(team[..., :2].norm(dim=-1) - ARENA_RADIUS, team[..., 2] - corner_z)
+        blocker = ((corner_d < corner_d[..., :1]) & same).sum(-1) == 0  # nobody in my gate nearer the corner
+        approach = torch.where(ccw, ccw_angle, 2 * math.pi - ccw_angle)  # angle still to go, each its own way
+        partner = torch.where(same & (torch.arange(N, device=obs.device) > 0), approach,
+                              torch.full_like(approach, -1.0)).amax(-1)
+        lead_by = (partner - approach[..., 0]).clamp(min=0) * pos[..., :2].norm(dim=-1)
+        return ccw[..., 0], blocker, lead_by
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        ccw, blocker, lead_by = self.roles(obs)
+        pos, e = obs[..., OBS_LAYOUT["pos"]], obs[..., OBS_LAYOUT["evader_pos"]]
+        re, ze = e[..., :2].norm(dim=-1).clamp(0.35, 0.85), e[..., 2]
+        corner_z = torch.where(ze < 0.5 * ARENA_HEIGHT, 0.0, ARENA_HEIGHT)
+        dr, dz = re - ARENA_RADIUS, ze - corner_z  # the diagonal from the corner to the evader
+        n = torch.hypot(dr, dz).clamp(min=1e-6)
+        r_t = torch.where(blocker, re, re + self.pusher_offset * dr / n).clamp(0.38, 0.85)
+        z_t = torch.where(blocker, ze, ze + self.pusher_offset * dz / n).clamp(0.05, 1.15)
+        sign = torch.where(ccw, 1.0, -1.0)
+        arc_short = torch.where(blocker, self.blocker_arc, 0.5 * self.blocker_arc)
+        th_t = torch.atan2(e[..., 1], e[..., 0]) - sign * arc_short / re
+        th = torch.atan2(pos[..., 1], pos[..., 0])
+        togo = torch.remainder(sign * (th_t - th), 2 * math.pi)
+        togo = torch.where(togo > 1.9 * math.pi, torch.zeros_like(togo), togo)  # just past it: arrived
+        r = pos[..., :2].norm(dim=-1)
+        wait = (1 - lead_by / self.wait_arc).clamp(0, 1)
+        tangent = torch.stack([-th.sin(), th.cos()], -1) * sign[..., None]
+        radial = torch.stack([th.cos(), th.sin()], -1)
+        v = torch.cat([tangent * (wait * (self.gain * togo * r).clamp(max=1.0))[..., None]
+                       + radial * (self.gain * (r_t - r))[..., None], (self.gain * (z_t - pos[..., 2]))[..., None]], -1)
+        return self.controller(obs, v / v.norm(dim=-1, keepdim=True).clamp(min=1.0))  # at most 1 m/s
+
+
+POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, "posts": WallPostsPolicy,
+            "cage": CentralCagePolicy}
 

@@ -8,7 +8,9 @@ It is not part of the paper's method: a run warm-started from a distilled actor 
 demonstration", and its results pages say so.
 
 The teacher, per episode: the built-in ``teacher`` policy (default ``posts``,
-dualcl.policies.scripted.WallPostsPolicy) where the layout has no obstacle, and the source actor's own
+dualcl.policies.scripted.WallPostsPolicy) where the layout has no obstacle, the ``central_teacher``
+(e.g. ``cage``, CentralCagePolicy; none by default) where one tall cylinder stands alone in the centre
+(then a ``central_share`` of each round's episodes is played there), and the source actor's own
 mean action elsewhere (so the obstacle skill is a target too, not something to forget). DAgger (Ross
 et al. 2011): round 0 plays the teacher; every later round plays the student (its sampled actions),
 labels the states it visits with the teacher's actions, and adds them to the data; the student's mean
@@ -42,11 +44,13 @@ from dualcl.env.scenarios import TrainingTaskSampler
 from dualcl.eval.evaluate import evaluate, run_metadata
 from dualcl.eval.experiments import make_sampler
 from dualcl.policies.networks import TrainedPolicy
-from dualcl.sim.geometry import MAX_OBSTACLES
+from dualcl.sim.geometry import ARENA_HEIGHT, MAX_OBSTACLES
 from dualcl.train import checkpoint as ckpt
 
 CSV_NAME = "distill.csv"
-CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rate", "wall_s"]
+CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rate", "central_capture_rate", "wall_s"]
+#: the layout the central teacher takes: one tall cylinder in the centre cell and nothing else
+CENTRAL_SCENARIO = "1-central-tower"
 
 
 @dataclass
@@ -54,6 +58,11 @@ class DistillConfig:
     # defaults: the run kept in runs-kept/distill-posts-s0 (its README)
     source: str  # run folder / checkpoint of a trained MAPPO actor: the student's start and the obstacle teacher
     teacher: str = "posts"  # built-in policy that teaches the obstacle-free layouts
+    # built-in policy that teaches the layouts of one tall central cylinder alone (e.g. cage; None: the
+    # source's own actions there, as in the kept run), and the share of each round's episodes played
+    # in that layout (it is ~2.5 % of the training distribution, too few to learn from otherwise)
+    central_teacher: str | None = None
+    central_share: float = 0.25
     catch_radius: float = 0.198  # d_c of the tasks played (phase 19 of the paper schedule)
     evader_speed: float = 2.4
     rounds: int = 8  # DAgger rounds (round 0 plays the teacher)
@@ -82,6 +91,8 @@ class DistillConfig:
             raise ValueError(f"distill: evader_speed must be >= 0, got {self.evader_speed}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"distill: lr must be > 0, got {self.lr}")
+        if not 0 <= self.central_share < 1:
+            raise ValueError(f"distill: central_share must be in [0, 1), got {self.central_share}")
 
 
 def open_layout(obs: torch.Tensor) -> torch.Tensor:
@@ -90,15 +101,42 @@ def open_layout(obs: torch.Tensor) -> torch.Tensor:
     return slots[..., -1].sum(-1) == 0
 
 
-class MixedTeacher:
-    """``open_teacher`` in obstacle-free layouts, ``actor``'s mean action elsewhere."""
+def central_tower_layout(obs: torch.Tensor, tol: float = 0.05) -> torch.Tensor:
+    """[E, N] bool: the layout is one tall cylinder (reaching the ceiling) at the arena's centre and
+    nothing else (the slots hold each obstacle's position relative to the drone)."""
+    slots = obs[..., OBS_LAYOUT["obstacles"]].reshape(*obs.shape[:2], MAX_OBSTACLES, -1)
+    active = slots[..., -1] > 0.5
+    centre = (slots[..., :2] + obs[..., None, OBS_LAYOUT["pos"]][..., :2]).norm(dim=-1) < tol
+    tall = slots[..., 2] >= ARENA_HEIGHT - tol
+    return (active.sum(-1) == 1) & (active & centre & tall).any(-1)
 
-    def __init__(self, open_teacher, actor):
-        self.open_teacher, self.actor = open_teacher, actor
+
+class MixedTeacher:
+    """``open_teacher`` in obstacle-free layouts, ``central_teacher`` (if any) where one tall cylinder
+    stands alone in the centre, ``actor``'s mean action elsewhere."""
+
+    def __init__(self, open_teacher, actor, central_teacher=None):
+        self.open_teacher, self.actor, self.central_teacher = open_teacher, actor, central_teacher
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.where(open_layout(obs)[..., None], self.open_teacher(obs), self.actor.mean(obs).float())
+        out = torch.where(open_layout(obs)[..., None], self.open_teacher(obs), self.actor.mean(obs).float())
+        if self.central_teacher is not None:
+            out = torch.where(central_tower_layout(obs)[..., None], self.central_teacher(obs), out)
+        return out
+
+
+class SharedSampler:
+    """``share`` of each batch (rounded) from ``extra``, the rest from ``base``, in that order."""
+
+    def __init__(self, base, extra, share: float):
+        self.base, self.extra, self.share = base, extra, share
+
+    def sample(self, n: int, generator: torch.Generator):
+        from dualcl.env.task import TaskBatch
+        k = int(round(self.share * n))
+        parts = [self.base.sample(n - k, generator)] + ([self.extra.sample(k, generator)] if k else [])
+        return TaskBatch.cat(parts) if len(parts) > 1 else parts[0]
 
 
 def collect(student, teacher, sampler, envs: int, seed: int, config: EnvConfig, sample_every: int,
@@ -163,9 +201,10 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
     """Run the DAgger rounds; returns the rows of OUT/distill.csv."""
     cfg.check()
     from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy, shipped_path
-    if cfg.teacher not in BUILTIN_POLICIES:
-        raise ValueError(f"distill: teacher {cfg.teacher!r} is not a built-in policy "
-                         f"({', '.join(sorted(BUILTIN_POLICIES))})")
+    for name in ("teacher", "central_teacher"):
+        if getattr(cfg, name) is not None and getattr(cfg, name) not in BUILTIN_POLICIES:
+            raise ValueError(f"distill: {name} {getattr(cfg, name)!r} is not a built-in policy "
+                             f"({', '.join(sorted(BUILTIN_POLICIES))})")
     source = resolve_policy(cfg.source)  # FileNotFoundError / ValueError name a bad source
     if not isinstance(source, TrainedPolicy):
         raise ValueError(f"distill: source {cfg.source!r} is not a trained MAPPO actor")
@@ -178,9 +217,16 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
     torch.manual_seed(cfg.seed)
     world = WorldConfig(**(meta["config"].get("world") or {"profile": "paper"}))
     config = EnvConfig(world=world)
-    teacher = MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(source.actor).eval())
+    central = resolve_policy(cfg.central_teacher) if cfg.central_teacher else None
+    teacher = MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(source.actor).eval(), central)
     student = copy.deepcopy(source.actor)
     sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=config.world.layout_weighting)
+    if central is not None and cfg.central_share > 0:
+        sampler = SharedSampler(sampler, make_sampler(CENTRAL_SCENARIO, cfg.catch_radius, cfg.evader_speed,
+                                                      config=config), cfg.central_share)
+    evals = [("open_capture_rate", "training:0"), ("mixed_capture_rate", "training")]
+    if central is not None:
+        evals.append(("central_capture_rate", CENTRAL_SCENARIO))
     out.mkdir(parents=True, exist_ok=True)
     (out / "distill.json").write_text(json.dumps({"config": asdict(cfg), **run_metadata("cpu")}, indent=2) + "\n")
     rows, xs, ys, start = [], [], [], time.perf_counter()
@@ -194,26 +240,28 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
             ys.append(y)
             mse = fit(student, torch.cat(xs), torch.cat(ys), cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed + r)
             rates = {}
-            for key, scenario in (("open_capture_rate", "training:0"), ("mixed_capture_rate", "training")):
+            for key, scenario in evals:
                 policy = TrainedPolicy(copy.deepcopy(student), deterministic=False, seed=cfg.seed)
                 s = evaluate(policy, make_sampler(scenario, cfg.catch_radius, cfg.evader_speed, config=config),
                              episodes=cfg.eval_episodes, seeds=(cfg.seed + 7,), config=config, progress=False)
                 rates[key] = round(s["summary"]["capture_rate"]["mean"], 4)
-            row = {"round": r, "samples": sum(len(a) for a in xs), "mse": round(mse, 6), **rates,
-                   "wall_s": round(time.perf_counter() - start, 1)}
+            row = {"round": r, "samples": sum(len(a) for a in xs), "mse": round(mse, 6), "central_capture_rate": "",
+                   **rates, "wall_s": round(time.perf_counter() - start, 1)}
             save_student(out, student, tensors, meta, cfg, row)
             writer.writerow(row)
             f.flush()
             rows.append(row)
             tqdm.write(f"round {r}: {row['samples']:,} samples, mse {mse:.4f}, capture rate open arena "
-                       f"{rates['open_capture_rate']:.3f}, training distribution {rates['mixed_capture_rate']:.3f} "
+                       f"{rates['open_capture_rate']:.3f}, training distribution {rates['mixed_capture_rate']:.3f}"
+                       + (f", central tower {rates['central_capture_rate']:.3f}" if central is not None else "") + " "
                        f"(d_c {cfg.catch_radius}, v_e {cfg.evader_speed}; {row['wall_s']:.0f} s)")
     return rows
 
 
 def cmd_distill(args) -> int:
-    fields = {k: getattr(args, k) for k in ("teacher", "catch_radius", "evader_speed", "rounds", "envs", "epochs",
-                                            "lr", "eval_episodes", "seed") if getattr(args, k) is not None}
+    fields = {k: getattr(args, k) for k in ("teacher", "central_teacher", "central_share", "catch_radius",
+                                            "evader_speed", "rounds", "envs", "epochs", "lr", "eval_episodes", "seed")
+              if getattr(args, k) is not None}
     cfg = DistillConfig(source=args.source, **fields)
     rows = distill(cfg, Path(args.out), threads=args.threads, progress=not args.no_progress)
     print(json.dumps({"out": args.out, "last_round": rows[-1]}))
@@ -227,6 +275,10 @@ def register(subparsers) -> None:
     d.add_argument("--source", required=True, help="trained run folder / checkpoint, or dualcl (the shipped policy)")
     d.add_argument("--out", required=True, help="new folder for the distilled checkpoint and distill.csv")
     d.add_argument("--teacher", help="built-in policy for the obstacle-free layouts (default posts)")
+    d.add_argument("--central-teacher", help="built-in policy for one tall central cylinder alone (e.g. cage; "
+                   "default none: the source's own actions there)")
+    d.add_argument("--central-share", type=float, help="share of each round's episodes in that layout when a "
+                   "central teacher is given (default 0.25)")
     d.add_argument("--catch-radius", type=float, help="d_c of the tasks played (default 0.198)")
     d.add_argument("--evader-speed", type=float, help="v_e (default 2.4)")
     d.add_argument("--rounds", type=int, help="DAgger rounds (default 8)")
