@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
 .PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
-  dualcl-narrow dualcl-posts dualcl-posts-target
+  dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -186,6 +186,28 @@ dualcl-posts-target: setup
 	    --set final_eval_episodes=1000' >> $(POSTS_TARGET_RUN).log 2>&1 & \
 	fi
 	@echo "training $(POSTS_TARGET_RUN) in the background; log: $(POSTS_TARGET_RUN).log"
+
+# DualCL with two demonstrations (issue 9; not the paper's method): the shipped dualcl-posts policy
+# taught the scripted cage team's capture round a lone tall central tower too (`dualcl distill
+# --central-teacher cage`, a quarter of each round's episodes in that layout; ~40 min on 2 cores, kept
+# in runs-kept/distill-cage-s0), then PPO from phase 19 with dualcl-posts' two stages.
+CAGE_START := runs-kept/distill-cage-s0
+CAGE_RUN := runs/dualcl-cage-paper-s0
+dualcl-cage: setup
+	test -f $(CAGE_START)/checkpoint.pt || $(BIN)/dualcl distill --source docs/results/dualcl-posts-policy \
+	  --central-teacher cage --out $(CAGE_START) --envs 1024 --rounds 8 --epochs 3 --threads 2
+	test -e $(CAGE_RUN) || test ! -d runs-kept/dualcl-cage-paper-s0 || \
+	  { mkdir -p runs && cp -r runs-kept/dualcl-cage-paper-s0 runs/; }
+	mkdir -p runs; if [ -f $(CAGE_RUN)/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --resume $(CAGE_RUN) >> $(CAGE_RUN).log 2>&1 & \
+	else \
+	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(CAGE_START) \
+	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
+	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(CAGE_RUN) && \
+	    $(BIN)/dualcl train --resume $(CAGE_RUN) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
+	    --set final_eval_episodes=1000' >> $(CAGE_RUN).log 2>&1 & \
+	fi
+	@echo "training $(CAGE_RUN) in the background; log: $(CAGE_RUN).log"
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,
