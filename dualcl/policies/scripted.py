@@ -150,8 +150,8 @@ class CentralCagePolicy:
     the error, at most 1 m/s. Measured, paper world, 1-Central Tower (grid spawns), v_e 2.4, AMD EPYC,
     `dualcl eval --policy cage --profile paper --scenario 1-central-tower --catch-radius 0.198
     --episodes 500 --seeds 0 1 2`: 0.998 (0.002), capture timestep 348.7; at d_c 0.12 0.136 (seed 0);
-    a low central cylinder (0.6 m, flown over) 0.041 (0.008). The prototype of this class
-    (/work/scratch, not kept), 200 episodes of seed 7 at d_c 0.198: 1.000 with gain 5, 0.945 (6),
+    a low central cylinder (0.6 m, flown over) 0.041 (0.008). A scratch prototype of this class
+    (not kept), 200 episodes of seed 7 at d_c 0.198: 1.000 with gain 5, 0.945 (6),
     0.055 (4), 0.04 (8), 0.065 with k_att 6 instead of 12: a narrow band; at d_c 0.12 at most 0.33
     (pusher_offset 0.1).
     """
