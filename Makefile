@@ -140,6 +140,25 @@ dualcl-narrow: setup
 	fi
 	@echo "training $(NARROW_RUN) in the background; log: $(NARROW_RUN).log"
 
+# The two stages of the runs from a distilled start (dualcl-posts and the ones after it): critic alone
+# for 3.8 M frames (ppo.actor_lr_scale=0), then the actor at 0.25 x lr, fp32, lr 2e-4, in the background;
+# resumed when the run folder has a checkpoint (copied from runs-kept/ where runs/ lacks it).
+# $(1) run folder under runs/, $(2) the init_from start, $(3) the curriculum phase to start in.
+define two_stage_train
+	test -e $(1) || test ! -d runs-kept/$(notdir $(1)) || \
+	  { mkdir -p runs && cp -r runs-kept/$(notdir $(1)) runs/; }
+	mkdir -p runs; if [ -f $(1)/checkpoint.json ]; then \
+	  nohup $(BIN)/dualcl train --resume $(1) >> $(1).log 2>&1 & \
+	else \
+	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(2) \
+	    --set curriculum.start_phase=$(3) --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
+	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(1) && \
+	    $(BIN)/dualcl train --resume $(1) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
+	    --set final_eval_episodes=1000' >> $(1).log 2>&1 & \
+	fi
+	@echo "training $(1) in the background; log: $(1).log"
+endef
+
 # DualCL with a demonstration (issue 9; not the paper's method): the shipped DualCL policy, which never
 # learned to catch in the open arena, taught the scripted posts team's open-arena skill by DAgger
 # (`dualcl distill`, dualcl/train/distill.py; its own actions stay the target where there are
@@ -154,18 +173,7 @@ POSTS_RUN := runs/dualcl-posts-paper-s0
 dualcl-posts: setup
 	test -f $(POSTS_START)/checkpoint.pt || $(BIN)/dualcl distill --source dualcl --out $(POSTS_START) \
 	  --envs 1024 --rounds 8 --epochs 3 --threads 2
-	test -e $(POSTS_RUN) || test ! -d runs-kept/dualcl-posts-paper-s0 || \
-	  { mkdir -p runs && cp -r runs-kept/dualcl-posts-paper-s0 runs/; }
-	mkdir -p runs; if [ -f $(POSTS_RUN)/checkpoint.json ]; then \
-	  nohup $(BIN)/dualcl train --resume $(POSTS_RUN) >> $(POSTS_RUN).log 2>&1 & \
-	else \
-	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(POSTS_START) \
-	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
-	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(POSTS_RUN) && \
-	    $(BIN)/dualcl train --resume $(POSTS_RUN) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
-	    --set final_eval_episodes=1000' >> $(POSTS_RUN).log 2>&1 & \
-	fi
-	@echo "training $(POSTS_RUN) in the background; log: $(POSTS_RUN).log"
+	$(call two_stage_train,$(POSTS_RUN),$(POSTS_START),19)
 
 # The same, moved to the target phase by hand (issue 9; not the paper's method either): phase 19's judge
 # (0.98 at d_c 0.198) is out of reach while the lone central tower, ~5 % of the tasks, is caught by no
@@ -174,18 +182,7 @@ dualcl-posts: setup
 # trains there with the same two stages (critic alone for 3.8 M frames, then the actor at 0.25 x lr).
 POSTS_TARGET_RUN := runs/dualcl-posts-target-paper-s0
 dualcl-posts-target: setup
-	test -e $(POSTS_TARGET_RUN) || test ! -d runs-kept/dualcl-posts-target-paper-s0 || \
-	  { mkdir -p runs && cp -r runs-kept/dualcl-posts-target-paper-s0 runs/; }
-	mkdir -p runs; if [ -f $(POSTS_TARGET_RUN)/checkpoint.json ]; then \
-	  nohup $(BIN)/dualcl train --resume $(POSTS_TARGET_RUN) >> $(POSTS_TARGET_RUN).log 2>&1 & \
-	else \
-	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=docs/results/dualcl-posts-policy \
-	    --set curriculum.start_phase=20 --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
-	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(POSTS_TARGET_RUN) && \
-	    $(BIN)/dualcl train --resume $(POSTS_TARGET_RUN) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
-	    --set final_eval_episodes=1000' >> $(POSTS_TARGET_RUN).log 2>&1 & \
-	fi
-	@echo "training $(POSTS_TARGET_RUN) in the background; log: $(POSTS_TARGET_RUN).log"
+	$(call two_stage_train,$(POSTS_TARGET_RUN),docs/results/dualcl-posts-policy,20)
 
 # DualCL with two demonstrations (issue 9; not the paper's method): the shipped dualcl-posts policy
 # taught the scripted cage team's capture round a lone tall central tower too (`dualcl distill
@@ -196,18 +193,7 @@ CAGE_RUN := runs/dualcl-cage-paper-s0
 dualcl-cage: setup
 	test -f $(CAGE_START)/checkpoint.pt || $(BIN)/dualcl distill --source docs/results/dualcl-posts-policy \
 	  --central-teacher cage --out $(CAGE_START) --envs 1024 --rounds 8 --epochs 3 --threads 2
-	test -e $(CAGE_RUN) || test ! -d runs-kept/dualcl-cage-paper-s0 || \
-	  { mkdir -p runs && cp -r runs-kept/dualcl-cage-paper-s0 runs/; }
-	mkdir -p runs; if [ -f $(CAGE_RUN)/checkpoint.json ]; then \
-	  nohup $(BIN)/dualcl train --resume $(CAGE_RUN) >> $(CAGE_RUN).log 2>&1 & \
-	else \
-	  nohup sh -c '$(BIN)/dualcl train --config configs/dualcl-paper-world.yaml --set init_from=$(CAGE_START) \
-	    --set curriculum.start_phase=19 --set ppo.lr=0.0002 --set auto_precision=false --set ppo.actor_lr_scale=0 \
-	    --frames 3801088 --set final_eval_episodes=0 --run-dir $(CAGE_RUN) && \
-	    $(BIN)/dualcl train --resume $(CAGE_RUN) --set ppo.actor_lr_scale=0.25 --frames 600000000 \
-	    --set final_eval_episodes=1000' >> $(CAGE_RUN).log 2>&1 & \
-	fi
-	@echo "training $(CAGE_RUN) in the background; log: $(CAGE_RUN).log"
+	$(call two_stage_train,$(CAGE_RUN),$(CAGE_START),19)
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,
