@@ -41,6 +41,7 @@ from tqdm import tqdm
 from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
+from dualcl.env.task import TaskBatch
 from dualcl.eval.evaluate import evaluate, run_metadata
 from dualcl.eval.experiments import make_sampler
 from dualcl.policies.networks import TrainedPolicy
@@ -133,7 +134,6 @@ class SharedSampler:
         self.base, self.extra, self.share = base, extra, share
 
     def sample(self, n: int, generator: torch.Generator):
-        from dualcl.env.task import TaskBatch
         k = int(round(self.share * n))
         parts = [self.base.sample(n - k, generator)] + ([self.extra.sample(k, generator)] if k else [])
         return TaskBatch.cat(parts) if len(parts) > 1 else parts[0]
