@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
 .PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
-  dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage
+  dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage dualcl-assigned
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -194,6 +194,17 @@ dualcl-cage: setup
 	test -f $(CAGE_START)/checkpoint.pt || $(BIN)/dualcl distill --source docs/results/dualcl-posts-policy \
 	  --central-teacher cage --out $(CAGE_START) --envs 1024 --rounds 8 --epochs 3 --threads 2
 	$(call two_stage_train,$(CAGE_RUN),$(CAGE_START),19)
+
+# DualCL with two demonstrations, the posts' roles fixed (issue 9; not the paper's method): the
+# dualcl-cage run (kept at 9.4 M frames) taught by DAgger from `posts-assigned` (the posts go to the three
+# drones nearest them, the fourth chases: 0.97 in the open arena at d_c 0.198 where `posts` catches
+# 0.865) and the cage round the lone central tower, then PPO from phase 19 with the same two stages.
+ASSIGNED_START := runs-kept/distill-assigned-s0
+ASSIGNED_RUN := runs/dualcl-assigned-paper-s0
+dualcl-assigned: setup
+	test -f $(ASSIGNED_START)/checkpoint.pt || $(BIN)/dualcl distill --source runs-kept/dualcl-cage-paper-s0 \
+	  --teacher posts-assigned --central-teacher cage --out $(ASSIGNED_START) --envs 1024 --rounds 8 --epochs 3 --threads 2
+	$(call two_stage_train,$(ASSIGNED_RUN),$(ASSIGNED_START),19)
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,

@@ -56,6 +56,36 @@ def test_posts_policy_flies_to_its_post_and_the_chaser_to_the_evader():
     assert len(held) == 3
 
 
+def test_assigned_posts_keep_their_holders_when_the_evader_comes_near_one():
+    # Drones 0, 1, 3 on posts 0, 1, 2; drone 2 off every post at the centre. The evader is 0.1 m from
+    # drone 0 (on post 0): "nearest" makes drone 0 the chaser (its post is left open), "unassigned"
+    # keeps drone 0 on post 0 and sends drone 2, the one no post goes to, after the evader.
+    ring = ARENA_RADIUS - 0.25
+    post = [(ring * math.cos(math.radians(a)), ring * math.sin(math.radians(a))) for a in (0, 100, 200)]
+    drones = [[post[0][0], post[0][1], Z], [post[1][0], post[1][1], Z], [0.0, 0.05, Z], [post[2][0], post[2][1], Z]]
+    obs = observe(drones, [post[0][0] - 0.1, post[0][1], Z])
+    assert WallPostsPolicy(chaser="nearest").roles(obs)[0][0].tolist() == [True, False, False, False]
+    is_chaser, target = WallPostsPolicy(chaser="unassigned").roles(obs)
+    assert is_chaser[0].tolist() == [False, False, True, False]
+    for drone, k in ((0, 0), (1, 1), (3, 2)):
+        assert target[0, drone].tolist() == pytest.approx(list(post[k]), abs=1e-5)
+    assert resolve_policy("posts-assigned").chaser_rule == "unassigned"
+    with pytest.raises(ValueError, match="'closest'"):
+        WallPostsPolicy(chaser="closest")
+
+
+def test_assigned_posts_catch_more_at_the_target_than_the_nearest_chaser_rule():
+    # Measured (AMD EPYC, paper world, obstacle-free training layouts, d_c 0.12, v_e 2.4, seed 7):
+    # "unassigned" 0.73 / "nearest" 0.28 over these 100 episodes (0.715 / 0.335 over 200); the
+    # bounds are ~4 std (binomial, n = 100) from each.
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    sampler = make_sampler("training:0", catch_radius=0.12, evader_speed=2.4, config=cfg)
+    rate = {rule: evaluate(WallPostsPolicy(chaser=rule), sampler, episodes=100, seeds=(7,), config=cfg,
+                           progress=False)["summary"]["capture_rate"]["mean"] for rule in ("nearest", "unassigned")}
+    assert rate["unassigned"] >= 0.55
+    assert rate["nearest"] <= 0.5
+
+
 def test_posts_rejects_a_bad_geometry():
     with pytest.raises(ValueError, match="wall_gap"):
         WallPostsPolicy(wall_gap=-0.1)

@@ -2,6 +2,7 @@
 CTBR actions [E, N, 4]; it sees only what a learned policy sees."""
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -84,8 +85,14 @@ class WallPostsPolicy:
     catchable here"; the teacher of ``dualcl distill``).
 
     The roles come from the state, the same for every drone, so one shared actor can imitate it (no
-    drone index in the observation): the chaser is the drone nearest the evader, and the other three
-    take the posts in the order that makes their summed distance to them smallest. Each drone works the
+    drone index in the observation). ``chaser="nearest"`` (the default, the teacher of the kept
+    distillations): the chaser is the drone nearest the evader, and the other three take the posts in
+    the order that makes their summed distance to them smallest. ``chaser="unassigned"`` (built-in
+    ``posts-assigned``): the three posts go to the three of the four drones that make the summed
+    distance smallest and the fourth chases, so a post holder stays on its post when the evader comes
+    near it (with "nearest" it turns chaser and leaves its post open, and the old chaser has to cross
+    the arena to fill it). Measured, same setting as below, default gains: "unassigned" 0.97 at d_c
+    0.198 and 0.715 at 0.12 ("nearest" 0.865 and 0.335; with (6, 12) 0.985 and 0.49). Each drone works the
     assignment out from its own observation (own position, the others' relative positions, the
     evader's position) and flies its own part. ``gains``: the velocity loop's; the default (k_vel 6,
     k_att 6) is softer in attitude than VelocityController's (6, 12), which a network imitates badly:
@@ -96,7 +103,14 @@ class WallPostsPolicy:
 
     PERMUTATIONS = torch.tensor(list(itertools.permutations(range(3))))  # the 6 orders of 3 posts
 
-    def __init__(self, spacing_deg: float = 100.0, wall_gap: float = 0.25, gains: VelocityGains | None = None):
+    CHASER_RULES = ("nearest", "unassigned")
+    MAPS = torch.tensor(list(itertools.permutations(range(4), 3)))  # the 24 ways to give 3 posts to 3 of 4 drones
+
+    def __init__(self, spacing_deg: float = 100.0, wall_gap: float = 0.25, gains: VelocityGains | None = None,
+                 chaser: str = "nearest"):
+        if chaser not in self.CHASER_RULES:
+            raise ValueError(f"chaser must be one of {self.CHASER_RULES}, got {chaser!r}")
+        self.chaser_rule = chaser
         if not 0 < wall_gap < ARENA_RADIUS:
             raise ValueError(f"wall_gap must be in (0, {ARENA_RADIUS}) m, got {wall_gap}")
         if not 0 < spacing_deg <= 180:
@@ -112,11 +126,20 @@ class WallPostsPolicy:
         pos = obs[..., OBS_LAYOUT["pos"]]
         others = obs[..., OBS_LAYOUT["others_rel_pos"]].reshape(E, N, N - 1, 3) + pos[:, :, None]
         team = torch.cat([pos[:, :, None], others], 2)  # each drone's view of the team, itself first
+        posts = self.posts.to(obs.device)
+        if self.chaser_rule == "unassigned":
+            if N != 4:
+                raise ValueError(f"posts with chaser='unassigned' needs 4 drones, got {N}")
+            maps = self.MAPS.to(obs.device)  # [24, 3]: the drone (in my view) of each post
+            d = (team[..., None, :2] - posts).norm(dim=-1)  # [E, N, 4 drones, 3 posts]
+            best = maps[d[:, :, maps, torch.arange(3, device=obs.device)].sum(-1).argmin(-1)]  # [E, N, 3]
+            mine = best == 0
+            return ~mine.any(-1), posts[mine.long().argmax(-1)]
         chaser = (team - obs[..., None, OBS_LAYOUT["evader_pos"]]).norm(dim=-1).argmin(-1)  # [E, N], 0 = me
         view = torch.arange(N, device=obs.device).expand(E, N, N)
         rest = view[view != chaser[..., None]].reshape(E, N, N - 1)  # the three post holders, in view order
         rest_xy = torch.gather(team[..., :2], 2, rest[..., None].expand(-1, -1, -1, 2))  # [E, N, 3, 2]
-        posts, perms = self.posts.to(obs.device), self.PERMUTATIONS.to(obs.device)
+        perms = self.PERMUTATIONS.to(obs.device)
         cost = (rest_xy[:, :, None] - posts[perms][None, None]).norm(dim=-1).sum(-1)  # [E, N, 6]
         order = perms[cost.argmin(-1)]  # [E, N, 3]: post of each holder
         mine = (rest == 0).long()  # which holder am I (none for the chaser)
@@ -210,5 +233,5 @@ class CentralCagePolicy:
 
 
 POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, "posts": WallPostsPolicy,
-            "cage": CentralCagePolicy}
+            "posts-assigned": functools.partial(WallPostsPolicy, chaser="unassigned"), "cage": CentralCagePolicy}
 
