@@ -198,7 +198,7 @@ dualcl-cage: setup
 # DualCL with two demonstrations, the posts' roles fixed (issue 9; not the paper's method): the
 # dualcl-cage run (kept at 9.4 M frames) taught by DAgger from `posts-assigned` (the posts go to the three
 # drones nearest them, the fourth chases: 0.97 in the open arena at d_c 0.198 where `posts` catches
-# 0.865) and the cage round the lone central tower, then PPO from phase 19 with the same two stages.
+# 0.89) and the cage round the lone central tower, then PPO from phase 19 with the same two stages.
 ASSIGNED_START := runs-kept/distill-assigned-s0
 ASSIGNED_RUN := runs/dualcl-assigned-paper-s0
 dualcl-assigned: setup

@@ -92,13 +92,13 @@ class WallPostsPolicy:
     distance smallest and the fourth chases, so a post holder stays on its post when the evader comes
     near it (with "nearest" it turns chaser and leaves its post open, and the old chaser has to cross
     the arena to fill it). Measured, same setting as below, default gains: "unassigned" 0.97 at d_c
-    0.198 and 0.715 at 0.12 ("nearest" 0.865 and 0.335; with (6, 12) 0.985 and 0.49). Each drone works the
+    0.198 and 0.715 at 0.12 ("nearest" 0.89 and 0.335; with (6, 12) 0.985 and 0.49). Each drone works the
     assignment out from its own observation (own position, the others' relative positions, the
     evader's position) and flies its own part. ``gains``: the velocity loop's; the default (k_vel 6,
     k_att 6) is softer in attitude than VelocityController's (6, 12), which a network imitates badly:
     measured in the paper world, obstacle-free training layouts, d_c 0.198, v_e 2.4, 200 episodes, seed 7,
     AMD EPYC:
-    (6, 12) 0.94, (6, 6) 0.865, (4, 6) 0.065 (the posts need the fast velocity loop).
+    (6, 12) 0.94, (6, 6) 0.865-0.89, (4, 6) 0.065 (the posts need the fast velocity loop).
     """
 
     PERMUTATIONS = torch.tensor(list(itertools.permutations(range(3))))  # the 6 orders of 3 posts

@@ -8,7 +8,8 @@ It is not part of the paper's method: a run warm-started from a distilled actor 
 demonstration", and its results pages say so.
 
 The teacher, per episode: the built-in ``teacher`` policy (default ``posts``,
-dualcl.policies.scripted.WallPostsPolicy) where the layout has no obstacle, the ``central_teacher``
+dualcl.policies.scripted.WallPostsPolicy, the kept runs' teacher; ``posts-assigned``, its roles kept
+stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198) where the layout has no obstacle, the ``central_teacher``
 (e.g. ``cage``, CentralCagePolicy; none by default) where one tall cylinder stands alone in the centre
 (then a ``central_share`` of each round's episodes is played there), and the source actor's own
 mean action elsewhere (so the obstacle skill is a target too, not something to forget). DAgger (Ross
@@ -274,7 +275,8 @@ def register(subparsers) -> None:
         description=__doc__.split("\n\n")[0] + " Then: dualcl train --config ... --set init_from=OUT.")
     d.add_argument("--source", required=True, help="trained run folder / checkpoint, or dualcl (the shipped policy)")
     d.add_argument("--out", required=True, help="new folder for the distilled checkpoint and distill.csv")
-    d.add_argument("--teacher", help="built-in policy for the obstacle-free layouts (default posts)")
+    d.add_argument("--teacher", help="built-in policy for the obstacle-free layouts (default posts; "
+                   "posts-assigned catches more)")
     d.add_argument("--central-teacher", help="built-in policy for one tall central cylinder alone (e.g. cage; "
                    "default none: the source's own actions there)")
     d.add_argument("--central-share", type=float, help="share of each round's episodes in that layout when a "
