@@ -15,8 +15,8 @@ from dualcl.policies.registry import SHIPPED_DIR, SHIPPED_POLICIES, resolve_poli
 from dualcl.policies.scripted import CentralCagePolicy, WallPostsPolicy
 from dualcl.sim.geometry import ARENA_RADIUS
 from dualcl.train.checkpoint import load_checkpoint, load_policy
-from dualcl.train.distill import (CSV_NAME, DistillConfig, MixedTeacher, SharedSampler, central_tower_layout, distill,
-                                  open_layout)
+from dualcl.train.distill import (CSV_NAME, DistillConfig, MixedTeacher, SharedSampler, build_sampler, build_teacher,
+                                  central_tower_layout, distill, open_layout)
 
 Z = 0.6
 SHIPPED = SHIPPED_DIR / SHIPPED_POLICIES["dualcl"]
@@ -220,3 +220,31 @@ def test_shared_sampler_takes_its_share_from_the_extra_sampler():
         distill(DistillConfig(source="dualcl", central_teacher="cage", central_share=1.5), Path("unused"))
     with pytest.raises(ValueError, match="central_teacher 'nobody'"):
         distill(DistillConfig(source="dualcl", central_teacher="nobody"), Path("unused"))
+
+
+def test_extra_radius_share_plays_part_of_the_training_tasks_at_the_second_radius():
+    # 40 tasks, central share 0.25 (10 in 1-Central Tower at d_c 0.198, last), the other 30 from the
+    # training distribution with half of them (15) at the extra d_c 0.12, after the 15 at 0.198
+    cfg = DistillConfig(source="dualcl", central_teacher="cage", extra_catch_radius=0.12)
+    tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(40, torch.Generator().manual_seed(0))
+    assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 15 + [0.12] * 15 + [0.198] * 10)
+    assert tasks.obstacle_active[30:].sum(-1).tolist() == [1] * 10
+    with pytest.raises(ValueError, match="extra_catch_radius .* got -0.12"):
+        distill(DistillConfig(source="dualcl", extra_catch_radius=-0.12), Path("unused"))
+    with pytest.raises(ValueError, match="extra_radius_share must be in \\[0, 1\\], got 2"):
+        distill(DistillConfig(source="dualcl", extra_radius_share=2), Path("unused"))
+
+
+@pytest.mark.skipif(not all((SHIPPED_DIR / SHIPPED_POLICIES[n] / "checkpoint.pt").exists() for n in ("dualcl", "dualcl-posts")),
+                    reason="shipped policies missing")
+def test_obstacle_source_labels_the_layouts_with_obstacles():
+    drones = [[0.5, 0.2, Z], [0.0, 0.5, Z], [-0.2, 0.3, Z], [0.0, -0.5, Z]]
+    two = observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 1.2), (-0.6, 0.0, 1.2)])
+    empty = observe(drones, [0.6, 0.3, Z])
+    source, other = resolve_policy("dualcl"), resolve_policy("dualcl-posts")
+    teacher = build_teacher(DistillConfig(source="dualcl", teacher="posts-assigned", obstacle_source="dualcl-posts"), source)
+    assert torch.equal(teacher(two), other.actor.mean(two).float())
+    assert not torch.equal(teacher(two), source.actor.mean(two).float())
+    assert torch.equal(teacher(empty), WallPostsPolicy(chaser="unassigned")(empty))
+    with pytest.raises(ValueError, match="obstacle_source 'chase' is not a trained MAPPO actor"):
+        build_teacher(DistillConfig(source="dualcl", obstacle_source="chase"), source)

@@ -50,7 +50,8 @@ from dualcl.sim.geometry import ARENA_HEIGHT, MAX_OBSTACLES
 from dualcl.train import checkpoint as ckpt
 
 CSV_NAME = "distill.csv"
-CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rate", "central_capture_rate", "wall_s"]
+CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rate", "central_capture_rate",
+              "extra_radius_capture_rate", "wall_s"]
 #: the layout the central teacher takes: one tall cylinder in the centre cell and nothing else
 CENTRAL_SCENARIO = "1-central-tower"
 
@@ -65,6 +66,15 @@ class DistillConfig:
     # in that layout (it is ~2.5 % of the training distribution, too few to learn from otherwise)
     central_teacher: str | None = None
     central_share: float = 0.25
+    # the trained actor whose mean action labels the layouts with obstacles (None: the source). A
+    # distillation from a distilled student can so keep an earlier policy's obstacle skill as the target
+    obstacle_source: str | None = None
+    # a second d_c for a share of the training-distribution episodes (None: all at catch_radius). The
+    # observation holds no d_c, so the states of the longer episodes at a smaller d_c (the target's) are
+    # unlabelled unless they are played: distilled at 0.198 alone, 5-Central Tower at the target fell
+    # 0.88 -> 0.64 (docs/results/dualcl.md, "The posts' roles kept stable")
+    extra_catch_radius: float | None = None
+    extra_radius_share: float = 0.5
     catch_radius: float = 0.198  # d_c of the tasks played (phase 19 of the paper schedule)
     evader_speed: float = 2.4
     rounds: int = 8  # DAgger rounds (round 0 plays the teacher)
@@ -95,6 +105,10 @@ class DistillConfig:
             raise ValueError(f"distill: lr must be > 0, got {self.lr}")
         if not 0 <= self.central_share < 1:
             raise ValueError(f"distill: central_share must be in [0, 1), got {self.central_share}")
+        if self.extra_catch_radius is not None and not (self.extra_catch_radius > 0 and math.isfinite(self.extra_catch_radius)):
+            raise ValueError(f"distill: extra_catch_radius must be a positive number of metres, got {self.extra_catch_radius}")
+        if not 0 <= self.extra_radius_share <= 1:
+            raise ValueError(f"distill: extra_radius_share must be in [0, 1], got {self.extra_radius_share}")
 
 
 def open_layout(obs: torch.Tensor) -> torch.Tensor:
@@ -198,6 +212,31 @@ def save_student(out: Path, student, tensors: dict, meta: dict, cfg: DistillConf
     ckpt.save_checkpoint(out, {**tensors, "learner": learner}, meta)
 
 
+def build_teacher(cfg: DistillConfig, source: TrainedPolicy) -> MixedTeacher:
+    """The round's labeller: cfg.teacher in the open arena, cfg.central_teacher round a lone central
+    tower, the obstacle source's (default: the source's) mean action elsewhere."""
+    from dualcl.policies.registry import resolve_policy
+    central = resolve_policy(cfg.central_teacher) if cfg.central_teacher else None
+    obstacle_source = resolve_policy(cfg.obstacle_source) if cfg.obstacle_source else source
+    if not isinstance(obstacle_source, TrainedPolicy):
+        raise ValueError(f"distill: obstacle_source {cfg.obstacle_source!r} is not a trained MAPPO actor")
+    return MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(obstacle_source.actor).eval(), central)
+
+
+def build_sampler(cfg: DistillConfig, config: EnvConfig):
+    """The rounds' tasks: the training distribution at catch_radius (an extra_radius_share of it at
+    extra_catch_radius, when given), then a central_share in 1-Central Tower when a central teacher is given."""
+    weighting = config.world.layout_weighting
+    sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=weighting)
+    if cfg.extra_catch_radius is not None and cfg.extra_radius_share > 0:
+        sampler = SharedSampler(sampler, TrainingTaskSampler(cfg.extra_catch_radius, cfg.evader_speed,
+                                                             layout_weighting=weighting), cfg.extra_radius_share)
+    if cfg.central_teacher is not None and cfg.central_share > 0:
+        sampler = SharedSampler(sampler, make_sampler(CENTRAL_SCENARIO, cfg.catch_radius, cfg.evader_speed,
+                                                      config=config), cfg.central_share)
+    return sampler
+
+
 def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress: bool = True) -> list[dict]:
     """Run the DAgger rounds; returns the rows of OUT/distill.csv."""
     cfg.check()
@@ -218,16 +257,15 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
     torch.manual_seed(cfg.seed)
     world = WorldConfig(**(meta["config"].get("world") or {"profile": "paper"}))
     config = EnvConfig(world=world)
-    central = resolve_policy(cfg.central_teacher) if cfg.central_teacher else None
-    teacher = MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(source.actor).eval(), central)
+    teacher = build_teacher(cfg, source)
+    central = teacher.central_teacher
     student = copy.deepcopy(source.actor)
-    sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=config.world.layout_weighting)
-    if central is not None and cfg.central_share > 0:
-        sampler = SharedSampler(sampler, make_sampler(CENTRAL_SCENARIO, cfg.catch_radius, cfg.evader_speed,
-                                                      config=config), cfg.central_share)
-    evals = [("open_capture_rate", "training:0"), ("mixed_capture_rate", "training")]
+    sampler = build_sampler(cfg, config)
+    evals = [("open_capture_rate", "training:0", cfg.catch_radius), ("mixed_capture_rate", "training", cfg.catch_radius)]
     if central is not None:
-        evals.append(("central_capture_rate", CENTRAL_SCENARIO))
+        evals.append(("central_capture_rate", CENTRAL_SCENARIO, cfg.catch_radius))
+    if cfg.extra_catch_radius is not None:
+        evals.append(("extra_radius_capture_rate", "training", cfg.extra_catch_radius))
     out.mkdir(parents=True, exist_ok=True)
     (out / "distill.json").write_text(json.dumps({"config": asdict(cfg), **run_metadata("cpu")}, indent=2) + "\n")
     rows, xs, ys, start = [], [], [], time.perf_counter()
@@ -241,26 +279,29 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
             ys.append(y)
             mse = fit(student, torch.cat(xs), torch.cat(ys), cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed + r)
             rates = {}
-            for key, scenario in evals:
+            for key, scenario, radius in evals:
                 policy = TrainedPolicy(copy.deepcopy(student), deterministic=False, seed=cfg.seed)
-                s = evaluate(policy, make_sampler(scenario, cfg.catch_radius, cfg.evader_speed, config=config),
+                s = evaluate(policy, make_sampler(scenario, radius, cfg.evader_speed, config=config),
                              episodes=cfg.eval_episodes, seeds=(cfg.seed + 7,), config=config, progress=False)
                 rates[key] = round(s["summary"]["capture_rate"]["mean"], 4)
             row = {"round": r, "samples": sum(len(a) for a in xs), "mse": round(mse, 6), "central_capture_rate": "",
-                   **rates, "wall_s": round(time.perf_counter() - start, 1)}
+                   "extra_radius_capture_rate": "", **rates, "wall_s": round(time.perf_counter() - start, 1)}
             save_student(out, student, tensors, meta, cfg, row)
             writer.writerow(row)
             f.flush()
             rows.append(row)
             tqdm.write(f"round {r}: {row['samples']:,} samples, mse {mse:.4f}, capture rate open arena "
                        f"{rates['open_capture_rate']:.3f}, training distribution {rates['mixed_capture_rate']:.3f}"
-                       + (f", central tower {rates['central_capture_rate']:.3f}" if central is not None else "") + " "
+                       + (f", central tower {rates['central_capture_rate']:.3f}" if central is not None else "")
+                       + (f", training distribution at d_c {cfg.extra_catch_radius} {rates['extra_radius_capture_rate']:.3f}"
+                          if cfg.extra_catch_radius is not None else "") + " "
                        f"(d_c {cfg.catch_radius}, v_e {cfg.evader_speed}; {row['wall_s']:.0f} s)")
     return rows
 
 
 def cmd_distill(args) -> int:
-    fields = {k: getattr(args, k) for k in ("teacher", "central_teacher", "central_share", "catch_radius",
+    fields = {k: getattr(args, k) for k in ("teacher", "central_teacher", "central_share", "obstacle_source",
+                                            "extra_catch_radius", "extra_radius_share", "catch_radius",
                                             "evader_speed", "rounds", "envs", "epochs", "lr", "eval_episodes", "seed")
               if getattr(args, k) is not None}
     cfg = DistillConfig(source=args.source, **fields)
@@ -281,6 +322,11 @@ def register(subparsers) -> None:
                    "default none: the source's own actions there)")
     d.add_argument("--central-share", type=float, help="share of each round's episodes in that layout when a "
                    "central teacher is given (default 0.25)")
+    d.add_argument("--obstacle-source", help="trained run folder / checkpoint (or shipped name) whose mean action "
+                   "labels the layouts with obstacles (default: the source)")
+    d.add_argument("--extra-catch-radius", type=float, help="a second d_c for a share of the training-distribution "
+                   "episodes, e.g. the target's 0.12 (default none)")
+    d.add_argument("--extra-radius-share", type=float, help="that share (default 0.5)")
     d.add_argument("--catch-radius", type=float, help="d_c of the tasks played (default 0.198)")
     d.add_argument("--evader-speed", type=float, help="v_e (default 2.4)")
     d.add_argument("--rounds", type=int, help="DAgger rounds (default 8)")
