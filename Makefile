@@ -195,15 +195,22 @@ dualcl-cage: setup
 	  --central-teacher cage --out $(CAGE_START) --envs 1024 --rounds 8 --epochs 3 --threads 2
 	$(call two_stage_train,$(CAGE_RUN),$(CAGE_START),19)
 
-# DualCL with two demonstrations, the posts' roles fixed (issue 9; not the paper's method): the
+# DualCL with two demonstrations, the posts' roles kept stable (issue 9; not the paper's method): the
 # dualcl-cage run (kept at 9.4 M frames) taught by DAgger from `posts-assigned` (the posts go to the three
 # drones nearest them, the fourth chases: 0.97 in the open arena at d_c 0.198 where `posts` catches
-# 0.89) and the cage round the lone central tower, then PPO from phase 19 with the same two stages.
-ASSIGNED_START := runs-kept/distill-assigned-s0
+# 0.89) and the cage round the lone central tower (runs-kept/distill-assigned-s0, ~31 min); then a
+# second distillation from it in which dualcl-posts labels the layouts with obstacles and half the
+# training tasks are played at the target's d_c 0.12 (the first had lost 5-Central Tower at the target;
+# runs-kept/distill-assigned2-s0, ~25 min); then PPO from phase 19 with the same two stages.
+ASSIGNED_FIRST := runs-kept/distill-assigned-s0
+ASSIGNED_START := runs-kept/distill-assigned2-s0
 ASSIGNED_RUN := runs/dualcl-assigned-paper-s0
 dualcl-assigned: setup
-	test -f $(ASSIGNED_START)/checkpoint.pt || $(BIN)/dualcl distill --source runs-kept/dualcl-cage-paper-s0 \
-	  --teacher posts-assigned --central-teacher cage --out $(ASSIGNED_START) --envs 1024 --rounds 8 --epochs 3 --threads 2
+	test -f $(ASSIGNED_FIRST)/checkpoint.pt || $(BIN)/dualcl distill --source runs-kept/dualcl-cage-paper-s0 \
+	  --teacher posts-assigned --central-teacher cage --out $(ASSIGNED_FIRST) --envs 1024 --rounds 8 --epochs 3 --threads 2
+	test -f $(ASSIGNED_START)/checkpoint.pt || $(BIN)/dualcl distill --source $(ASSIGNED_FIRST) \
+	  --obstacle-source dualcl-posts --teacher posts-assigned --central-teacher cage --extra-catch-radius 0.12 \
+	  --out $(ASSIGNED_START) --envs 1024 --rounds 6 --epochs 3 --threads 2
 	$(call two_stage_train,$(ASSIGNED_RUN),$(ASSIGNED_START),19)
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
