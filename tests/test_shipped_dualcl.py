@@ -101,3 +101,23 @@ def test_the_shipped_posts_policy_catches_in_the_open_arena_too(monkeypatch):
     monkeypatch.chdir(ROOT)
     assert text.startswith(describe_run(folder.relative_to(ROOT), command))
     assert "Not the paper's method" in text
+
+
+def test_the_shipped_assigned_policy_catches_round_the_lone_central_tower():
+    """`--policy dualcl-assigned` (docs/results/dualcl-assigned-policy: DualCL with demonstrations, not the
+    paper's method) at the target, sampled actions, 48 episodes of seed 11: 1-Central Tower >= 5 / 48
+    (measured 14 / 48; 0.355 (0.024) over 3 x 1000, docs/results/dualcl-assigned-eval/table.md; P(< 5)
+    ~1e-4 at that rate), where dualcl-posts catches 0 / 48 (0.001 over 3 x 1000), and 5-Central Tower
+    >= 40 / 48 (measured 48 / 48; 0.995 (0.001)). Its README gives the command that made it and the chain."""
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    from dualcl.eval.experiments import load_policy_spec
+    paper = EnvConfig(world=WorldConfig("paper"))
+    policy, info = load_policy_spec("dualcl-assigned", config=paper)
+    assert info["path"].endswith("docs/results/dualcl-assigned-policy") and info["trained_in_profile"] == "paper"
+    caught = {name: 48 * evaluate(policy, get_scenario(name, 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
+                                  config=paper)["summary"]["capture_rate"]["mean"]
+              for name in ("1-central-tower", "5-central-tower")}
+    assert caught["1-central-tower"] >= 5 and caught["5-central-tower"] >= 40, caught
+    text = (ROOT / "docs" / "results" / "dualcl-assigned-policy" / "README.md").read_text()
+    assert "Not the paper's method" in text and "dualcl distill --source runs-kept/distill-assigned-s0" in text

@@ -1,7 +1,7 @@
 """Turn a policy spec from the command line into a callable obs [E, N, OBS_DIM] -> actions [E, N, 4].
 
 A spec is either a built-in name (scripted policies, heuristics), the name of a trained policy
-shipped in docs/results/ (``dualcl``, ``dualcl-posts``) or of a kept baseline run in runs-kept/ (``mappo-target``,
+shipped in docs/results/ (``dualcl``, ``dualcl-posts``, ``dualcl-assigned``) or of a kept baseline run in runs-kept/ (``mappo-target``,
 ``mappo-external``, ``mappo-intrinsic``, ``dacoop``), or a path to a trained run folder / checkpoint file. Built-ins register here; trained policies load through
 ``dualcl.train.checkpoint.load_policy`` (which checks the checkpoint against the observation
 layout).
@@ -24,7 +24,10 @@ from dualcl.policies.heuristics import HEURISTICS; BUILTIN_POLICIES.update(HEURI
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 #: ``dualcl-posts``: DualCL with a demonstration (`make dualcl-posts`; the open-arena skill distilled
 #: from the posts team, then PPO; not the paper's method, docs/results/dualcl.md).
-SHIPPED_POLICIES = {"dualcl": "dualcl-policy", "dualcl-posts": "dualcl-posts-policy"}
+#: ``dualcl-assigned``: the same with two more demonstrations (`make dualcl-assigned`: the cage round a
+#: lone central tower, the posts with stable roles, obstacles labelled by dualcl-posts at d_c 0.198 and 0.12).
+SHIPPED_POLICIES = {"dualcl": "dualcl-policy", "dualcl-posts": "dualcl-posts-policy",
+                    "dualcl-assigned": "dualcl-assigned-policy"}
 #: The comparison's learned baselines (issue 10), by name: name -> their kept run folder under
 #: runs-kept/ (each with its README: command, seed, frames, machine), trained in the paper world as
 #: the DualCL run; `make baseline-NAME` trains the ones not kept yet.
