@@ -12,7 +12,10 @@ dualcl.policies.scripted.WallPostsPolicy, the kept runs' teacher; ``posts-assign
 stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198) where the layout has no obstacle, the ``central_teacher``
 (e.g. ``cage``, CentralCagePolicy; none by default) where one tall cylinder stands alone in the centre
 (then a ``central_share`` of each round's episodes is played there), and the source actor's own
-mean action elsewhere (so the obstacle skill is a target too, not something to forget). DAgger (Ross
+mean action elsewhere (so the obstacle skill is a target too, not something to forget; or another
+trained actor's, ``obstacle_source``). With ``extra_catch_radius`` a share of the training tasks is
+played at a second d_c (the observation holds no d_c: states that only a smaller d_c reaches are
+labelled only if they are played). DAgger (Ross
 et al. 2011): round 0 plays the teacher; every later round plays the student (its sampled actions),
 labels the states it visits with the teacher's actions, and adds them to the data; the student's mean
 is fitted to all the data so far by mean squared error over the four action components (Adam, cosine
