@@ -198,7 +198,7 @@ dualcl-cage: setup
 # DualCL with two demonstrations, the posts' roles kept stable (issue 9; not the paper's method): the
 # dualcl-cage run (kept at 9.4 M frames) taught by DAgger from `posts-assigned` (the posts go to the three
 # drones nearest them, the fourth chases: 0.97 in the open arena at d_c 0.198 where `posts` catches
-# 0.89) and the cage round the lone central tower (runs-kept/distill-assigned-s0, ~31 min); then a
+# 0.89, AMD EPYC) and the cage round the lone central tower (runs-kept/distill-assigned-s0, ~31 min); then a
 # second distillation from it in which dualcl-posts labels the layouts with obstacles and half the
 # training tasks are played at the target's d_c 0.12 (the first had lost 5-Central Tower at the target;
 # runs-kept/distill-assigned2-s0, ~25 min); then PPO from phase 19 with the same two stages.

@@ -9,7 +9,7 @@ demonstration", and its results pages say so.
 
 The teacher, per episode: the built-in ``teacher`` policy (default ``posts``,
 dualcl.policies.scripted.WallPostsPolicy, the kept runs' teacher; ``posts-assigned``, its roles kept
-stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198) where the layout has no obstacle, the ``central_teacher``
+stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198, AMD EPYC) where the layout has no obstacle, the ``central_teacher``
 (e.g. ``cage``, CentralCagePolicy; none by default) where one tall cylinder stands alone in the centre
 (then a ``central_share`` of each round's episodes is played there), and the source actor's own
 mean action elsewhere (so the obstacle skill is a target too, not something to forget; or another
@@ -75,7 +75,7 @@ class DistillConfig:
     # a second d_c for a share of the training-distribution episodes (None: all at catch_radius). The
     # observation holds no d_c, so the states of the longer episodes at a smaller d_c (the target's) are
     # unlabelled unless they are played: distilled at 0.198 alone, 5-Central Tower at the target fell
-    # 0.88 -> 0.64 (docs/results/dualcl.md, "The posts' roles kept stable")
+    # 0.88 -> 0.64 (AMD EPYC; docs/results/dualcl.md, "The posts' roles kept stable")
     extra_catch_radius: float | None = None
     extra_radius_share: float = 0.5
     catch_radius: float = 0.198  # d_c of the tasks played (phase 19 of the paper schedule)
