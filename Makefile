@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
 .PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
-  dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage dualcl-assigned
+  dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage dualcl-assigned dualcl-lid
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -212,6 +212,20 @@ dualcl-assigned: setup
 	  --obstacle-source dualcl-posts --teacher posts-assigned --central-teacher cage --extra-catch-radius 0.12 \
 	  --out $(ASSIGNED_START) --envs 1024 --rounds 6 --epochs 3 --threads 2
 	$(call two_stage_train,$(ASSIGNED_RUN),$(ASSIGNED_START),19)
+
+# DualCL with the lid (issue 9; not the paper's method): distill-assigned2-s0 (the shipped dualcl-assigned)
+# taught by DAgger from the scripted `lid` team (three low posts near the wall, the fourth drone comes
+# down on the evader from above: 1.00 in the open arena and 0.99 over a lone low central cylinder at
+# d_c 0.198, AMD EPYC) in those two layouts, the cage round the lone tall central tower, its own mean
+# action elsewhere, half the training tasks at d_c 0.12 (runs-kept/distill-lid-s0, ~30 min on 2 cores;
+# made here from the kept start when missing); then PPO from phase 19 with the same two stages.
+LID_START := runs-kept/distill-lid-s0
+LID_RUN := runs/dualcl-lid-paper-s0
+dualcl-lid: setup
+	test -f $(LID_START)/checkpoint.pt || $(BIN)/dualcl distill --source $(ASSIGNED_START) --teacher lid \
+	  --central-teacher cage --low-central-teacher lid --extra-catch-radius 0.12 --out $(LID_START) \
+	  --envs 1024 --rounds 8 --epochs 3 --threads 2
+	$(call two_stage_train,$(LID_RUN),$(LID_START),19)
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,

@@ -1,5 +1,5 @@
-"""The posts and cage teachers (dualcl.policies.scripted.WallPostsPolicy, CentralCagePolicy) and
-`dualcl distill` (DAgger)."""
+"""The posts, cage and lid teachers (dualcl.policies.scripted.WallPostsPolicy, CentralCagePolicy,
+LidPolicy) and `dualcl distill` (DAgger)."""
 import math
 from pathlib import Path
 
@@ -12,11 +12,11 @@ from dualcl.env.task import TaskBatch
 from dualcl.eval.evaluate import evaluate
 from dualcl.eval.experiments import make_sampler
 from dualcl.policies.registry import SHIPPED_DIR, SHIPPED_POLICIES, resolve_policy
-from dualcl.policies.scripted import CentralCagePolicy, WallPostsPolicy
+from dualcl.policies.scripted import CentralCagePolicy, LidPolicy, WallPostsPolicy
 from dualcl.sim.geometry import ARENA_RADIUS
 from dualcl.train.checkpoint import load_checkpoint, load_policy
 from dualcl.train.distill import (CSV_NAME, DistillConfig, MixedTeacher, SharedSampler, build_sampler, build_teacher,
-                                  central_tower_layout, distill, open_layout)
+                                  central_tower_layout, distill, low_central_sampler, open_layout)
 
 Z = 0.6
 SHIPPED = SHIPPED_DIR / SHIPPED_POLICIES["dualcl"]
@@ -248,3 +248,103 @@ def test_obstacle_source_labels_the_layouts_with_obstacles():
     assert torch.equal(teacher(empty), WallPostsPolicy(chaser="unassigned")(empty))
     with pytest.raises(ValueError, match="obstacle_source 'chase' is not a trained MAPPO actor"):
         build_teacher(DistillConfig(source="dualcl", obstacle_source="chase"), source)
+
+
+# ---------------------------------------------------------------------- the lid
+LID_POSTS = [(0.8 * math.cos(math.radians(a)), 0.8 * math.sin(math.radians(a))) for a in (0, 120, 240)]
+
+
+def test_lid_posts_fly_low_and_the_fourth_drone_climbs_then_comes_over_and_down_on_the_evader():
+    # Drones 0, 1, 3 stand over the three posts (ring 0.8 m, azimuths 0 / 120 / 240 deg) at 0.25 m,
+    # 0.05 m above the posts' 0.2 m: they descend at 0.05 / 0.1 x 1 m/s = 0.5 m/s. Drone 2 is off every
+    # post, so it is the lid; the evader is at (0.3, 0, 0.6).
+    policy, e = LidPolicy(), [0.3, 0.0, 0.6]
+    posts = [[x, y, 0.25] for x, y in LID_POSTS]
+
+    def lid_velocity(lid_pos):
+        drones = [posts[0], posts[1], lid_pos, posts[2]]
+        v = policy.desired_velocity(observe(drones, e))[0]
+        for d in (0, 1, 3):
+            assert v[d].tolist() == pytest.approx([0.0, 0.0, -0.5], abs=1e-5)
+        return v[2].tolist()
+
+    # low (0.5 m < lid height 1.1 - 0.15) and not over the evader: straight up where it is, 1 m/s
+    assert lid_velocity([0.0, 0.3, 0.5]) == pytest.approx([0.0, 0.0, 1.0], abs=1e-5)
+    # high: to (evader xy, 1.1 m), from (0, 0.3, 1.0) along (0.3, -0.3, 0.1) / 0.436
+    n = math.sqrt(0.3 ** 2 + 0.3 ** 2 + 0.1 ** 2)
+    assert lid_velocity([0.0, 0.3, 1.0]) == pytest.approx([0.3 / n, -0.3 / n, 0.1 / n], abs=1e-4)
+    # within 0.08 m of the evader's vertical: down on the evader, along (-0.02, 0, -0.4) / 0.4005
+    n = math.hypot(0.02, 0.4)
+    assert lid_velocity([0.32, 0.0, 1.0]) == pytest.approx([-0.02 / n, 0.0, -0.4 / n], abs=1e-4)
+
+
+def test_lid_rejects_a_bad_geometry():
+    with pytest.raises(ValueError, match="post_radius must be in \\(0, 0.9\\) m, got 1.2"):
+        LidPolicy(post_radius=1.2)
+    with pytest.raises(ValueError, match="lid_height"):
+        LidPolicy(lid_height=1.5)
+    with pytest.raises(ValueError, match="over must be > 0, got 0"):
+        LidPolicy(over=0)
+
+
+def test_lid_catches_in_the_open_arena_at_the_target_more_than_posts_assigned():
+    # Measured (AMD EPYC, paper world, obstacle-free training layouts, d_c 0.12, v_e 2.4, seed 7):
+    # lid 0.983 over 300 episodes, posts-assigned 0.73 over these 100 (test above); bounds ~4 std away.
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    sampler = make_sampler("training:0", catch_radius=0.12, evader_speed=2.4, config=cfg)
+    rate = {name: evaluate(resolve_policy(name), sampler, episodes=100, seeds=(7,), config=cfg,
+                           progress=False)["summary"]["capture_rate"]["mean"] for name in ("lid", "posts-assigned")}
+    assert rate["lid"] >= 0.9
+    assert rate["posts-assigned"] <= 0.88
+
+
+def test_lid_catches_over_a_lone_low_central_cylinder_where_the_cage_does_not():
+    # Measured (AMD EPYC, paper world, one 0.6 m cylinder in the centre, d_c 0.198, v_e 2.4, seed 7):
+    # lid 0.99 over 300 episodes; cage 0.041 (0.008) over 3 x 500 (CentralCagePolicy's docstring).
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    sampler = low_central_sampler(0.198, 2.4)
+    lid = evaluate(LidPolicy(), sampler, episodes=60, seeds=(7,), config=cfg, progress=False)
+    cage = evaluate(CentralCagePolicy(), sampler, episodes=60, seeds=(7,), config=cfg, progress=False)
+    assert lid["summary"]["capture_rate"]["mean"] >= 0.85
+    assert cage["summary"]["capture_rate"]["mean"] <= 0.2
+
+
+def test_low_central_layout_is_one_low_cylinder_in_the_centre_alone():
+    drones = [[0.5, 0.2, Z], [0.0, 0.5, Z], [-0.2, 0.3, Z], [0.0, -0.5, Z]]
+    low = lambda *obstacles: central_tower_layout(observe(drones, [0.6, 0.3, Z], obstacles), tall=False)  # noqa: E731
+    assert low((0.0, 0.0, 0.6)).all()
+    assert not low((0.0, 0.0, 1.2)).any()  # tall: the cage's layout
+    assert not low((0.6, 0.0, 0.6)).any()  # low, but on a side cell
+    assert not low((0.0, 0.0, 0.6), (-0.6, 0.0, 0.6)).any()
+    assert not low().any()
+
+
+@pytest.mark.skipif(not (SHIPPED / "checkpoint.pt").exists(), reason="shipped DualCL policy missing")
+def test_mixed_teacher_takes_the_low_central_teacher_only_over_a_lone_low_central_cylinder():
+    source = load_policy(SHIPPED, deterministic=True)
+    teacher = MixedTeacher(WallPostsPolicy(), source.actor, central_teacher=CentralCagePolicy(),
+                           low_central_teacher=LidPolicy())
+    drones = [[0.5, 0.2, Z], [0.0, 0.5, Z], [-0.2, 0.3, Z], [0.0, -0.5, Z]]
+    low = observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 0.6)])
+    tall = observe(drones, [0.6, 0.3, Z], [(0.0, 0.0, 1.2)])
+    side = observe(drones, [0.6, 0.3, Z], [(-0.6, 0.0, 0.6)])
+    assert torch.equal(teacher(low), LidPolicy()(low))
+    assert torch.equal(teacher(tall), CentralCagePolicy()(tall))
+    assert torch.equal(teacher(side), source(side))
+
+
+def test_low_central_share_is_of_the_whole_batch_and_the_shares_are_checked():
+    # 40 tasks, low-central share 0.25: the last 10 over the low central cylinder; of the 30 before
+    # them the central share 0.2 (6, in 1-Central Tower) comes last, the 24 first from the training
+    # distribution at d_c 0.198
+    cfg = DistillConfig(source="dualcl", central_teacher="cage", central_share=0.2, low_central_teacher="lid",
+                        low_central_share=0.25)
+    tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(40, torch.Generator().manual_seed(0))
+    height = (tasks.obstacle_height * tasks.obstacle_active).amax(-1)
+    assert tasks.obstacle_active[24:].sum(-1).tolist() == [1] * 16
+    assert height[24:30].tolist() == pytest.approx([1.2] * 6) and height[30:].tolist() == pytest.approx([0.6] * 10)
+    assert tasks.obstacle_xy[30:][tasks.obstacle_active[30:]].abs().max() == 0  # at the centre
+    with pytest.raises(ValueError, match="central_share \\+ low_central_share must be < 1.*0.6 \\+ 0.5"):
+        distill(DistillConfig(source="dualcl", central_share=0.6, low_central_share=0.5), Path("unused"))
+    with pytest.raises(ValueError, match="low_central_teacher 'nobody'"):
+        distill(DistillConfig(source="dualcl", low_central_teacher="nobody"), Path("unused"))

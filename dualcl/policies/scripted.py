@@ -1,4 +1,4 @@
-"""Simple built-in policies: hover, random, chase, posts, cage. A policy maps observations [E, N, OBS_DIM] to
+"""Simple built-in policies: hover, random, chase, posts, cage, lid. A policy maps observations [E, N, OBS_DIM] to
 CTBR actions [E, N, 4]; it sees only what a learned policy sees."""
 from __future__ import annotations
 
@@ -12,6 +12,36 @@ from dualcl.env.pursuit import OBS_LAYOUT
 from dualcl.policies.control import VelocityController, VelocityGains
 from dualcl.sim.crazyflie import CrazyflieParams
 from dualcl.sim.geometry import ARENA_HEIGHT, ARENA_RADIUS, MAX_OBSTACLES
+
+#: the 24 ways to give 3 posts to 3 of 4 drones (the drone, in a drone's own view, of each post)
+THREE_OF_FOUR = torch.tensor(list(itertools.permutations(range(4), 3)))
+
+
+def assign_three_posts(team: torch.Tensor, posts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Three posts [3, 2] (xy) to the three of four drones that make the summed distance smallest.
+    team [E, N=4, 4, 3]: each drone's view of the team, itself first. Returns (I am the drone left
+    over [E, N] bool, my post's xy [E, N, 2]; meaningless for the one left over). Every drone works
+    out the same assignment from its own view, so the roles agree."""
+    maps = THREE_OF_FOUR.to(team.device)
+    d = (team[..., None, :2] - posts).norm(dim=-1)  # [E, N, 4 drones, 3 posts]
+    best = maps[d[:, :, maps, torch.arange(3, device=team.device)].sum(-1).argmin(-1)]  # [E, N, 3]
+    mine = best == 0
+    return ~mine.any(-1), posts[mine.long().argmax(-1)]
+
+
+def team_view(obs: torch.Tensor) -> torch.Tensor:
+    """[E, N, N, 3]: each drone's view of the team's positions, itself first."""
+    E, N, _ = obs.shape
+    pos = obs[..., OBS_LAYOUT["pos"]]
+    return torch.cat([pos[:, :, None], obs[..., OBS_LAYOUT["others_rel_pos"]].reshape(E, N, N - 1, 3)
+                      + pos[:, :, None]], 2)
+
+
+def fly_to(target: torch.Tensor, pos: torch.Tensor, slow_within: float = 0.1) -> torch.Tensor:
+    """Velocity of 1 m/s towards ``target``, slowing linearly in the last ``slow_within`` m."""
+    d = target - pos
+    n = torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp(min=1e-6)
+    return d / n * torch.clamp(n / slow_within, max=1.0)
 
 
 class HoverPolicy:
@@ -104,7 +134,6 @@ class WallPostsPolicy:
     PERMUTATIONS = torch.tensor(list(itertools.permutations(range(3))))  # the 6 orders of 3 posts
 
     CHASER_RULES = ("nearest", "unassigned")
-    MAPS = torch.tensor(list(itertools.permutations(range(4), 3)))  # the 24 ways to give 3 posts to 3 of 4 drones
 
     def __init__(self, spacing_deg: float = 100.0, wall_gap: float = 0.25, gains: VelocityGains | None = None,
                  chaser: str = "nearest"):
@@ -123,18 +152,12 @@ class WallPostsPolicy:
     def roles(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(is_chaser [E, N] bool, post xy [E, N, 2]; the post is meaningless for the chaser)."""
         E, N, _ = obs.shape
-        pos = obs[..., OBS_LAYOUT["pos"]]
-        others = obs[..., OBS_LAYOUT["others_rel_pos"]].reshape(E, N, N - 1, 3) + pos[:, :, None]
-        team = torch.cat([pos[:, :, None], others], 2)  # each drone's view of the team, itself first
+        team = team_view(obs)
         posts = self.posts.to(obs.device)
         if self.chaser_rule == "unassigned":
             if N != 4:
                 raise ValueError(f"posts with chaser='unassigned' needs 4 drones, got {N}")
-            maps = self.MAPS.to(obs.device)  # [24, 3]: the drone (in my view) of each post
-            d = (team[..., None, :2] - posts).norm(dim=-1)  # [E, N, 4 drones, 3 posts]
-            best = maps[d[:, :, maps, torch.arange(3, device=obs.device)].sum(-1).argmin(-1)]  # [E, N, 3]
-            mine = best == 0
-            return ~mine.any(-1), posts[mine.long().argmax(-1)]
+            return assign_three_posts(team, posts)
         chaser = (team - obs[..., None, OBS_LAYOUT["evader_pos"]]).norm(dim=-1).argmin(-1)  # [E, N], 0 = me
         view = torch.arange(N, device=obs.device).expand(E, N, N)
         rest = view[view != chaser[..., None]].reshape(E, N, N - 1)  # the three post holders, in view order
@@ -149,10 +172,7 @@ class WallPostsPolicy:
         is_chaser, post = self.roles(obs)
         pos = obs[..., OBS_LAYOUT["pos"]]
         target = torch.cat([post, obs[..., OBS_LAYOUT["evader_pos"]][..., 2:]], -1)
-        d = target - pos
-        n = torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp(min=1e-6)
-        to_post = d / n * torch.clamp(n / 0.1, max=1.0)  # 1 m/s, slowing in the last 0.1 m
-        v = torch.where(is_chaser[..., None], self.chase.desired_velocity(obs), to_post)
+        v = torch.where(is_chaser[..., None], self.chase.desired_velocity(obs), fly_to(target, pos))
         return self.controller(obs, v)
 
 
@@ -232,6 +252,62 @@ class CentralCagePolicy:
         return self.controller(obs, v / v.norm(dim=-1, keepdim=True).clamp(min=1.0))  # at most 1 m/s
 
 
+class LidPolicy:
+    """A strategy for the open arena and a low central cylinder, not learned (docs/results/dualcl.md,
+    "The lid"): three drones hold low posts on a ring near the wall (azimuths 0, 120, 240 degrees,
+    radius ``post_radius``, height ``post_height``), the fourth, the lid, climbs to ``lid_height``,
+    flies over the evader and comes straight down on it once it is within ``over`` m of the
+    evader's vertical.
+
+    Why it catches (the evader law of the paper, Eq. (1)): the low posts push the evader up and,
+    with the wall's term, to the middle of the arena, where their pushes cancel; a drone straight
+    above it pushes it only down, and the floor's 1 / z grows slowly enough that the evader, whose
+    speed is fixed but whose direction is then nearly vertical, hardly moves sideways while the lid
+    comes within d_c. Over a low cylinder the evader lands on its top, which does not push back at
+    all. Roles from the state, the same for every drone: the posts go to the three of the four
+    drones that make the summed distance smallest (as ``posts-assigned``), the fourth is the lid.
+    Measured, paper world, v_e 2.4, seed 7, AMD EPYC, (6, 12) gains: open arena (training:0) 1.00 at
+    d_c 0.198 (300 episodes), 0.98 at 0.12 (100); a low central cylinder alone (0.6 m) 1.00 at
+    0.198 and 0.12 (100); with k_att 6 instead of 12 0.62 in the open arena at 0.198; posts at
+    height 0.6 / 0.5 / 0.4 / 0.3 / 0.2 on the low cylinder 0.19 / 0.43 / 0.63 / 0.97 / 1.00, a lid
+    height of 1.0 0.04. With tall obstacles it does not work (1-Central Tower 0.02).
+    """
+
+    def __init__(self, post_radius: float = 0.8, post_height: float = 0.2, lid_height: float = 1.1,
+                 over: float = 0.08, gains: VelocityGains | None = None):
+        if not 0 < post_radius < ARENA_RADIUS:
+            raise ValueError(f"post_radius must be in (0, {ARENA_RADIUS}) m, got {post_radius}")
+        for name, value in (("post_height", post_height), ("lid_height", lid_height)):
+            if not 0 < value < ARENA_HEIGHT:
+                raise ValueError(f"{name} must be in (0, {ARENA_HEIGHT}) m, got {value}")
+        if not over > 0:
+            raise ValueError(f"over must be > 0, got {over}")
+        self.post_height, self.lid_height, self.over = post_height, lid_height, over
+        self.controller = VelocityController(gains=gains or VelocityGains(k_vel=6.0, k_att=12.0))
+        az = torch.tensor([math.radians(k * 120.0) for k in range(3)], dtype=torch.float64)
+        self.posts = torch.stack([az.cos(), az.sin()], -1).float() * post_radius  # [3, 2]
+
+    def desired_velocity(self, obs: torch.Tensor) -> torch.Tensor:
+        """[E, N, 3] world velocity each drone asks of its velocity loop."""
+        E, N, _ = obs.shape
+        if N != 4:
+            raise ValueError(f"lid needs 4 drones, got {N}")
+        pos, e = obs[..., OBS_LAYOUT["pos"]], obs[..., OBS_LAYOUT["evader_pos"]]
+        is_lid, post_xy = assign_three_posts(team_view(obs), self.posts.to(obs.device))
+        post = torch.cat([post_xy, torch.full_like(post_xy[..., :1], self.post_height)], -1)
+        above = (e[..., :2] - pos[..., :2]).norm(dim=-1, keepdim=True) < self.over
+        high = pos[..., 2:] > self.lid_height - 0.15
+        # climb where it stands, then over the evader at lid height, then down on it
+        lid_xy = torch.where(high | above, e[..., :2], pos[..., :2])
+        lid_z = torch.where(above, e[..., 2:], torch.full_like(e[..., 2:], self.lid_height))
+        target = torch.where(is_lid[..., None], torch.cat([lid_xy, lid_z], -1), post)
+        return fly_to(target, pos)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.controller(obs, self.desired_velocity(obs))
+
+
 POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, "posts": WallPostsPolicy,
-            "posts-assigned": functools.partial(WallPostsPolicy, chaser="unassigned"), "cage": CentralCagePolicy}
+            "posts-assigned": functools.partial(WallPostsPolicy, chaser="unassigned"), "cage": CentralCagePolicy,
+            "lid": LidPolicy}
 

@@ -44,19 +44,22 @@ from tqdm import tqdm
 
 from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
-from dualcl.env.scenarios import TrainingTaskSampler
+from dualcl.env.scenarios import Obstacle, ScenarioSampler, ScenarioSpec, TrainingTaskSampler
 from dualcl.env.task import TaskBatch
 from dualcl.eval.evaluate import evaluate, run_metadata
 from dualcl.eval.experiments import make_sampler
 from dualcl.policies.networks import TrainedPolicy
-from dualcl.sim.geometry import ARENA_HEIGHT, MAX_OBSTACLES
+from dualcl.sim.geometry import ARENA_HEIGHT, LOW_HEIGHT, MAX_OBSTACLES
 from dualcl.train import checkpoint as ckpt
 
 CSV_NAME = "distill.csv"
 CSV_FIELDS = ["round", "samples", "mse", "open_capture_rate", "mixed_capture_rate", "central_capture_rate",
-              "extra_radius_capture_rate", "wall_s"]
+              "low_central_capture_rate", "extra_radius_capture_rate", "wall_s"]
 #: the layout the central teacher takes: one tall cylinder in the centre cell and nothing else
 CENTRAL_SCENARIO = "1-central-tower"
+#: the layout the low-central teacher takes: one low cylinder (flown over) in the centre cell alone, a
+#: layout of the training distribution (~2.5 % of it) that no named test scenario holds
+LOW_CENTRAL_SPEC = ScenarioSpec("low-central-cylinder", (Obstacle(0.0, 0.0, LOW_HEIGHT),))
 
 
 @dataclass
@@ -69,6 +72,9 @@ class DistillConfig:
     # in that layout (it is ~2.5 % of the training distribution, too few to learn from otherwise)
     central_teacher: str | None = None
     central_share: float = 0.25
+    # the same for one low cylinder (0.6 m) alone in the centre (e.g. lid; None: the source's actions)
+    low_central_teacher: str | None = None
+    low_central_share: float = 0.15
     # the trained actor whose mean action labels the layouts with obstacles (None: the source). A
     # distillation from a distilled student can so keep an earlier policy's obstacle skill as the target
     obstacle_source: str | None = None
@@ -106,8 +112,12 @@ class DistillConfig:
             raise ValueError(f"distill: evader_speed must be >= 0, got {self.evader_speed}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"distill: lr must be > 0, got {self.lr}")
-        if not 0 <= self.central_share < 1:
-            raise ValueError(f"distill: central_share must be in [0, 1), got {self.central_share}")
+        for name in ("central_share", "low_central_share"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ValueError(f"distill: {name} must be in [0, 1), got {getattr(self, name)}")
+        if self.central_share + self.low_central_share >= 1:
+            raise ValueError(f"distill: central_share + low_central_share must be < 1 (the rest is the training "
+                             f"distribution), got {self.central_share} + {self.low_central_share}")
         if self.extra_catch_radius is not None and not (self.extra_catch_radius > 0 and math.isfinite(self.extra_catch_radius)):
             raise ValueError(f"distill: extra_catch_radius must be a positive number of metres, got {self.extra_catch_radius}")
         if not 0 <= self.extra_radius_share <= 1:
@@ -120,28 +130,33 @@ def open_layout(obs: torch.Tensor) -> torch.Tensor:
     return slots[..., -1].sum(-1) == 0
 
 
-def central_tower_layout(obs: torch.Tensor, tol: float = 0.05) -> torch.Tensor:
-    """[E, N] bool: the layout is one tall cylinder (reaching the ceiling) at the arena's centre and
-    nothing else (the slots hold each obstacle's position relative to the drone)."""
+def central_tower_layout(obs: torch.Tensor, tol: float = 0.05, tall: bool = True) -> torch.Tensor:
+    """[E, N] bool: the layout is one tall cylinder (reaching the ceiling; with ``tall=False`` one lower
+    than that, flown over) at the arena's centre and nothing else (the slots hold each obstacle's
+    position relative to the drone)."""
     slots = obs[..., OBS_LAYOUT["obstacles"]].reshape(*obs.shape[:2], MAX_OBSTACLES, -1)
     active = slots[..., -1] > 0.5
     centre = (slots[..., :2] + obs[..., None, OBS_LAYOUT["pos"]][..., :2]).norm(dim=-1) < tol
-    tall = slots[..., 2] >= ARENA_HEIGHT - tol
-    return (active.sum(-1) == 1) & (active & centre & tall).any(-1)
+    height_ok = slots[..., 2] >= ARENA_HEIGHT - tol
+    return (active.sum(-1) == 1) & (active & centre & (height_ok if tall else ~height_ok)).any(-1)
 
 
 class MixedTeacher:
     """``open_teacher`` in obstacle-free layouts, ``central_teacher`` (if any) where one tall cylinder
-    stands alone in the centre, ``actor``'s mean action elsewhere."""
+    stands alone in the centre, ``low_central_teacher`` (if any) where one low cylinder does, ``actor``'s
+    mean action elsewhere."""
 
-    def __init__(self, open_teacher, actor, central_teacher=None):
+    def __init__(self, open_teacher, actor, central_teacher=None, low_central_teacher=None):
         self.open_teacher, self.actor, self.central_teacher = open_teacher, actor, central_teacher
+        self.low_central_teacher = low_central_teacher
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         out = torch.where(open_layout(obs)[..., None], self.open_teacher(obs), self.actor.mean(obs).float())
         if self.central_teacher is not None:
             out = torch.where(central_tower_layout(obs)[..., None], self.central_teacher(obs), out)
+        if self.low_central_teacher is not None:
+            out = torch.where(central_tower_layout(obs, tall=False)[..., None], self.low_central_teacher(obs), out)
         return out
 
 
@@ -217,18 +232,22 @@ def save_student(out: Path, student, tensors: dict, meta: dict, cfg: DistillConf
 
 def build_teacher(cfg: DistillConfig, source: TrainedPolicy) -> MixedTeacher:
     """The round's labeller: cfg.teacher in the open arena, cfg.central_teacher round a lone central
-    tower, the obstacle source's (default: the source's) mean action elsewhere."""
+    tower, cfg.low_central_teacher over a lone low central cylinder, the obstacle source's (default: the
+    source's) mean action elsewhere."""
     from dualcl.policies.registry import resolve_policy
     central = resolve_policy(cfg.central_teacher) if cfg.central_teacher else None
+    low_central = resolve_policy(cfg.low_central_teacher) if cfg.low_central_teacher else None
     obstacle_source = resolve_policy(cfg.obstacle_source) if cfg.obstacle_source else source
     if not isinstance(obstacle_source, TrainedPolicy):
         raise ValueError(f"distill: obstacle_source {cfg.obstacle_source!r} is not a trained MAPPO actor")
-    return MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(obstacle_source.actor).eval(), central)
+    return MixedTeacher(resolve_policy(cfg.teacher), copy.deepcopy(obstacle_source.actor).eval(), central,
+                        low_central)
 
 
 def build_sampler(cfg: DistillConfig, config: EnvConfig):
     """The rounds' tasks: the training distribution at catch_radius (an extra_radius_share of it at
-    extra_catch_radius, when given), then a central_share in 1-Central Tower when a central teacher is given."""
+    extra_catch_radius, when given), then a central_share in 1-Central Tower when a central teacher is
+    given, then a low_central_share over a lone low central cylinder when a low-central teacher is."""
     weighting = config.world.layout_weighting
     sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=weighting)
     if cfg.extra_catch_radius is not None and cfg.extra_radius_share > 0:
@@ -237,14 +256,23 @@ def build_sampler(cfg: DistillConfig, config: EnvConfig):
     if cfg.central_teacher is not None and cfg.central_share > 0:
         sampler = SharedSampler(sampler, make_sampler(CENTRAL_SCENARIO, cfg.catch_radius, cfg.evader_speed,
                                                       config=config), cfg.central_share)
+    if cfg.low_central_teacher is not None and cfg.low_central_share > 0:
+        # of the whole batch: the samplers so far get the rest (their shares are of what they get)
+        sampler = SharedSampler(sampler, low_central_sampler(cfg.catch_radius, cfg.evader_speed),
+                                cfg.low_central_share)
     return sampler
+
+
+def low_central_sampler(catch_radius: float, evader_speed: float) -> ScenarioSampler:
+    """Tasks over a lone low central cylinder (grid spawns, as in training)."""
+    return ScenarioSampler(LOW_CENTRAL_SPEC, catch_radius, evader_speed)
 
 
 def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress: bool = True) -> list[dict]:
     """Run the DAgger rounds; returns the rows of OUT/distill.csv."""
     cfg.check()
     from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy, shipped_path
-    for name in ("teacher", "central_teacher"):
+    for name in ("teacher", "central_teacher", "low_central_teacher"):
         if getattr(cfg, name) is not None and getattr(cfg, name) not in BUILTIN_POLICIES:
             raise ValueError(f"distill: {name} {getattr(cfg, name)!r} is not a built-in policy "
                              f"({', '.join(sorted(BUILTIN_POLICIES))})")
@@ -261,14 +289,18 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
     world = WorldConfig(**(meta["config"].get("world") or {"profile": "paper"}))
     config = EnvConfig(world=world)
     teacher = build_teacher(cfg, source)
-    central = teacher.central_teacher
+    central, low_central = teacher.central_teacher, teacher.low_central_teacher
     student = copy.deepcopy(source.actor)
     sampler = build_sampler(cfg, config)
-    evals = [("open_capture_rate", "training:0", cfg.catch_radius), ("mixed_capture_rate", "training", cfg.catch_radius)]
+    named = lambda name, radius: make_sampler(name, radius, cfg.evader_speed, config=config)  # noqa: E731
+    evals = [("open_capture_rate", named("training:0", cfg.catch_radius)),
+             ("mixed_capture_rate", named("training", cfg.catch_radius))]
     if central is not None:
-        evals.append(("central_capture_rate", CENTRAL_SCENARIO, cfg.catch_radius))
+        evals.append(("central_capture_rate", named(CENTRAL_SCENARIO, cfg.catch_radius)))
+    if low_central is not None:
+        evals.append(("low_central_capture_rate", low_central_sampler(cfg.catch_radius, cfg.evader_speed)))
     if cfg.extra_catch_radius is not None:
-        evals.append(("extra_radius_capture_rate", "training", cfg.extra_catch_radius))
+        evals.append(("extra_radius_capture_rate", named("training", cfg.extra_catch_radius)))
     out.mkdir(parents=True, exist_ok=True)
     (out / "distill.json").write_text(json.dumps({"config": asdict(cfg), **run_metadata("cpu")}, indent=2) + "\n")
     rows, xs, ys, start = [], [], [], time.perf_counter()
@@ -282,13 +314,13 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
             ys.append(y)
             mse = fit(student, torch.cat(xs), torch.cat(ys), cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed + r)
             rates = {}
-            for key, scenario, radius in evals:
+            for key, eval_sampler in evals:
                 policy = TrainedPolicy(copy.deepcopy(student), deterministic=False, seed=cfg.seed)
-                s = evaluate(policy, make_sampler(scenario, radius, cfg.evader_speed, config=config),
-                             episodes=cfg.eval_episodes, seeds=(cfg.seed + 7,), config=config, progress=False)
+                s = evaluate(policy, eval_sampler, episodes=cfg.eval_episodes, seeds=(cfg.seed + 7,), config=config,
+                             progress=False)
                 rates[key] = round(s["summary"]["capture_rate"]["mean"], 4)
             row = {"round": r, "samples": sum(len(a) for a in xs), "mse": round(mse, 6), "central_capture_rate": "",
-                   "extra_radius_capture_rate": "", **rates, "wall_s": round(time.perf_counter() - start, 1)}
+                   "low_central_capture_rate": "", "extra_radius_capture_rate": "", **rates, "wall_s": round(time.perf_counter() - start, 1)}
             save_student(out, student, tensors, meta, cfg, row)
             writer.writerow(row)
             f.flush()
@@ -296,6 +328,8 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
             tqdm.write(f"round {r}: {row['samples']:,} samples, mse {mse:.4f}, capture rate open arena "
                        f"{rates['open_capture_rate']:.3f}, training distribution {rates['mixed_capture_rate']:.3f}"
                        + (f", central tower {rates['central_capture_rate']:.3f}" if central is not None else "")
+                       + (f", low central cylinder {rates['low_central_capture_rate']:.3f}"
+                          if low_central is not None else "")
                        + (f", training distribution at d_c {cfg.extra_catch_radius} {rates['extra_radius_capture_rate']:.3f}"
                           if cfg.extra_catch_radius is not None else "") + " "
                        f"(d_c {cfg.catch_radius}, v_e {cfg.evader_speed}; {row['wall_s']:.0f} s)")
@@ -303,7 +337,8 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
 
 
 def cmd_distill(args) -> int:
-    fields = {k: getattr(args, k) for k in ("teacher", "central_teacher", "central_share", "obstacle_source",
+    fields = {k: getattr(args, k) for k in ("teacher", "central_teacher", "central_share", "low_central_teacher",
+                                            "low_central_share", "obstacle_source",
                                             "extra_catch_radius", "extra_radius_share", "catch_radius",
                                             "evader_speed", "rounds", "envs", "epochs", "lr", "eval_episodes", "seed")
               if getattr(args, k) is not None}
@@ -325,6 +360,10 @@ def register(subparsers) -> None:
                    "default none: the source's own actions there)")
     d.add_argument("--central-share", type=float, help="share of each round's episodes in that layout when a "
                    "central teacher is given (default 0.25)")
+    d.add_argument("--low-central-teacher", help="built-in policy for one low central cylinder alone (e.g. lid; "
+                   "default none: the source's own actions there)")
+    d.add_argument("--low-central-share", type=float, help="share of each round's episodes in that layout when a "
+                   "low-central teacher is given (default 0.15)")
     d.add_argument("--obstacle-source", help="trained run folder / checkpoint (or shipped name) whose mean action "
                    "labels the layouts with obstacles (default: the source)")
     d.add_argument("--extra-catch-radius", type=float, help="a second d_c for a share of the training-distribution "
