@@ -21,12 +21,13 @@ $(STAMP): pyproject.toml Makefile
 
 setup: $(STAMP)
 
-# The main job on a small default: one episode of 3-Central Tower played by the shipped DualCL policy
-# (docs/results/dualcl-policy, trained here; `--policy dualcl`) in the world it trained in (seed 1;
-# seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing), capture metrics
-# printed, PNG + GIF written to runs/demo/. The scripted baseline: `--policy apf`.
+# The main job on a small default: one episode of 3-Central Tower played by the DualCL run at the
+# target phase (docs/results/dualcl-lid-policy, trained here with demonstrations; `--policy dualcl-lid`;
+# the paper's method alone, phase 19: `--policy dualcl`) in the world it trained in (seed 1; seed 0
+# spawns a drone beside the evader, a 2-step capture that shows nothing), capture metrics printed,
+# PNG + GIF written to runs/demo/. The scripted baseline: `--policy apf`.
 run: setup
-	$(BIN)/dualcl render --scenario 3-central-tower --policy dualcl --profile paper --seed 1 --out runs/demo
+	$(BIN)/dualcl render --scenario 3-central-tower --policy dualcl-lid --profile paper --seed 1 --out runs/demo
 
 test: setup
 	$(BIN)/pytest -q

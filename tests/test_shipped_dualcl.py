@@ -1,4 +1,4 @@
-"""The shipped DualCL policy (docs/results/dualcl-policy, `--policy dualcl`, what `make run` plays):
+"""The shipped DualCL policy (docs/results/dualcl-policy, `--policy dualcl`, the paper's method alone):
 it loads by name in the world it trained in, is refused in the other, still captures on
 3-Central Tower in the current simulator, and its README is the one its own files describe."""
 import re
@@ -121,3 +121,33 @@ def test_the_shipped_assigned_policy_catches_round_the_lone_central_tower():
     assert caught["1-central-tower"] >= 5 and caught["5-central-tower"] >= 40, caught
     text = (ROOT / "docs" / "results" / "dualcl-assigned-policy" / "README.md").read_text()
     assert "Not the paper's method" in text and "dualcl distill --source runs-kept/distill-assigned-s0" in text
+
+
+def test_the_shipped_lid_policy_is_at_the_target_phase_and_catches_in_the_open_arena():
+    """`--policy dualcl-lid` (docs/results/dualcl-lid-policy: the DualCL run with demonstrations, not the
+    paper's method, after phase 19's judge passed; what `make run` plays). Its curriculum.csv holds the
+    judge's pass (0.995 >= 0.98 at d_c 0.198 -> phase 20). At the target, sampled actions, 48 episodes of
+    seed 11: Empty >= 35 / 48 (measured 46 / 48; 0.883 (0.002) over 3 x 1000,
+    docs/results/dualcl-lid-eval/table.md; P(< 35) ~2e-4 at that rate), where dualcl-assigned catches
+    19 / 48 (0.372 over 3 x 1000), and 3-Central Tower >= 44 / 48 (measured 48 / 48; 0.993 (0.002))."""
+    import csv
+
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    from dualcl.eval.experiments import load_policy_spec
+    folder = ROOT / "docs" / "results" / "dualcl-lid-policy"
+    rows = list(csv.DictReader(open(folder / "curriculum.csv")))
+    assert (rows[-1]["phase"], rows[-1]["new_phase"], rows[-1]["advanced"]) == ("19", "20", "1")
+    assert float(rows[-1]["capture_rate"]) >= 0.98
+    paper = EnvConfig(world=WorldConfig("paper"))
+    policy, info = load_policy_spec("dualcl-lid", config=paper)
+    assert info["path"].endswith("docs/results/dualcl-lid-policy") and info["trained_in_profile"] == "paper"
+    caught = {name: 48 * evaluate(policy, get_scenario(name, 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
+                                  config=paper)["summary"]["capture_rate"]["mean"]
+              for name in ("empty", "3-central-tower")}
+    assert caught["empty"] >= 35 and caught["3-central-tower"] >= 44, caught
+    text = (folder / "README.md").read_text()
+    assert "Not the paper's method" in text and "dualcl distill --source runs-kept/distill-assigned2-s0" in text
+    # `make run` plays this one
+    run_recipe = re.search(r"^run: setup\n\t(.+)$", (ROOT / "Makefile").read_text(), re.M).group(1)
+    assert "--policy dualcl-lid " in run_recipe and "--profile paper" in run_recipe

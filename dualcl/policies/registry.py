@@ -1,7 +1,7 @@
 """Turn a policy spec from the command line into a callable obs [E, N, OBS_DIM] -> actions [E, N, 4].
 
 A spec is either a built-in name (scripted policies, heuristics), the name of a trained policy
-shipped in docs/results/ (``dualcl``, ``dualcl-posts``, ``dualcl-assigned``) or of a kept baseline run in runs-kept/ (``mappo-target``,
+shipped in docs/results/ (``dualcl``, ``dualcl-posts``, ``dualcl-assigned``, ``dualcl-lid``) or of a kept baseline run in runs-kept/ (``mappo-target``,
 ``mappo-external``, ``mappo-intrinsic``, ``dacoop``), or a path to a trained run folder / checkpoint file. Built-ins register here; trained policies load through
 ``dualcl.train.checkpoint.load_policy`` (which checks the checkpoint against the observation
 layout).
@@ -26,8 +26,11 @@ SHIPPED_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 #: from the posts team, then PPO; not the paper's method, docs/results/dualcl.md).
 #: ``dualcl-assigned``: the same with two more demonstrations (`make dualcl-assigned`: the cage round a
 #: lone central tower, the posts with stable roles, obstacles labelled by dualcl-posts at d_c 0.198 and 0.12).
+#: ``dualcl-lid``: the run that reached the target phase (`make dualcl-lid`: dualcl-assigned taught the lid
+#: in the open arena and over a lone low central cylinder, then phase 19's judge passed at 0.995; what
+#: `make run` plays).
 SHIPPED_POLICIES = {"dualcl": "dualcl-policy", "dualcl-posts": "dualcl-posts-policy",
-                    "dualcl-assigned": "dualcl-assigned-policy"}
+                    "dualcl-assigned": "dualcl-assigned-policy", "dualcl-lid": "dualcl-lid-policy"}
 #: The comparison's learned baselines (issue 10), by name: name -> their kept run folder under
 #: runs-kept/ (each with its README: command, seed, frames, machine), trained in the paper world as
 #: the DualCL run; `make baseline-NAME` trains the ones not kept yet.
