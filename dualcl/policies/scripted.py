@@ -266,11 +266,12 @@ class LidPolicy:
     comes within d_c. Over a low cylinder the evader lands on its top, which does not push back at
     all. Roles from the state, the same for every drone: the posts go to the three of the four
     drones that make the summed distance smallest (as ``posts-assigned``), the fourth is the lid.
-    Measured, paper world, v_e 2.4, seed 7, AMD EPYC, (6, 12) gains: open arena (training:0) 1.00 at
-    d_c 0.198 (300 episodes), 0.98 at 0.12 (100); a low central cylinder alone (0.6 m) 1.00 at
-    0.198 and 0.12 (100); with k_att 6 instead of 12 0.62 in the open arena at 0.198; posts at
-    height 0.6 / 0.5 / 0.4 / 0.3 / 0.2 on the low cylinder 0.19 / 0.43 / 0.63 / 0.97 / 1.00, a lid
-    height of 1.0 0.04. With tall obstacles it does not work (1-Central Tower 0.02).
+    Measured, paper world, v_e 2.4, grid spawns, seed 7, 300 episodes, AMD EPYC
+    (docs/results/lid-teams.py): open arena (training:0) 1.000 at d_c 0.198, 0.983 at 0.12
+    (posts-assigned 0.963 / 0.663); a low central cylinder alone (0.6 m) 0.990 / 0.970 (posts-assigned
+    and cage <= 0.043); on the cylinder at 0.198 posts at height 0.6 / 0.4 / 0.3 m 0.160 / 0.690 /
+    0.977, a lid height of 1.0 m 0.027; with k_att 6 instead of 12 0.613 in the open arena. With a tall
+    tower it does not work (1-Central Tower 0.030: the evader runs round the tower ahead of the lid).
     """
 
     def __init__(self, post_radius: float = 0.8, post_height: float = 0.2, lid_height: float = 1.1,
