@@ -348,3 +348,15 @@ def test_low_central_share_is_of_the_whole_batch_and_the_shares_are_checked():
         distill(DistillConfig(source="dualcl", central_share=0.6, low_central_share=0.5), Path("unused"))
     with pytest.raises(ValueError, match="low_central_teacher 'nobody'"):
         distill(DistillConfig(source="dualcl", low_central_teacher="nobody"), Path("unused"))
+
+
+def test_the_tight_cage_catches_round_the_lone_tower_at_the_target_where_the_default_does_not():
+    # Measured (AMD EPYC, paper world, 1-Central Tower, d_c 0.12, v_e 2.4, seed 7): cage-tight 1.00 over
+    # these 60 episodes (0.985 over 200), cage (blockers 0.2 m of arc short of the evader, beyond d_c)
+    # 0.15 over these 60 (0.136 over 500 of seed 0)
+    cfg = EnvConfig(world=WorldConfig("paper"))
+    sampler = make_sampler("1-central-tower", catch_radius=0.12, evader_speed=2.4, config=cfg)
+    rate = {name: evaluate(resolve_policy(name), sampler, episodes=60, seeds=(7,), config=cfg,
+                           progress=False)["summary"]["capture_rate"]["mean"] for name in ("cage-tight", "cage")}
+    assert rate["cage-tight"] >= 0.85
+    assert rate["cage"] <= 0.4

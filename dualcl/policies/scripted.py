@@ -310,5 +310,11 @@ class LidPolicy:
 
 POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, "posts": WallPostsPolicy,
             "posts-assigned": functools.partial(WallPostsPolicy, chaser="unassigned"), "cage": CentralCagePolicy,
-            "lid": LidPolicy}
+            "lid": LidPolicy,
+            # the cage closed tighter (blocker_arc 0.2 -> 0.12, pusher_offset 0.15 -> 0.14): the default's
+            # blockers stop 0.2 m of arc short of the evader, beyond the target's d_c 0.12. Measured, paper
+            # world, 1-Central Tower, v_e 2.4, seed 7, 200 episodes, AMD EPYC: 0.985 at d_c 0.12 (the
+            # default 0.15 over 60), 0.99 at 0.198; at 0.12 over 60 episodes (blocker_arc, pusher_offset)
+            # (0.12, 0.12) 0.95, (0.12, 0.10) 0.80, (0.12, 0.08) 0.25, (0.10, 0.12) 0.983, (0.14, 0.10) 0.633
+            "cage-tight": functools.partial(CentralCagePolicy, blocker_arc=0.12, pusher_offset=0.14)}
 
