@@ -360,3 +360,17 @@ def test_the_tight_cage_catches_round_the_lone_tower_at_the_target_where_the_def
                            progress=False)["summary"]["capture_rate"]["mean"] for name in ("cage-tight", "cage")}
     assert rate["cage-tight"] >= 0.85
     assert rate["cage"] <= 0.4
+
+
+def test_anchor_scenarios_take_their_share_evenly_and_a_bad_name_is_refused():
+    # 50 tasks, anchor share 0.2: the last 10, 5 of 4-Curve Search (4 obstacles) then 5 of 5-Central
+    # Tower (5), the layouts the training distribution (0-3 obstacles) never holds; all at catch_radius
+    cfg = DistillConfig(source="dualcl", anchor_scenarios=("4-curve-search", "5-central-tower"), anchor_share=0.2)
+    tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(50, torch.Generator().manual_seed(0))
+    count = tasks.obstacle_active.sum(-1)
+    assert count[40:].tolist() == [4] * 5 + [5] * 5 and (count[:40] <= 3).all()
+    assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 50)
+    with pytest.raises(ValueError, match="anchor scenario '6-towers' is not a test scenario"):
+        distill(DistillConfig(source="dualcl", anchor_scenarios=("6-towers",)), Path("unused"))
+    with pytest.raises(ValueError, match="anchor_share must be in \\[0, 1\\), got 1"):
+        distill(DistillConfig(source="dualcl", anchor_scenarios=("empty",), anchor_share=1), Path("unused"))

@@ -11,11 +11,14 @@ The teacher, per episode: the built-in ``teacher`` policy (default ``posts``,
 dualcl.policies.scripted.WallPostsPolicy, the kept runs' teacher; ``posts-assigned``, its roles kept
 stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198, AMD EPYC) where the layout has no obstacle, the ``central_teacher``
 (e.g. ``cage``, CentralCagePolicy; none by default) where one tall cylinder stands alone in the centre
-(then a ``central_share`` of each round's episodes is played there), and the source actor's own
+(then a ``central_share`` of each round's episodes is played there), the ``low_central_teacher``
+(e.g. ``lid``) over one low central cylinder alone (a ``low_central_share`` played there), and the source actor's own
 mean action elsewhere (so the obstacle skill is a target too, not something to forget; or another
 trained actor's, ``obstacle_source``). With ``extra_catch_radius`` a share of the training tasks is
 played at a second d_c (the observation holds no d_c: states that only a smaller d_c reaches are
-labelled only if they are played). DAgger (Ross
+labelled only if they are played). ``anchor_scenarios`` (e.g. 4-Curve Search, 5-Central Tower, whose 4 and 5
+obstacles the training distribution never holds) are played too and labelled as the other obstacle
+layouts, so the student keeps what the source does there. DAgger (Ross
 et al. 2011): round 0 plays the teacher; every later round plays the student (its sampled actions),
 labels the states it visits with the teacher's actions, and adds them to the data; the student's mean
 is fitted to all the data so far by mean squared error over the four action components (Adam, cosine
@@ -84,6 +87,12 @@ class DistillConfig:
     # 0.88 -> 0.64 (AMD EPYC; docs/results/dualcl.md, "The posts' roles kept stable")
     extra_catch_radius: float | None = None
     extra_radius_share: float = 0.5
+    # named test scenarios played too, at catch_radius, labelled as every layout with obstacles is (the
+    # obstacle source's mean action): 4- and 5-Central Tower hold 4 and 5 obstacles, which the training
+    # distribution (0-3) never does, so a distillation never labels them and the student's skill there
+    # drifts (5-Central Tower at the target 0.995 -> 0.893 -> 0.481 over two distillations without them)
+    anchor_scenarios: tuple[str, ...] = ()
+    anchor_share: float = 0.2  # of each round's episodes, split evenly among the anchor scenarios
     catch_radius: float = 0.198  # d_c of the tasks played (phase 19 of the paper schedule)
     evader_speed: float = 2.4
     rounds: int = 8  # DAgger rounds (round 0 plays the teacher)
@@ -115,6 +124,12 @@ class DistillConfig:
         for name in ("central_share", "low_central_share"):
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(f"distill: {name} must be in [0, 1), got {getattr(self, name)}")
+        if not 0 <= self.anchor_share < 1:
+            raise ValueError(f"distill: anchor_share must be in [0, 1), got {self.anchor_share}")
+        from dualcl.env.scenarios import SCENARIO_NAMES
+        for name in self.anchor_scenarios:
+            if name not in SCENARIO_NAMES:
+                raise ValueError(f"distill: anchor scenario {name!r} is not a test scenario ({', '.join(SCENARIO_NAMES)})")
         if self.central_share + self.low_central_share >= 1:
             raise ValueError(f"distill: central_share + low_central_share must be < 1 (the rest is the training "
                              f"distribution), got {self.central_share} + {self.low_central_share}")
@@ -260,6 +275,14 @@ def build_sampler(cfg: DistillConfig, config: EnvConfig):
         # of the whole batch: the samplers so far get the rest (their shares are of what they get)
         sampler = SharedSampler(sampler, low_central_sampler(cfg.catch_radius, cfg.evader_speed),
                                 cfg.low_central_share)
+    if cfg.anchor_scenarios and cfg.anchor_share > 0:
+        # the anchors last, anchor_share of the whole batch in all: the k-th of n wraps takes its share of
+        # what the later wraps leave, so each scenario gets anchor_share / n of the batch
+        n = len(cfg.anchor_scenarios)
+        for k, name in enumerate(cfg.anchor_scenarios):
+            left = 1 - cfg.anchor_share * (n - 1 - k) / n  # the share of the batch this wrap sees
+            sampler = SharedSampler(sampler, make_sampler(name, cfg.catch_radius, cfg.evader_speed, config=config),
+                                    cfg.anchor_share / n / left)
     return sampler
 
 
@@ -338,10 +361,12 @@ def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress:
 
 def cmd_distill(args) -> int:
     fields = {k: getattr(args, k) for k in ("teacher", "central_teacher", "central_share", "low_central_teacher",
-                                            "low_central_share", "obstacle_source",
+                                            "low_central_share", "anchor_share", "obstacle_source",
                                             "extra_catch_radius", "extra_radius_share", "catch_radius",
                                             "evader_speed", "rounds", "envs", "epochs", "lr", "eval_episodes", "seed")
               if getattr(args, k) is not None}
+    if args.anchor_scenarios:
+        fields["anchor_scenarios"] = tuple(args.anchor_scenarios)
     cfg = DistillConfig(source=args.source, **fields)
     rows = distill(cfg, Path(args.out), threads=args.threads, progress=not args.no_progress)
     print(json.dumps({"out": args.out, "last_round": rows[-1]}))
@@ -364,6 +389,10 @@ def register(subparsers) -> None:
                    "default none: the source's own actions there)")
     d.add_argument("--low-central-share", type=float, help="share of each round's episodes in that layout when a "
                    "low-central teacher is given (default 0.15)")
+    d.add_argument("--anchor-scenarios", nargs="+", help="test scenarios also played (at --catch-radius) and "
+                   "labelled as the layouts with obstacles, e.g. 4-curve-search 5-central-tower (default none)")
+    d.add_argument("--anchor-share", type=float, help="their share of each round's episodes, split evenly "
+                   "(default 0.2)")
     d.add_argument("--obstacle-source", help="trained run folder / checkpoint (or shipped name) whose mean action "
                    "labels the layouts with obstacles (default: the source)")
     d.add_argument("--extra-catch-radius", type=float, help="a second d_c for a share of the training-distribution "
