@@ -560,7 +560,7 @@ def register(sub) -> None:
                                    "rate, capture timestep (first capture step, T for a failed episode) and "
                                    "collision rate as mean (std) over seeds.")
     e.add_argument("--policy", required=True, help="built-in name (angelani, janosov, apf, chase, posts, posts-assigned, cage, cage-tight, lid, hover, random), "
-                                                   "dualcl (the shipped DualCL policy), dualcl-posts (DualCL with a demonstration) or a trained run folder / checkpoint")
+                                                   "dualcl (the shipped DualCL policy), dualcl-posts / dualcl-assigned / dualcl-lid (DualCL with demonstrations; dualcl-lid: the run at the target phase) or a trained run folder / checkpoint")
     e.add_argument("--scenario", nargs="+", help="scenario name(s), 'training' (or its alias 'train', as in "
                                                  "`dualcl train --task`: the training distribution), or .yaml "
                                                  "scenario file(s)")

@@ -88,7 +88,7 @@ class DistillConfig:
     extra_catch_radius: float | None = None
     extra_radius_share: float = 0.5
     # named test scenarios played too, at catch_radius, labelled as every layout with obstacles is (the
-    # obstacle source's mean action): 4- and 5-Central Tower hold 4 and 5 obstacles, which the training
+    # obstacle source's mean action): 4-Curve Search and 5-Central Tower hold 4 and 5 obstacles, which the training
     # distribution (0-3) never does, so a distillation never labels them and the student's skill there
     # drifts (5-Central Tower at the target 0.995 -> 0.893 -> 0.481 over two distillations without them)
     anchor_scenarios: tuple[str, ...] = ()
