@@ -13,7 +13,7 @@ import dualcl.env
 from dualcl.curriculum import (ExternalGenerator, IntrinsicCurriculum, TaskArchive, make_curriculum,
                                paper_schedule, release_schedule, valid_rows)
 from dualcl.env.feasibility import blocked_grid, cell_of, is_feasible, reference_dfs_feasible
-from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
+from dualcl.env.pursuit import NUM_DRONES, OWN_STATE, OWN_STATE_DIM, STATE_LAYOUT, EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
 from dualcl.env.task import TaskBatch
 from dualcl.policies.scripted import ChasePolicy, HoverPolicy
@@ -53,11 +53,13 @@ def labels(archive: TaskArchive) -> list[int]:
 
 
 def episode(tasks, done, captured=None, min_distance=None, **extra) -> dict:
-    """A synthetic ``info["episode"]`` dict."""
+    """A synthetic ``info["episode"]`` dict; its closest approach is the spawn unless given (the env's
+    record when no later step came closer)."""
     E = tasks.num_envs
     return {"done": torch.as_tensor(done), "tasks": tasks,
             "captured": torch.zeros(E, dtype=torch.bool) if captured is None else torch.as_tensor(captured),
-            "min_distance": torch.ones(E) if min_distance is None else torch.as_tensor(min_distance), **extra}
+            "min_distance": torch.ones(E) if min_distance is None else torch.as_tensor(min_distance),
+            "closest_drone_pos": tasks.drone_pos.clone(), "closest_evader_pos": tasks.evader_pos.clone(), **extra}
 
 
 def toward_middle(z: torch.Tensor, amount: float) -> torch.Tensor:
@@ -192,16 +194,84 @@ def test_admission_paper_release_and_duplicates():
     assert release.observe(episode(batch, torch.ones(4, dtype=torch.bool), min_distance=torch.ones(4))) == 1
     assert len(release.archive) == 7 and same(release.archive.rows[6], far)
 
-    # closest-approach snapshots replace the spawns when the episode carries them
+    # closest-approach snapshots replace the spawns (the release's default, replay_from="closest");
+    # replay_from="spawn" keeps the spawns of the same admitted rows
     closest_drones, closest_evader = tasks.drone_pos.clone(), tasks.evader_pos.clone()
     closest_drones[..., 2] = toward_middle(closest_drones[..., 2], 0.2)
     closest_evader[:, 2] = toward_middle(closest_evader[:, 2], 0.2)
-    snapshot = ExternalGenerator(VALID, admission="release")
-    snapshot.observe(episode(tasks, done, captured, min_distance, closest_drone_pos=closest_drones,
-                             closest_evader_pos=closest_evader))
+    moved = episode(tasks, done, captured, min_distance, closest_drone_pos=closest_drones,
+                    closest_evader_pos=closest_evader)
     keep = [2, 3, 4, 6, 7, 9]
+    snapshot = ExternalGenerator(VALID, admission="release")
+    assert snapshot.replay_from == "closest" and snapshot.observe(moved) == 6
     assert same(snapshot.archive.rows, replace(tasks[keep], drone_pos=closest_drones[keep],
                                                evader_pos=closest_evader[keep]))
+    spawn = ExternalGenerator(VALID, admission="release", replay_from="spawn")
+    assert spawn.observe(moved) == 6 and same(spawn.archive.rows, tasks[keep])
+    # the paper's admission (finished, uncaptured) with the release's replay point
+    paper_closest = ExternalGenerator(VALID, admission="paper", replay_from="closest")
+    assert paper_closest.observe(moved) == 5
+    uncaught = [0, 2, 3, 6, 8]
+    assert same(paper_closest.archive.rows, replace(tasks[uncaught], drone_pos=closest_drones[uncaught],
+                                                    evader_pos=closest_evader[uncaught]))
+
+
+def test_replay_from_is_checked_and_needs_the_snapshot():
+    assert ExternalGenerator(VALID).replay_from == "spawn"  # the paper's admission: its text's tau
+    with pytest.raises(ValueError, match="replay_from must be one of .*'closest'.*got 'nearest'"):
+        ExternalGenerator(VALID, replay_from="nearest")
+    tasks = VALID.sample(3, seeded(3))
+    bare = {k: v for k, v in episode(tasks, torch.ones(3, dtype=torch.bool)).items() if not k.startswith("closest")}
+    with pytest.raises(KeyError, match="closest_drone_pos"):
+        ExternalGenerator(VALID, replay_from="closest").observe(bare)
+    assert make_curriculum("dualcl", "paper", replay_from="closest").external.replay_from == "closest"
+
+
+def test_env_records_the_closest_approach_and_a_replay_starts_there():
+    """The episode's closest_step is the first step of its smallest team distance (0: the spawn), and
+    closest_drone_pos / closest_evader_pos are the positions the env held after that step, bit for bit
+    (recorded here step by step from the env itself). An archive row made from them resets the env
+    with every drone and the evader exactly there, at rest."""
+    T, E = 40, 6
+    tasks = VALID.sample(E, seeded(8))
+    tasks.catch_radius[:] = 0.05  # few captures: the chase keeps closing in, so the minimum moves
+    env = PursuitEvasionEnv(E, EnvConfig(episode_length=T))
+    obs, _ = env.reset(tasks)
+    policy = ChasePolicy()
+    dist = [torch.linalg.vector_norm(tasks.drone_pos - tasks.evader_pos[:, None], dim=-1).min(-1).values]
+    drones, evader = [tasks.drone_pos.float()], [tasks.evader_pos.float()]
+    for _ in range(T):
+        out = env.step(policy(obs))
+        obs = out.obs
+        if "episode" in out.info:
+            ep = out.info["episode"]
+        else:
+            drones.append(env.drones.pos.clone())
+            evader.append(env.evader_pos.clone())
+        dist.append(out.info["min_distance"])
+    # the last step's positions: the finished episode's, before its automatic reset
+    final, OWN_POS = out.info["final_state"], slice(0, 3)
+    assert OWN_STATE[0] == ("pos", 3)
+    drones.append(final[:, STATE_LAYOUT["drones"]].reshape(E, NUM_DRONES, OWN_STATE_DIM)[..., OWN_POS])
+    evader.append(final[:, STATE_LAYOUT["evader_pos"]])
+    dist = torch.stack(dist, 1)  # [E, T + 1]
+    first_min = torch.stack([(row == row.min()).nonzero()[0, 0] for row in dist])
+    assert torch.equal(ep["closest_step"], first_min)
+    # the evader flies 2.4x faster: where it flees at once the spawn stays the closest (step 0); the
+    # check means something only where a later step, the last one included, came closer
+    assert (first_min > 0).sum() >= E // 2 and (first_min == T).any(), first_min
+    assert torch.equal(ep["min_distance"], dist.min(1).values)
+    idx = torch.arange(E)
+    assert torch.equal(ep["closest_drone_pos"], torch.stack(drones, 1)[idx, first_min])
+    assert torch.equal(ep["closest_evader_pos"], torch.stack(evader, 1)[idx, first_min])
+    replay = ExternalGenerator(VALID, replay_from="closest")
+    stored = replay.observe(ep)
+    assert stored >= 1
+    rows = replay.archive.rows
+    again = PursuitEvasionEnv(stored, EnvConfig(episode_length=T))
+    again.reset(rows)
+    assert torch.equal(again.drones.pos, rows.drone_pos.float()) and torch.equal(again.evader_pos, rows.evader_pos)
+    assert (again.drones.vel == 0).all() and (again.evader_vel == 0).all()
 
 
 # 5 ------------------------------------------------------------------------------------------

@@ -207,7 +207,13 @@ class _Share:
 def test_shared_evaluation_plays_every_task_exactly_once():
     """run_seed_shared: the workers' shares partition the seed's tasks (7 episodes: 3 + 4, 2 + 2 + 3)
     and their sums add up to the unshared evaluation's; one worker is run_seed itself. APF with no
-    noise makes every episode independent of who plays it, so the sums must agree to the bit."""
+    noise makes every episode independent of who plays it: its discrete outcomes (captures, capture
+    steps, collisions, contacts) must agree exactly. Its float32 min_distance may not: how a batch of
+    3, 4 or 7 copies splits into SIMD lanes and a scalar tail changes the last bits of each step's
+    arithmetic (FMA or not), and 60 steps of a pursuit grow that. Measured on an AMD EPYC with AVX2
+    only: one of the 7 episodes 1.76e-6 m off, the others equal (AVX-512 and AMX machines: equal).
+    The bound, 1e-5 m per episode, is 10 micrometres: a lost or doubled episode moves the sum by a
+    whole episode's closest approach (0.18-0.35 m here), 10^4 times more."""
     from dualcl.eval.evaluate import SUM_FIELDS, run_seed, run_seed_shared
     from dualcl.train.trainer import make_sampler
     from dualcl.train.trainer import TaskConfig
@@ -224,7 +230,9 @@ def test_shared_evaluation_plays_every_task_exactly_once():
             field = {"captured": "capture_rate", "capture_step": "capture_timestep", "collided": "collision_rate",
                      "out_of_arena": "out_of_arena_rate"}.get(name, name)
             total = sum(getattr(p, field) * p.episodes for p in parts)
-            assert abs(total - getattr(whole, field) * 7) < 1e-9, name
+            # float64 sums of 7 terms: 1e-9 is rounding of the means' products, not of the episodes
+            tolerance = 7 * 1e-5 if name == "min_distance" else 1e-9
+            assert abs(total - getattr(whole, field) * 7) < tolerance, name
 
 
 def test_shared_evaluation_by_obstacle_count_partitions_its_episodes():

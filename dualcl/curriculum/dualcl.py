@@ -98,13 +98,15 @@ class CurriculumSampler:
 def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str | list | None = None,
                     threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0, p: float = REPLAY_PROBABILITY,
                     capacity: int = ARCHIVE_CAPACITY, admission: str | None = None, mixing: str | None = None,
+                    replay_from: str | None = None,
                     catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,
                     valid_sampler=None, device: torch.device | str = "cpu") -> CurriculumSampler:
     """One of the paper's four learners' task samplers.
 
     kind: "none" (MAPPO: Q_valid at (catch_radius, evader_speed)), "intrinsic", "external",
     "dualcl" (both). mode: "paper" or "release" picks the defaults of schedule, admission and
-    mixing (see the modules' docstrings); each can be overridden. valid_sampler: Q_valid (default
+    mixing (see the modules' docstrings); each can be overridden. replay_from: what an archived row
+    starts from, "spawn" or "closest" (None: the admission's own; dualcl.curriculum.external). valid_sampler: Q_valid (default
     ``TrainingTaskSampler(catch_radius, evader_speed)``), any object with ``sample(E, generator)``.
     """
     if kind not in KINDS:
@@ -119,5 +121,5 @@ def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str 
         intrinsic = IntrinsicCurriculum(schedule or default_schedule, threshold, start_phase)
     if kind in ("external", "dualcl"):
         external = ExternalGenerator(valid, p, capacity, admission or default_admission,
-                                     mixing or default_mixing, device)
+                                     mixing or default_mixing, device, replay_from)
     return CurriculumSampler(intrinsic, external, valid)

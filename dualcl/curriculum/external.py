@@ -17,12 +17,19 @@ Release (``jiayu-ch15/DualCL`` hideandseek_circle_cl.py), ``admission="release"`
     candidates are compared with the archive as it was before the batch, not with each other,
     as in the release. Here the z-code is height - 0.6 (release: 0 low, 0.6 tall) and an
     inactive slot's x, y, z-code read 0 (its numbers are ignored by the env);
-  * the archived positions are the closest-approach snapshot when the episode dict carries
-    ``closest_drone_pos`` [E, N, 3] and ``closest_evader_pos`` [E, 3], else the spawn;
+  * the archived positions are the closest-approach snapshot (``replay_from="closest"``, below);
   * deterministic split: the first E - int(E (1 - p)) envs replay, the rest are Q_valid;
   * the archive is kept on a phase advance;
   * not reproduced: the release also deletes archive rows *exactly equal* to a rejected candidate
     (practically never for snapshots), and its n_new > 2000 slice bug (capacity is enforced).
+
+What an archived row starts from, ``replay_from`` (either admission):
+  * ``"spawn"`` (the paper's text: the task tau that was hard): the episode's own task row;
+  * ``"closest"`` (the release: every version that replayed): the task row with the drones' and the
+    evader's positions replaced by where they were at the team's closest approach (the env's
+    ``closest_drone_pos`` [E, N, 3] and ``closest_evader_pos`` [E, 3]); the env restarts them there
+    at zero velocity, at step 0 of a full episode. Default (None): "closest" for the release
+    admission, "spawn" for the paper's.
 
 Both: admitted rows must be valid (inside the arena, at least d_col from every active obstacle,
 see :func:`valid_rows`) and feasible (:func:`dualcl.env.feasibility.is_feasible`); others are dropped.
@@ -39,6 +46,7 @@ from dualcl.sim.geometry import DRONE_COLLISION_RADIUS, LOW_HEIGHT, Arena, cylin
 
 ADMISSIONS = ("paper", "release")
 MIXINGS = ("bernoulli", "split")
+REPLAY_FROM = ("spawn", "closest")
 ARCHIVE_CAPACITY = 2000  # release, hard-coded
 REPLAY_PROBABILITY = 0.7  # p: paper; release 1 - prob_random with prob_random = 0.3 before its clean-up
 RELEASE_TARGET_CATCH_RADIUS = 0.12  # d_c* of the admission band, whatever the phase
@@ -128,9 +136,15 @@ class ExternalGenerator:
     fills the archive from finished episodes."""
 
     def __init__(self, valid_sampler, p: float = REPLAY_PROBABILITY, capacity: int = ARCHIVE_CAPACITY,
-                 admission: str = "paper", mixing: str = "bernoulli", device: torch.device | str | None = None):
+                 admission: str = "paper", mixing: str = "bernoulli", device: torch.device | str | None = None,
+                 replay_from: str | None = None):
         if admission not in ADMISSIONS:
             raise ValueError(f"admission must be one of {ADMISSIONS}, got {admission!r}")
+        if replay_from is None:
+            replay_from = "closest" if admission == "release" else "spawn"
+        if replay_from not in REPLAY_FROM:
+            raise ValueError(f"replay_from must be one of {REPLAY_FROM}, got {replay_from!r}")
+        self.replay_from = replay_from
         if mixing not in MIXINGS:
             raise ValueError(f"mixing must be one of {MIXINGS}, got {mixing!r}")
         if not 0.0 <= p <= 1.0:
@@ -159,13 +173,17 @@ class ExternalGenerator:
         before the validity, feasibility and duplicate filters."""
         done, tasks = episode["done"], episode["tasks"]
         if self.admission == "paper":  # Eq. 5: episodic capture return 0
-            return tasks[done & ~episode["captured"]]
-        d = episode["min_distance"]
-        low, high = THRESHOLD_MIN * RELEASE_TARGET_CATCH_RADIUS, THRESHOLD_MAX * RELEASE_TARGET_CATCH_RADIUS
-        keep = done & (d > low) & (d <= high)
-        if "closest_drone_pos" in episode:  # the release archives the closest-approach snapshot
-            tasks = replace(tasks, drone_pos=episode["closest_drone_pos"],
-                            evader_pos=episode["closest_evader_pos"])
+            keep = done & ~episode["captured"]
+        else:
+            d = episode["min_distance"]
+            low, high = THRESHOLD_MIN * RELEASE_TARGET_CATCH_RADIUS, THRESHOLD_MAX * RELEASE_TARGET_CATCH_RADIUS
+            keep = done & (d > low) & (d <= high)
+        if self.replay_from == "closest":
+            if "closest_drone_pos" not in episode:
+                raise KeyError("replay_from='closest' needs the episode's closest_drone_pos and closest_evader_pos "
+                               "(PursuitEvasionEnv's info['episode'] has them)")
+            tasks = replace(tasks, drone_pos=episode["closest_drone_pos"].to(tasks.drone_pos.dtype),
+                            evader_pos=episode["closest_evader_pos"].to(tasks.evader_pos.dtype))
         return tasks[keep]
 
     def observe(self, episode: dict, generator: torch.Generator | None = None) -> int:

@@ -387,6 +387,10 @@ class PursuitEvasionEnv:
             tasks.drone_pos - tasks.evader_pos[:, None], dim=-1).min(-1).values.float()
         self.ep_out_of_arena = torch.zeros(E, dtype=torch.bool, device=self.device)
         self.ep_drone_contacts = torch.zeros(E, device=self.device)
+        # the team's closest approach so far: its step (0 = the spawn) and the positions then
+        self.ep_closest_step = torch.zeros(E, dtype=torch.long, device=self.device)
+        self.ep_closest_drone_pos = tasks.drone_pos.float().clone()
+        self.ep_closest_evader_pos = tasks.evader_pos.float().clone()
         if self._dr_fields:
             self._draw_randomisation()
         return self._observe()
@@ -439,6 +443,12 @@ class PursuitEvasionEnv:
                                # a drone was beyond the wall or above the ceiling at some step
                                "out_of_arena": self.ep_out_of_arena.clone(),
                                "drone_contacts": self.ep_drone_contacts.clone(),  # touching pair-steps
+                               # the step at which min_distance was first reached (0: the spawn)
+                               # and every drone's and the evader's position at that step: what a
+                               # replay from the closest approach starts from
+                               "closest_step": self.ep_closest_step.clone(),
+                               "closest_drone_pos": self.ep_closest_drone_pos.clone(),
+                               "closest_evader_pos": self.ep_closest_evader_pos.clone(),
                                # what every copy ran (finished ones: their episode's task), taken
                                # before the automatic reset replaces them: curricula listen here
                                "tasks": self.tasks.clone()}
@@ -448,7 +458,8 @@ class PursuitEvasionEnv:
         return StepOutput(obs, state, reward, done, info, terminated=torch.zeros_like(done), truncated=done.clone())
 
     _EPISODE_FIELDS = ("ep_captured", "ep_capture_step", "ep_collisions", "ep_return", "ep_min_distance",
-                       "ep_out_of_arena", "ep_drone_contacts")
+                       "ep_out_of_arena", "ep_drone_contacts", "ep_closest_step", "ep_closest_drone_pos",
+                       "ep_closest_evader_pos")
     _STATE_FIELDS = ("_drones", "_evader", "_evader_vel", "t") + _EPISODE_FIELDS
 
     def state_dict(self) -> dict:
@@ -575,7 +586,8 @@ class PursuitEvasionEnv:
                  slots_d, slots_solid, slots_e, perturb=None):
         """The tensor part of a step: physics, contacts, evader, rewards, bookkeeping, observations."""
         cfg, arena, w = self.config, self.arena, self.world
-        (ep_captured, ep_capture_step, ep_collisions, ep_return, ep_min_distance, ep_out, ep_contacts) = counters
+        (ep_captured, ep_capture_step, ep_collisions, ep_return, ep_min_distance, ep_out, ep_contacts,
+         ep_closest_step, ep_closest_drone, ep_closest_evader) = counters
         if w.evader_sees_drones == "before":  # the release reads the poses before the physics step
             direction = self._evader_law(evader, drones.pos, arena, slots_e)
         d, asked = self.dynamics.step_components(drones, actions, perturb)
@@ -622,9 +634,13 @@ class PursuitEvasionEnv:
             reward = reward - rw.distance_weight * dist
 
         first = captured & ~ep_captured
+        closer = min_dist < ep_min_distance  # strictly: the first step that reaches the minimum keeps it
         counters = (ep_captured | captured, torch.where(first, t, ep_capture_step),
                     ep_collisions + collision.float().sum(-1), ep_return + reward.mean(-1),
-                    torch.minimum(ep_min_distance, min_dist), ep_out | hit.any(-1), ep_contacts + contacts)
+                    torch.minimum(ep_min_distance, min_dist), ep_out | hit.any(-1), ep_contacts + contacts,
+                    torch.where(closer, t, ep_closest_step),
+                    torch.where(closer[:, None, None], torch.stack(pos, -1), ep_closest_drone),
+                    torch.where(closer[:, None], torch.stack(e_new, -1), ep_closest_evader))
         obs, state = self._features(drones, e_new, evader_vel, t, slots_d, slots_e)
         return (drones, e_new, evader_vel, t, counters, reward, captured, collision, hit, contacts, min_dist,
                 obs, state)

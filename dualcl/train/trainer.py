@@ -108,6 +108,10 @@ class CurriculumConfig:
     capacity: int = 2000  # archive rows (per worker)
     admission: str | None = None  # paper (uncaptured episodes) | release (closest approach rule)
     mixing: str | None = None  # bernoulli (paper) | split (release)
+    # what an archived row replays: spawn (the paper's text: the hard task's start) | closest (the
+    # release's code: the positions at the team's closest approach, at zero velocity); None: the
+    # admission's own (release -> closest, paper -> spawn); dualcl.curriculum.external
+    replay_from: str | None = None
 
 
 @dataclass
@@ -210,8 +214,11 @@ JUDGE_KEYS = ("curriculum.eval_deterministic", "curriculum.judge_by_count")
 #: hand (a learning-rate drop on a plateau; the paper's PPO runs at a constant rate). Recorded like
 #: JUDGE_KEYS in RUN/changes.csv; the learner applies the new rate to the restored Adam state.
 SCHEDULE_KEYS = ("ppo.lr", "ppo.entropy_coef", "ppo.actor_lr_scale")
+#: What the curriculum feeds the learner from the change on (an arm of an experiment warm-started
+#: from a run's checkpoint): what an archive row replays from. Recorded like JUDGE_KEYS.
+CURRICULUM_KEYS = ("curriculum.replay_from",)
 #: every key `dualcl train --resume RUN --set KEY=VALUE` may change and records
-RECORDED_KEYS = JUDGE_KEYS + SCHEDULE_KEYS
+RECORDED_KEYS = JUDGE_KEYS + SCHEDULE_KEYS + CURRICULUM_KEYS
 
 
 def config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -252,7 +259,7 @@ def make_curriculum_sampler(cfg: TrainConfig, device):
         raise ValueError(f"curriculum.rows and curriculum.schedule = {cc.schedule!r} both given: rows is a "
                          "schedule of its own, leave schedule unset")
     return make_curriculum(cc.kind, cc.mode, schedule=cc.rows if cc.rows is not None else cc.schedule, threshold=cc.threshold, start_phase=cc.start_phase,
-                           p=cc.p, capacity=cc.capacity, admission=cc.admission, mixing=cc.mixing,
+                           p=cc.p, capacity=cc.capacity, admission=cc.admission, mixing=cc.mixing, replay_from=cc.replay_from,
                            catch_radius=cfg.task.catch_radius, evader_speed=cfg.task.evader_speed,
                            valid_sampler=make_sampler(cfg.task, device, cfg.world), device=device)
 
