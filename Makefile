@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
+.PHONY: setup run test test-fast bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
   dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage dualcl-assigned dualcl-lid
 
 $(STAMP): pyproject.toml Makefile
@@ -19,18 +19,29 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/pip install -q --disable-pip-version-check -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
+# setup needs no root: Debian's chromium + chromium-driver (the `browser` tests) are not installed here
+# (.ci/run installs them); without them those tests skip, and setup says so in one line
 setup: $(STAMP)
+	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
+	  echo "note: the browser tests skip: apt-get install chromium chromium-driver to run them"
 
 # The main job on a small default: one episode of 3-Central Tower played by the DualCL run at the
-# target phase (docs/results/dualcl-lid-policy, trained here with demonstrations; `--policy dualcl-lid`;
-# the paper's method alone, phase 19: `--policy dualcl`) in the world it trained in (seed 1; seed 0
-# spawns a drone beside the evader, a 2-step capture that shows nothing), capture metrics printed,
-# PNG + GIF written to runs/demo/. The scripted baseline: `--policy apf`.
+# target phase (`--policy dualcl-lid`, package data; trained with scripted demonstrations distilled in;
+# the paper's method alone, phase 19: `--policy dualcl`) in the world it trained in (seed 1: caught
+# at step 164, 2.6 s; seed 0 spawns a drone beside the evader, a 2-step capture that shows nothing),
+# capture metrics printed, PNG + GIF (top and side view, 800 x 480, to 1 s after the capture) written
+# to runs/demo/. The scripted baseline: `--policy apf`.
 run: setup
-	$(BIN)/dualcl render --scenario 3-central-tower --policy dualcl-lid --profile paper --seed 1 --out runs/demo
+	$(BIN)/dualcl render --scenario 3-central-tower --policy dualcl-lid --seed 1 --out runs/demo
 
+# the whole suite (markers: slow, realtime, browser; pyproject.toml); the README's and CI's test command
 test: setup
 	$(BIN)/pytest -q
+
+# the suite without the `slow` tests (training, long evaluations, compile, CLI subprocesses; under
+# 3 min on 2 cores): for development, between edits; `make test` before a commit
+test-fast: setup
+	$(BIN)/pytest -q -m "not slow"
 
 bench: setup
 	$(BIN)/dualcl bench sim --envs 256 1024 4096 --compile --json runs/bench/sim.json
@@ -65,8 +76,13 @@ TRAIN_CMD ?= dualcl train --config configs/dualcl-paper-world.yaml --run-dir $(R
 keep: setup
 	$(BIN)/dualcl keep $(RUN) $(KEPT) --readme-command "$(TRAIN_CMD)"
 
+# ... and writes its actor as package data (dualcl/policies/shipped/NAME: actor.safetensors +
+# policy.json with the weights' SHA-256), which is what `--policy NAME` plays after `pip install`.
+SHIPPED_NAME ?= dualcl
 ship: setup
 	$(BIN)/dualcl keep $(KEPT) $(SHIPPED) --readme-command "$(TRAIN_CMD)"
+	$(BIN)/dualcl export $(SHIPPED) --actor-only --force --out dualcl/policies/shipped/$(SHIPPED_NAME) \
+	  --source-name $(SHIPPED)
 
 resume: setup
 	test -d $(RUN) || { mkdir -p $(dir $(RUN)) && cp -r $(KEPT) $(RUN); }

@@ -15,7 +15,7 @@ from dualcl.deploy.estimate import (AlphaBetaFilter, BodyRateFromPoses, alpha_be
                                     benedict_bordner_beta)
 from dualcl.deploy.flightlog import log_episode, read_log
 from dualcl.deploy.observe import FlightWorld, flight_config
-from dualcl.deploy.runner import RealClock, Runner, VirtualClock
+from dualcl.deploy.runner import MIN_KEPT_TICKS, RealClock, Runner, VirtualClock
 from dualcl.deploy.sim import SimPlant
 from dualcl.deploy.sources import PoseFrame
 from dualcl.env.profiles import WorldConfig
@@ -216,6 +216,7 @@ def test_50hz_schedule_over_10s_with_jitter_and_overruns():
     assert sink.waited and sink.closed and sink.landings == [([0, 1, 2, 3], "duration")]
 
 
+@pytest.mark.realtime
 def test_50hz_in_real_time():
     # 1.5 s on the real clock. On this loaded 2-core machine a sleep may overshoot by a few ms (or
     # far more when the machine is starved): the absolute schedule never starts a cycle early,
@@ -239,6 +240,47 @@ def test_50hz_in_real_time():
     if res.cycles < 0.9 * m:
         pytest.skip(f"the machine kept only {res.cycles} of {m} ticks: too loaded to judge the rate")
     assert abs(float(np.median(period)) - T) < 0.004
+
+
+def _missing_ticks_flight(slow_calls, realtime=True, log=None):
+    """2 s at 50 Hz (100 ticks) on a virtual clock; the policy computes 30 ms (one tick missed) at
+    the calls in ``slow_calls``, nothing otherwise: the missed ticks are exact, whatever the load."""
+    clock = VirtualClock(realtime=realtime)
+    world, task = _world()
+    calls = [0]
+
+    def policy(obs):
+        calls[0] += 1
+        if calls[0] in slow_calls:
+            clock.advance(0.03)
+        return hover_policy(obs)
+    return Runner(world, policy, StillSource(task, clock), RecordingSink(clock), clock, rate=50, duration=2.0,
+                  log=log).run()
+
+
+def test_a_real_time_loop_that_kept_under_95_percent_of_its_ticks_is_invalid(tmp_path):
+    from dualcl.deploy.flightlog import FlightLog
+    assert MIN_KEPT_TICKS == 0.95
+    # 5 of 100 ticks missed: 95 % kept, valid (the threshold itself passes)
+    res = _missing_ticks_flight({10, 20, 30, 40, 50})
+    assert res.ended == "duration" and res.safety is None and res.realtime
+    assert (res.cycles, res.overruns, res.ticks) == (95, 5, 100)
+    assert res.kept == 0.95 and res.valid and res.invalid_reason() is None
+    # 6 missed: 94 %, invalid, and the flight log's end event says so
+    res = _missing_ticks_flight({10, 20, 30, 40, 50, 60}, log=FlightLog(tmp_path / "f.jsonl", {}))
+    assert (res.cycles, res.ticks) == (94, 100) and not res.valid
+    assert res.invalid_reason().startswith("invalid: the loop kept 94.0 % of its ticks (94 of 100 control cycles "
+                                           "ran; the rest were missed)")
+    end = [e for e in read_log(tmp_path / "f.jsonl")["events"] if e["kind"] == "end"]
+    assert len(end) == 1 and end[0]["valid"] is False and end[0]["kept"] == 0.94
+    assert (end[0]["ticks"], end[0]["cycles"], end[0]["missed_ticks"]) == (100, 94, 6)
+    # a slow last cycle misses the ticks after the flight's end: not counted
+    res = _missing_ticks_flight({100})
+    assert (res.cycles, res.overruns) == (100, 0) and res.valid
+    # a virtual-time flight computes every tick as fast as it can: never invalid
+    res = _missing_ticks_flight(set(range(1, 101, 2)), realtime=False)
+    assert res.kept < 0.7 and res.valid and not res.realtime
+    assert Runner(*_world()[:1], hover_policy, None, None, RealClock()).result.realtime  # the wall clock is
 
 
 # ---------------------------------------------------------------------- the sim backend
@@ -291,6 +333,7 @@ def test_ideal_sim_flight_is_the_batched_episode(shipped):
     assert diff[30] < 1e-5
 
 
+@pytest.mark.realtime
 def test_sim_backend_flies_the_shipped_policy_in_real_time(tmp_path):
     # `dualcl fly --backend sim` on the shipped policy (trained on Empty, d_c 0.3, v_e 1.0, paper
     # profile), the real clock, 50 Hz, sampled actions as evaluated, 3 tasks, each ended at its
@@ -366,6 +409,52 @@ def test_dry_run_prints_cflib_setpoints_and_sends_nothing(tmp_path, capsys):
             assert c[1] == pytest.approx(math.degrees(s[1]), rel=1e-5)  # pitch: + = nose down (body +y)
             assert c[2] == pytest.approx(math.degrees(s[2]), rel=1e-5)
             assert 10001 <= c[3] <= 60000
+
+
+def test_fly_exits_non_zero_when_the_real_time_loop_missed_its_ticks(tmp_path, capsys, monkeypatch, shipped):
+    # `dualcl fly` on a stand-in for the wall clock whose every sleep overshoots by 105 ms (a starved
+    # machine): at 50 Hz each cycle then misses 5 ticks, so a 0.5 s flight (25 ticks) runs 5 cycles,
+    # 20 % -- exactly, not depending on this machine's load. Exit 3 and the line; a safety landing
+    # keeps its 1; the same clock without the overshoot keeps every tick and exits 0.
+    import dualcl.deploy.policy as deploy_policy
+    from dualcl.deploy import runner
+    monkeypatch.setattr(deploy_policy, "load_flight_policy", lambda *a, **k: shipped)
+    monkeypatch.setattr(runner, "RealClock", lambda: VirtualClock(realtime=True, overshoot=lambda: 0.105))
+    log = tmp_path / "f.jsonl"
+    args = fly_args("--policy", str(SHIPPED), "--log", str(log), "--duration", "0.5", "--deterministic",
+                    "--plant-dt", "0.008")
+    assert args.fn(args) == commands.EXIT_INVALID == 3
+    out, err = capsys.readouterr()
+    assert "5 cycles at 50 Hz, 20 missed ticks" in out
+    assert ("dualcl fly: invalid: the loop kept 20.0 % of its ticks (5 of 25 control cycles ran; the rest were "
+            "missed)") in err
+    end = [e for e in read_log(log)["events"] if e["kind"] == "end"][0]
+    assert end["ended"] == "duration" and end["valid"] is False and end["kept"] == 0.2 and end["realtime"] is True
+
+    class FailsAtThirdCall:
+        def __init__(self, inner):
+            self.inner, self.calls = inner, 0
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def __call__(self, obs):
+            self.calls += 1
+            if self.calls == 3:
+                raise RuntimeError("boom")
+            return self.inner(obs)
+    monkeypatch.setattr(deploy_policy, "load_flight_policy", lambda *a, **k: FailsAtThirdCall(shipped))
+    assert args.fn(args) == 1  # the safety landing's code, invalid or not
+    err = capsys.readouterr().err
+    assert "safety landing: policy raised: RuntimeError: boom" in err and "invalid: the loop kept" in err
+
+    monkeypatch.setattr(deploy_policy, "load_flight_policy", lambda *a, **k: shipped)
+    monkeypatch.setattr(runner, "RealClock", lambda: VirtualClock(realtime=True))
+    assert args.fn(args) == 0
+    out, err = capsys.readouterr()
+    assert "25 cycles at 50 Hz, 0 missed ticks" in out and "invalid" not in err
+    end = [e for e in read_log(log)["events"] if e["kind"] == "end"][0]
+    assert end["valid"] is True and end["kept"] == 1.0
 
 
 def test_fly_refuses_bad_options(tmp_path):

@@ -362,15 +362,31 @@ def test_the_tight_cage_catches_round_the_lone_tower_at_the_target_where_the_def
     assert rate["cage"] <= 0.4
 
 
-def test_anchor_scenarios_take_their_share_evenly_and_a_bad_name_is_refused():
-    # 50 tasks, anchor share 0.2: the last 10, 5 of 4-Curve Search (4 obstacles) then 5 of 5-Central
-    # Tower (5), the layouts the training distribution (0-3 obstacles) never holds; all at catch_radius
-    cfg = DistillConfig(source="dualcl", anchor_scenarios=("4-curve-search", "5-central-tower"), anchor_share=0.2)
+def test_anchor_layouts_take_their_share_evenly_and_no_test_layout_is_taken(tmp_path):
+    """Anchors are layout files of one's own: 50 tasks, anchor share 0.2: the last 10, 5 of a 4-obstacle
+    file then 5 of a 5-obstacle one (counts the training distribution, 0-3 obstacles, never holds),
+    all at catch_radius. A test scenario's name, or a file that repeats a test scenario's obstacles
+    (here 5-Central Tower's in another order), is refused before any work."""
+    from dualcl.env.scenarios import NAMED_SCENARIOS, Obstacle, ScenarioSpec, save_scenario_file
+    from dualcl.sim.geometry import LOW_HEIGHT, TALL_HEIGHT
+    four = ScenarioSpec("four-posts", tuple(Obstacle(x, y, LOW_HEIGHT) for x, y in
+                                            ((0.6, 0.0), (-0.6, 0.0), (0.0, 0.6), (0.0, -0.6))))
+    five = ScenarioSpec("five", four.obstacles + (Obstacle(0.0, 0.0, TALL_HEIGHT / 2),))
+    copy = ScenarioSpec("my-layout", tuple(reversed(NAMED_SCENARIOS["5-central-tower"].obstacles)))
+    for spec in (four, five, copy):
+        save_scenario_file(spec, tmp_path / f"{spec.name}.yaml")
+    files = (str(tmp_path / "four-posts.yaml"), str(tmp_path / "five.yaml"))
+    cfg = DistillConfig(source="dualcl", anchor_scenarios=files, anchor_share=0.2)
+    cfg.check()
     tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(50, torch.Generator().manual_seed(0))
     count = tasks.obstacle_active.sum(-1)
     assert count[40:].tolist() == [4] * 5 + [5] * 5 and (count[:40] <= 3).all()
     assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 50)
-    with pytest.raises(ValueError, match="anchor scenario '6-towers' is not a test scenario"):
+    with pytest.raises(ValueError, match="anchor scenario '4-curve-search' is a test scenario"):
+        distill(DistillConfig(source="dualcl", anchor_scenarios=("4-curve-search",)), Path("unused"))
+    with pytest.raises(ValueError, match="my-layout.yaml repeats the test scenario '5-central-tower'"):
+        distill(DistillConfig(source="dualcl", anchor_scenarios=(str(tmp_path / "my-layout.yaml"),)), Path("unused"))
+    with pytest.raises(FileNotFoundError):
         distill(DistillConfig(source="dualcl", anchor_scenarios=("6-towers",)), Path("unused"))
     with pytest.raises(ValueError, match="anchor_share must be in \\[0, 1\\), got 1"):
-        distill(DistillConfig(source="dualcl", anchor_scenarios=("empty",), anchor_share=1), Path("unused"))
+        distill(DistillConfig(source="dualcl", anchor_scenarios=files, anchor_share=1), Path("unused"))

@@ -45,7 +45,7 @@ def test_hover_against_a_far_evader_captures_nothing_in_800_steps():
     sampler = FixedSampler([[0.5, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.5, 0.6], evader_speed=2.4)
     r = evaluate(HoverPolicy(), sampler, episodes=2, seeds=(0,), progress=False)
     s = r["summary"]
-    assert s["capture_rate"]["text"] == "0.000 (0.000)"
+    assert s["capture_rate"]["text"] == "0.000"  # one seed: no spread printed
     assert s["capture_timestep"]["mean"] == 800.0
 
 

@@ -42,13 +42,21 @@ def test_writes_png_and_gif(tmp_path):
         w, h = png.size
         assert 600 <= w <= 3000 and 300 <= h <= 2000 and w > h  # two panels side by side
     with Image.open(out["gif"]) as gif:
-        assert gif.n_frames == len(range(0, T + 1, 4)) == 31
-        assert gif.size[0] <= 300 and gif.size[1] <= 300
+        # captured at step 30, dt 0.016 s: the animation ends ceil(1 s / 0.016 s) = 63 steps later, at
+        # step 93 (every 4th step from 0: 0 .. 92, then 93 itself)
+        assert gif.n_frames == len(range(0, 93, 4)) + 1 == 25
+        assert gif.size == (800, 480)  # top and side view side by side
         assert gif.info["duration"] == 40  # 1000 / 25 fps
+    whole = render_episode(synthetic_episode(), tmp_path / "whole", stride=4, after_capture_s=None)
+    with Image.open(whole["gif"]) as gif:
+        assert gif.n_frames == len(range(0, T + 1, 4)) == 31
+    uncaught = render_episode(synthetic_episode(captured=False), tmp_path / "uncaught", stride=4)
+    with Image.open(uncaught["gif"]) as gif:
+        assert gif.n_frames == 31  # no capture: the whole episode
 
 
 def test_stride_grows_to_cap_frames(tmp_path):
-    ep = synthetic_episode(steps=800)
+    ep = synthetic_episode(steps=800, captured=False)
     out = render_episode(ep, tmp_path, stride=1)
     with Image.open(out["gif"]) as gif:
         assert 100 < gif.n_frames <= render.MAX_FRAMES
@@ -74,9 +82,10 @@ def test_mp4_pipes_frames_to_ffmpeg(tmp_path, monkeypatch):
     fake.chmod(0o755)
     monkeypatch.setattr(render, "find_ffmpeg", lambda: str(fake))
     out = render_episode(synthetic_episode(), tmp_path / "o", video="mp4", stride=10)
-    side = round(render.ANIMATION_SIZE_IN * render.ANIMATION_DPI)
+    w, h = (round(v * render.ANIMATION_DPI) for v in render.ANIMATION_SIZE_IN)
     assert set(out) == {"png", "mp4"}
-    assert out["mp4"].stat().st_size == len(range(0, T + 1, 10)) * side * side * 3
+    # steps 0, 10, .., 90 and the cut step 93 (1 s after the capture at 30), 800 x 480 RGB each
+    assert out["mp4"].stat().st_size == (len(range(0, 93, 10)) + 1) * w * h * 3 == 11 * 800 * 480 * 3
 
 
 @pytest.mark.parametrize("field,value,message", [

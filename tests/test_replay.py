@@ -3,10 +3,8 @@ capture marked), the command, and the page in a real headless browser (Debian's 
 chromedriver through selenium): it loads with no console errors and no network, the slider and the
 play/pause buttons move the scene, and a screenshot shows a drawn scene.
 
-Without chromium / chromedriver / selenium the browser test is skipped with the reason printed;
-with DUALCL_REQUIRE_BROWSER=1 (CI) it fails instead."""
-import os
-import shutil
+Without chromium / chromedriver / selenium the browser tests (marker `browser`) are skipped with the
+reason printed; with DUALCL_REQUIRE_BROWSER=1 (CI) they fail instead (tests/conftest.py)."""
 import tempfile
 import time
 
@@ -104,25 +102,29 @@ def test_replay_command_writes_the_page(tmp_path, capsys):
     assert "unknown scenario 'nowhere'" in capsys.readouterr().err
 
 
+def test_replay_command_says_what_it_does(tmp_path, capsys):
+    # a long episode and page took minutes with no word: it names the episode it plays, shows a bar
+    # over its steps and one over the page's frames, and says when it builds and writes the page
+    from dualcl.cli import main
+    out = tmp_path / "r.html"
+    assert main(["replay", "--policy", "chase", "--scenario", "3-central-tower", "--steps", "30", "--seed", "2",
+                 "--stride", "3", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    lines = cap.out.splitlines()
+    assert lines[0] == "replay: playing 3-central-tower / chase (seed 2), one episode of 30 steps"
+    assert lines[1].startswith("3-central-tower / chase (seed 2, d_c = 0.12 m")  # the outcome, once played
+    assert lines[2] == f"replay: building the page (11 frames) and writing {out} ..."  # steps 0, 3, ..., 30
+    assert lines[3].startswith(f"wrote {out} (")
+    assert "playing: " in cap.err and "/30 [" in cap.err  # the bars (tqdm, on stderr)
+    assert "page frames: " in cap.err and "/11 [" in cap.err
+
+
 # ---------------------------------------------------------------------- the page in chromium
-def _browser_or_skip():
-    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not shutil.which(p)]
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        missing.append("selenium (pip install selenium)")
-    if missing:
-        reason = f"browser test needs {', '.join(missing)} (apt-get install -y chromium chromium-driver)"
-        print(reason)
-        if os.environ.get("DUALCL_REQUIRE_BROWSER") == "1":
-            pytest.fail(reason)
-        pytest.skip(reason)
-
-
+# (the `browser` tests: skipped, or failed in CI, by tests/conftest.py before this fixture starts
+# a browser that is missing)
 @pytest.fixture(scope="module")
 def page(tmp_path_factory):
     """A real episode (chase in 3-central-tower, 200 steps) and its page, in headless chromium."""
-    _browser_or_skip()
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     config = EnvConfig(episode_length=200)
@@ -187,6 +189,8 @@ def _scene_pixels(driver):
     return np.asarray(img.crop(box), dtype=np.float64)
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_page_loads_without_console_errors_or_network(page):
     driver, _ = page
     severe = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
@@ -198,6 +202,8 @@ def test_page_loads_without_console_errors_or_network(page):
     assert all(r.startswith(("file:", "data:", "blob:")) for r in resources), resources
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_slider_moves_the_scene_to_the_recorded_positions(page):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
@@ -228,6 +234,8 @@ def test_slider_moves_the_scene_to_the_recorded_positions(page):
     assert np.abs(pixels_after - pixels_before).mean() > 0.05  # and the picture changed with the slider
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_play_and_pause_buttons(page):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By

@@ -28,7 +28,7 @@ def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
     with pytest.raises(ValueError, match="trained in the 'paper' world profile"):
         load_policy_spec("dualcl", config=EnvConfig())  # the release world: refused unless asked for
     policy, info = load_policy_spec("dualcl", config=paper)
-    assert info["spec"] == "dualcl" and info["path"].endswith("docs/results/dualcl-policy")
+    assert info["spec"] == "dualcl" and info["path"].endswith("dualcl/policies/shipped/dualcl")  # package data
     assert info["trained_in_profile"] == "paper" and info["method"] == "dualcl"
     res = evaluate(policy, get_scenario("3-central-tower", 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
                    config=paper)
@@ -51,12 +51,15 @@ def test_the_shipped_readme_is_what_its_files_describe(monkeypatch):
 
 
 def test_an_unknown_or_missing_shipped_name_is_named(monkeypatch, tmp_path):
+    """An unknown name lists the shipped ones; where a shipped policy's training records are missing
+    (an installed package has none), what needs them (distill, resume) says so by name."""
     from dualcl.policies import registry
     with pytest.raises(ValueError, match="shipped: dualcl"):
         registry.resolve_policy("dualcl-nope")
     monkeypatch.setattr(registry, "SHIPPED_DIR", tmp_path)
-    with pytest.raises(FileNotFoundError, match="shipped policy 'dualcl'.*dualcl-policy is missing"):
-        registry.resolve_policy("dualcl")
+    with pytest.raises(FileNotFoundError, match="shipped policy .dualcl.: its training records .*dualcl-policy.*are missing"):
+        registry.shipped_path("dualcl")
+    assert registry.resolve_policy("dualcl").meta["shipped"] == "dualcl"  # playing needs only package data
 
 
 def test_the_kept_baselines_load_by_name_and_a_missing_one_says_how_to_train_it(monkeypatch, tmp_path):
@@ -91,7 +94,7 @@ def test_the_shipped_posts_policy_catches_in_the_open_arena_too(monkeypatch):
     from dualcl.train.keep import describe_run
     paper = EnvConfig(world=WorldConfig("paper"))
     policy, info = load_policy_spec("dualcl-posts", config=paper)
-    assert info["path"].endswith("docs/results/dualcl-posts-policy") and info["trained_in_profile"] == "paper"
+    assert info["path"].endswith("dualcl/policies/shipped/dualcl-posts") and info["trained_in_profile"] == "paper"
     rates = {name: evaluate(policy, get_scenario(name, 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
                             config=paper)["summary"]["capture_rate"]["mean"] for name in ("3-central-tower", "empty")}
     assert rates["3-central-tower"] >= 0.70 and rates["empty"] >= 4 / 48, rates

@@ -178,3 +178,47 @@ def test_config_diff_ignores_keys_the_saved_run_predates():
     assert config_diff(saved, now) == []  # a key added later resumes at its default
     assert config_diff({**saved, "curriculum": {"kind": "none"}}, now) == ["curriculum.kind: 'none' there, 'dualcl' here"]
     assert config_diff({**saved, "ppo": {"bf16": True}}, {**now, "ppo": {"bf16": False}}) == []  # a speed switch
+
+
+def test_the_run_says_why_it_trains_more_frames_or_stops_early(tmp_path, capsys):
+    # frames that are no whole number of iterations round up, and the start says so
+    res = Trainer(_cfg(frames=PER_ITER + 1), tmp_path / "r", progress=False).run()
+    assert res["frames"] == 2 * PER_ITER
+    assert ("frames 61 rounds up to 120: whole iterations of 6 envs x 10 steps x 1 worker (60 frames each)"
+            in capsys.readouterr().out)
+    Trainer(_cfg(frames=2 * PER_ITER), tmp_path / "whole", progress=False).run()
+    assert "rounds up" not in capsys.readouterr().out
+    # max_minutes: the stop names the limit and the figures, also when a resume finds it spent
+    cfg = _cfg(frames=4 * PER_ITER, max_minutes=1e-6, final_eval_episodes=2, final_eval_seeds=[0, 1])
+    res = Trainer(cfg, tmp_path / "m", progress=True).run()
+    assert res["frames"] == PER_ITER
+    out, err = capsys.readouterr()
+    assert ("stopping: max_minutes 1e-06 reached (0.0 min of training wall-clock, all sessions of this run; "
+            "1 iteration this session) at 60 of 240 frames; to train on: dualcl train --resume "
+            f"{tmp_path / 'm'} --set max_minutes=M") in out
+    # the final evaluation: announced, a bar per seed (progress on), a line per seed
+    assert "final eval: 2 seeds x 2 episodes of 24 steps ..." in err
+    assert "final eval 1/2: " in err and "final eval 2/2: " in err  # the bars (tqdm)
+    assert "final eval: seed 0 (1/2): capture rate " in err and "final eval: seed 1 (2/2): capture rate " in err
+    res = Trainer(cfg, tmp_path / "m", resume=True, progress=False).run()
+    assert res["frames"] == PER_ITER
+    out, err = capsys.readouterr()
+    assert ("stopping: max_minutes 1e-06 reached (0.0 min of training wall-clock, all sessions of this run; "
+            "spent before this session started: no iteration ran) at 60 of 240 frames") in out
+    assert "final eval 1/2: " not in err and "final eval: seed 1 (2/2)" in err  # --no-progress: lines, no bar
+    # seed by seed, the final evaluation is the one-call evaluation of the checkpoint's policy
+    from dualcl.eval.evaluate import evaluate
+    from dualcl.train.trainer import env_config, make_sampler
+    saved = json.loads((tmp_path / "m" / "final_eval.json").read_text())
+    ref = evaluate(resolve_policy(str(tmp_path / "m")), make_sampler(cfg.task, "cpu", cfg.world), 2, (0, 1),
+                   config=env_config(cfg), progress=False)
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in saved["per_seed"]] == \
+        [{k: v for k, v in r.items() if k != "wall_s"} for r in ref["per_seed"]]
+
+
+def test_compiling_is_announced(capsys):
+    from types import SimpleNamespace
+    Trainer._say_compiling(SimpleNamespace(cfg=_cfg(compile_env=True)))
+    assert capsys.readouterr().out == "compiling the env step (torch.compile, ~30-150 s once) ...\n"
+    Trainer._say_compiling(SimpleNamespace(cfg=_cfg()))
+    assert capsys.readouterr().out == ""

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 EXAMPLES = """examples:
+  dualcl export dualcl --out runs/export/dualcl            # the shipped DualCL policy
   dualcl export runs/empty-easy --out deploy/empty-easy
   dualcl export runs/empty-easy --out deploy/empty-easy --force --bench   # overwrite, print latency
 """
@@ -13,15 +14,22 @@ def cmd_export(args) -> int:
     from dualcl.deploy import export as ex
     if args.bench_runs < 1:
         raise ValueError(f"--bench-runs must be >= 1, got {args.bench_runs}")
+    from pathlib import Path
+    out = Path(args.out)
+    if args.actor_only:  # what a shipped policy keeps as package data (`make ship`); no ONNX
+        if args.bench:
+            raise ValueError("--bench times the ONNX graph, which --actor-only does not write")
+        md = ex.export_actor(args.run, args.out, force=args.force, source=args.source_name)
+        print(json.dumps({"weights": str(out / ex.WEIGHTS_NAME), "metadata": str(out / ex.META_NAME),
+                          "profile": md["world"]["profile"], "weights_sha256": md["weights"]["sha256"],
+                          "frames": (md["source"]["counters"] or {}).get("frames")}))
+        return 0
     try:
         import onnx  # noqa: F401
         import onnxruntime  # noqa: F401
-        import safetensors  # noqa: F401
     except ImportError as e:
         raise ValueError(f"dualcl export needs the deploy extra (pip install -e '.[deploy]'): {e}") from None
     md = ex.export_run(args.run, args.out, force=args.force)
-    from pathlib import Path
-    out = Path(args.out)
     summary = {"onnx": str(out / ex.ONNX_NAME), "weights": str(out / ex.WEIGHTS_NAME),
                "metadata": str(out / ex.META_NAME), "profile": md["world"]["profile"],
                "layout_sha256": md["observation"]["sha256"], "frames": (md["source"]["counters"] or {}).get("frames"),
@@ -36,13 +44,18 @@ def register(subparsers) -> None:
     import argparse
     e = subparsers.add_parser("export", help="export a run's actor: ONNX (mean), safetensors, policy.json",
                               epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    e.add_argument("run", metavar="RUN", help="training run folder (holds checkpoint.pt)")
+    e.add_argument("run", metavar="POLICY", help="a shipped policy's name (dualcl, dualcl-posts, dualcl-assigned, "
+                   "dualcl-lid), a kept baseline's name (mappo-target, ...) or a training run folder / checkpoint")
     e.add_argument("--out", required=True, metavar="DIR", help="output folder for policy.onnx, actor.safetensors, "
                                                                "policy.json")
     e.add_argument("--force", action="store_true", help="overwrite export files already in --out")
     e.add_argument("--bench", action="store_true", help="also print single-step latency for 4 drones "
                                                         "(onnxruntime vs PyTorch, CPU)")
     e.add_argument("--bench-runs", type=int, default=1000, help="timed steps for --bench")
+    e.add_argument("--actor-only", action="store_true", help="write actor.safetensors + policy.json only (no ONNX; "
+                   "needs no deploy extra): a shipped policy's package data")
+    e.add_argument("--source-name", metavar="TEXT", help="record TEXT as the source run in policy.json instead of "
+                   "its absolute path (package data must not name the building machine's paths)")
     e.set_defaults(fn=cmd_export)
     register_fly(subparsers)
 
@@ -60,6 +73,10 @@ FLY_EXAMPLES = """examples:
       --uris radio://0/80/2M/E7E7E7E701 radio://0/80/2M/E7E7E7E702 radio://0/80/2M/E7E7E7E703 \\
       radio://0/80/2M/E7E7E7E704 --mocap vicon --mocap-host 192.168.1.10 --log flights/cf.jsonl --dry-run
   dualcl render --log flights/cf.jsonl --out flights/render
+
+exit status: 0 a flight that ended normally; 1 a safety landing; 2 a refused option; 3 invalid: in
+real time the loop kept fewer than 95 % of its ticks (a busy machine), so the policy did not fly at
+its rate (the log's "end" event records "valid" and the kept share)
 """
 
 #: Hover command assumed by a dry run of the crazyflie backend without --calibration (a
@@ -230,6 +247,12 @@ def build_flight(args, clock=None, printer=print, policy=None):
     return run, log
 
 
+#: `dualcl fly`'s exit status for a flight that ended normally but is invalid: on the wall clock the
+#: loop kept too few of its ticks (dualcl.deploy.runner.MIN_KEPT_TICKS). 1 stays the safety landing's,
+#: 2 a refused option's (dualcl.cli).
+EXIT_INVALID = 3
+
+
 def cmd_fly(args) -> int:
     import sys
     run, _ = build_flight(args)
@@ -238,10 +261,13 @@ def cmd_fly(args) -> int:
                else f"not captured (closest {res.min_distance:.3f} m)")
     print(f"flight ended: {res.ended}; {outcome}; {res.cycles} cycles at {args.rate:g} Hz, "
           f"{res.overruns} missed ticks; log: {args.log}")
+    invalid = res.invalid_reason()  # a real-time loop that kept < runner.MIN_KEPT_TICKS of its ticks
+    if invalid is not None:
+        print(f"dualcl fly: {invalid}", file=sys.stderr)
     if res.safety is not None:
         print(f"dualcl fly: safety landing: {res.safety}", file=sys.stderr)
         return 1
-    return 0
+    return EXIT_INVALID if invalid is not None else 0
 
 
 def register_fly(subparsers) -> None:
@@ -251,8 +277,9 @@ def register_fly(subparsers) -> None:
     f = subparsers.add_parser("fly", help="fly a policy: simulated plant or real Crazyflies, 50 Hz, virtual evader",
                               epilog=FLY_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     f.add_argument("--backend", choices=["sim", "crazyflie"], default="sim")
-    f.add_argument("--policy", required=True, metavar="RUN|FILE.onnx",
-                   help="an exported policy.onnx (dualcl export) or a training run folder / checkpoint")
+    f.add_argument("--policy", required=True, metavar="POLICY",
+                   help="a shipped policy's name (dualcl, dualcl-lid, ...), a kept baseline's name, an exported "
+                        "policy.onnx (dualcl export) or a training run folder / checkpoint")
     f.add_argument("--scenario", default="empty", help="scenario name or YAML file (default empty)")
     f.add_argument("--catch-radius", type=float, help="d_c [m] (default: the policy's training task, else 0.12)")
     f.add_argument("--evader-speed", type=float, help="v_e [m/s] (default: the policy's training task, else 2.4)")

@@ -79,10 +79,22 @@ class MeanGraph(nn.Module):
 
 def _load_run(run):
     """(TrainedPolicy, meta, checkpoint sha256) of a run folder; ValueError naming a missing one."""
+    from dualcl.policies.registry import SHIPPED_POLICIES, shipped_path
     from dualcl.train import checkpoint as ckpt
-    p = Path(run)
+    if run in SHIPPED_POLICIES and not Path(run).exists():  # the package data of a shipped name
+        from dualcl.policies.packaged import load_shipped_policy, shipped_dir
+        try:
+            policy = load_shipped_policy(run, "cpu", deterministic=True)
+        except FileNotFoundError as e:
+            raise ValueError(str(e)) from None
+        return policy, policy.meta, policy.meta["checkpoint_sha256"], shipped_dir(run)
+    try:
+        p = Path(shipped_path(run))  # a kept baseline's name: its run folder
+    except FileNotFoundError as e:
+        raise ValueError(str(e)) from None
     if not p.exists():
-        raise ValueError(f"run folder {run} does not exist")
+        raise ValueError(f"run folder {run} does not exist (a policy is a shipped name: "
+                         f"{', '.join(SHIPPED_POLICIES)}, a kept baseline's name, or a run folder / checkpoint)")
     try:
         data, file = ckpt.read_verified(p)
         policy = ckpt.load_policy(p, "cpu", deterministic=True)
@@ -163,13 +175,50 @@ def _onnx_bytes(graph: nn.Module, obs_dim: int) -> bytes:
     return buf.getvalue()
 
 
+def actor_files(actor, meta: dict, run, sha: str) -> tuple[dict, bytes]:
+    """(policy.json's metadata, actor.safetensors' bytes) of a loaded actor: the metadata of
+    :func:`build_metadata` plus the run's whole training config (``config``: world, ppo, task,
+    curriculum; what a loader needs to rebuild the policy and say what it is), its save time, and
+    the SHA-256 of the safetensors bytes (``weights.sha256``) that a loader checks."""
+    from safetensors.torch import save
+    md = build_metadata(actor, meta, run, sha)
+    tensors = {k: v.detach().contiguous().clone() for k, v in actor.state_dict().items()}
+    data = save(tensors, metadata={"format": FORMAT, "layout_sha256": md["observation"]["sha256"],
+                                   "source_checkpoint_sha256": sha})
+    md["weights"]["sha256"] = hashlib.sha256(data).hexdigest()
+    md["config"], md["saved_at"] = meta.get("config"), meta.get("saved_at")
+    return md, data
+
+
+def export_actor(run, out, force: bool = False, source: str | None = None) -> dict:
+    """Write actor.safetensors and policy.json (no ONNX; needs only safetensors) of run folder
+    ``run`` into ``out``: what a shipped policy keeps as package data
+    (dualcl.policies.packaged). ``source``: the run's name recorded in policy.json in place of its
+    absolute path (a package must not carry the path of the machine that built it)."""
+    from dualcl.eval.commands import check_out_dir
+    from dualcl.train.checkpoint import atomic_write_bytes
+
+    policy, meta, sha, _ = _load_run(run)
+    check_out_dir(out, "--out")
+    out = Path(out)
+    existing = [n for n in (WEIGHTS_NAME, META_NAME) if (out / n).exists()]
+    if existing and not force:
+        raise ValueError(f"--out {out}: already holds {', '.join(existing)}; pick another folder or pass --force")
+    md, data = actor_files(policy.actor.eval(), meta, run, sha)
+    if source is not None:
+        md["source"]["run"] = source
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / WEIGHTS_NAME, data)
+    atomic_write_bytes(out / META_NAME, (json.dumps(md, indent=2) + "\n").encode())
+    return md
+
+
 def export_run(run, out, force: bool = False) -> dict:
     """Write policy.onnx, actor.safetensors and policy.json of run folder ``run`` into folder
     ``out``; returns the metadata. ValueError for a missing run, an --out that is a file, or
     export files already in ``out`` (unless ``force``)."""
     import onnx
     import onnxruntime as ort
-    from safetensors.torch import save_file
 
     from dualcl.eval.commands import check_out_dir
     from dualcl.train.checkpoint import atomic_write_bytes
@@ -181,7 +230,7 @@ def export_run(run, out, force: bool = False) -> dict:
     if existing and not force:
         raise ValueError(f"--out {out}: already holds {', '.join(existing)}; pick another folder or pass --force")
     actor = policy.actor.eval()
-    md = build_metadata(actor, meta, run, sha)
+    md, weights = actor_files(actor, meta, run, sha)
     graph = MeanGraph(actor).eval()
     obs_dim = md["observation"]["obs_dim"]
 
@@ -210,11 +259,7 @@ def export_run(run, out, force: bool = False) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / ONNX_NAME, data)
-    tensors = {k: v.detach().contiguous().clone() for k, v in actor.state_dict().items()}
-    tmp = out / f".{WEIGHTS_NAME}.tmp"
-    save_file(tensors, str(tmp), metadata={"format": FORMAT, "layout_sha256": md["observation"]["sha256"],
-                                           "source_checkpoint_sha256": sha})
-    tmp.replace(out / WEIGHTS_NAME)
+    atomic_write_bytes(out / WEIGHTS_NAME, weights)
     atomic_write_bytes(out / META_NAME, (json.dumps(md, indent=2) + "\n").encode())
     return {**md, "export_check_max_abs_diff": diff}
 
@@ -258,6 +303,10 @@ class OnnxPolicy:
         self.log_std = torch.tensor(self.meta["noise"]["log_std"], dtype=torch.float32)
         self.deterministic, self.seed = deterministic, seed
         self.generator = torch.Generator().manual_seed(seed)
+
+    def reseed(self, eval_seed: int) -> None:
+        """Restart the noise for evaluation seed ``eval_seed``, as TrainedPolicy.reseed does."""
+        self.generator = torch.Generator().manual_seed(self.seed + eval_seed)
 
     def mean(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.detach().cpu().float().reshape(-1, obs.shape[-1]).numpy()

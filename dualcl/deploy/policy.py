@@ -39,13 +39,21 @@ class FlightPolicy:
 
 
 def load_flight_policy(spec, deterministic: bool = False, seed: int = 0) -> FlightPolicy:
-    """``spec``: a ``.onnx`` file written by ``dualcl export`` or a training run folder /
-    checkpoint. ValueError naming the spec when it is neither, or when an ONNX file's
+    """``spec``: a shipped policy's name (package data), a kept baseline's name, a ``.onnx`` file
+    written by ``dualcl export`` or a training run folder / checkpoint. ValueError naming the spec when it is neither, or when an ONNX file's
     observation layout is not this version's."""
+    from dualcl.policies.registry import BUILTIN_POLICIES, SHIPPED_POLICIES, shipped_path
     from dualcl.sim.dynamics import DT
-    p = Path(spec)
-    if not p.exists():
-        raise ValueError(f"--policy {spec}: no such file or folder")
+    if spec in BUILTIN_POLICIES:
+        raise ValueError(f"--policy {spec}: a built-in policy; fly plays trained policies (a shipped name: "
+                         f"{', '.join(SHIPPED_POLICIES)}, a run folder / checkpoint or an exported .onnx)")
+    shipped = spec in SHIPPED_POLICIES and not Path(spec).exists()
+    try:
+        p = Path(spec) if shipped else Path(shipped_path(spec))  # a kept baseline's name: its run folder
+    except FileNotFoundError as e:
+        raise ValueError(f"--policy {spec}: {e}") from None
+    if not shipped and not p.exists():
+        raise ValueError(f"--policy {spec}: no such file or folder (nor a shipped name: {', '.join(SHIPPED_POLICIES)})")
     if p.suffix == ".onnx":
         try:
             from dualcl.deploy.export import OnnxPolicy, layout_sha256
@@ -67,7 +75,11 @@ def load_flight_policy(spec, deterministic: bool = False, seed: int = 0) -> Flig
     from dualcl.env.profiles import profile_of_meta
     from dualcl.train.checkpoint import load_policy
     try:
-        pol = load_policy(p, "cpu", deterministic=deterministic, seed=seed)
+        if shipped:  # the package data (dualcl.policies.packaged)
+            from dualcl.policies.packaged import load_shipped_policy, shipped_dir
+            pol, p = load_shipped_policy(spec, "cpu", deterministic=deterministic, seed=seed), shipped_dir(spec)
+        else:
+            pol = load_policy(p, "cpu", deterministic=deterministic, seed=seed)
     except FileNotFoundError as e:
         raise ValueError(f"--policy {spec}: not an exported .onnx file nor a run folder / checkpoint ({e})") from None
     meta = pol.meta

@@ -12,6 +12,11 @@ slot makes the next one start at the next free tick (missed ticks are counted, n
 a burst). The clock is injectable: :class:`RealClock` (perf_counter + sleep) or
 :class:`VirtualClock` (tests, and fast simulated flights: time advances only when slept).
 
+Validity: a real-time flight (a clock with ``realtime = True``: the wall clock) that ran fewer
+than :data:`MIN_KEPT_TICKS` of its ticks is invalid (:attr:`FlightResult.valid`; the log's ``end``
+event records it): the policy then acted at a fraction of its rate, which is not the policy that
+was trained and evaluated. A virtual-time flight computes every tick, so it is always valid.
+
 Safety (dualcl.deploy.safety): a stale pose, a geofence violation, the policy raising (or
 returning non-finite actions) and Ctrl-C land every drone; a low battery lands that drone. The
 loop ends at ``duration`` s (default one training episode, T x dt_train), at capture with
@@ -28,8 +33,19 @@ import numpy as np
 from dualcl.deploy.estimate import AlphaBetaFilter, BodyRateFromPoses
 from dualcl.deploy.safety import BatteryMonitor, Geofence, LandAll, Watchdog
 
+#: The share of its ticks a real-time flight must run to count as a flight of the policy (below
+#: it ``dualcl fly`` exits non-zero, "invalid"). Why 95 %: the policy was trained and evaluated
+#: acting at every tick; an occasional missed tick (a scheduler hiccup, a GC pause: the 50 Hz test
+#: schedule with 4 of 500 ticks missed keeps 99 %) holds the previous command 20 ms longer and
+#: changes little, but a loop that misses more than one tick in twenty acts at a visibly lower
+#: rate with longer, irregular latencies -- the flight then says nothing about the policy (a busy
+#: machine once ran 5 control cycles and missed 1,470 ticks, 0.3 %, and the flight exited 0).
+MIN_KEPT_TICKS = 0.95
+
 
 class RealClock:
+    realtime = True  # the wall clock: ticks can be missed, a flight that misses many is invalid
+
     def now(self) -> float:
         return time.perf_counter()
 
@@ -42,9 +58,11 @@ class RealClock:
 class VirtualClock:
     """Time moves only when slept or :meth:`advance`d (tests model compute time with it)."""
 
-    def __init__(self, start: float = 0.0, overshoot=None):
+    def __init__(self, start: float = 0.0, overshoot=None, realtime: bool = False):
         self.t = float(start)
         self.overshoot = overshoot  # callable () -> s added to every sleep (a loaded OS), or None
+        # True: stands for the wall clock (tests of the real-time validity check, deterministic)
+        self.realtime = realtime
 
     def now(self) -> float:
         return self.t
@@ -74,10 +92,36 @@ class FlightResult:
     cycle_starts: list = field(default_factory=list)  # clock time each cycle started
     cycle_ticks: list = field(default_factory=list)  # the tick it was scheduled for (t0 + k T)
     first_setpoints: list = field(default_factory=list)
+    realtime: bool = False  # flown on the wall clock (only then can ticks be missed)
 
     @property
     def ok(self) -> bool:
         return self.safety is None
+
+    @property
+    def ticks(self) -> int:
+        """The ticks of the flight so far: each ran a control cycle or was missed."""
+        return self.cycles + self.overruns
+
+    @property
+    def kept(self) -> float:
+        """The share of the ticks that ran a control cycle (1.0 before the first tick)."""
+        return self.cycles / self.ticks if self.ticks else 1.0
+
+    @property
+    def valid(self) -> bool:
+        """False for a real-time flight that kept fewer than MIN_KEPT_TICKS of its ticks."""
+        return not self.realtime or self.kept >= MIN_KEPT_TICKS
+
+    def invalid_reason(self) -> str | None:
+        """The line that says why the flight is invalid, None for a valid one."""
+        if self.valid:
+            return None
+        pct = math.floor(1000 * self.kept) / 10  # rounded down: an invalid flight never reads 95.0 %
+        return (f"invalid: the loop kept {pct:.1f} % of its ticks ({self.cycles} of {self.ticks} control cycles "
+                f"ran; the rest were missed), below the {100 * MIN_KEPT_TICKS:.0f} % a real-time flight needs: the "
+                "policy did not act at its rate (a loaded machine? free the cores, lower --rate, or fly the sim "
+                "backend with --virtual-time)")
 
 
 class Runner:
@@ -108,7 +152,9 @@ class Runner:
         self.rates = rates
         self.stop_on_capture, self.keep_setpoints = stop_on_capture, keep_setpoints
         self.active = np.ones(world.task.num_drones, bool)
-        self.result = FlightResult()
+        self.result = FlightResult(realtime=bool(getattr(clock, "realtime", False)))
+        # the ticks of a flight that runs its whole duration: t0 + k T < t0 + duration
+        self.duration_ticks = math.ceil((self.duration - 1e-9) / self.period)
 
     # ------------------------------------------------------------------ logging
     def _event(self, kind: str, **fields) -> None:
@@ -162,7 +208,9 @@ class Runner:
             self.source.stop()
             self.sink.close()
             if self.log is not None:
-                self._event("end", ended=self.result.ended, safety=self.result.safety)
+                r = self.result
+                self._event("end", ended=r.ended, safety=r.safety, realtime=r.realtime, ticks=r.ticks,
+                            cycles=r.cycles, missed_ticks=r.overruns, kept=round(r.kept, 6), valid=r.valid)
                 self.log.close()
 
     def _loop(self) -> None:
@@ -176,6 +224,9 @@ class Runner:
             elapsed = now - t0
             if elapsed >= self.duration - 1e-9:
                 res.ended = "duration"
+                # every tick of the flight ran or was missed: this also counts the ticks an
+                # oversleep after the last cycle skipped, and not those past the end
+                res.overruns = self.duration_ticks - res.cycles
                 return
             res.cycle_starts.append(now)
             res.cycle_ticks.append(next_t)

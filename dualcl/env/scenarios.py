@@ -252,6 +252,20 @@ NAMED_SCENARIOS = _named_scenarios()
 SCENARIO_NAMES = tuple(NAMED_SCENARIOS)
 
 
+def same_layout(a: ScenarioSpec, b: ScenarioSpec, tol: float = 1e-6) -> bool:
+    """Whether two specs hold the same obstacles (position, height, radius; in any order), to
+    ``tol`` m: a layout file that restates a test scenario's obstacles is that test layout."""
+    key = lambda o: (round(o.x / tol), round(o.y / tol), round(o.height / tol), round(o.radius / tol))  # noqa: E731
+    return sorted(map(key, a.obstacles)) == sorted(map(key, b.obstacles))
+
+
+def test_layout_of(spec: ScenarioSpec) -> str | None:
+    """The name of the test scenario whose layout ``spec`` repeats, None if it repeats none. Test
+    layouts never enter a training, tuning or distillation distribution (they measure
+    generalisation)."""
+    return next((name for name, test in NAMED_SCENARIOS.items() if same_layout(spec, test)), None)
+
+
 # ---------------------------------------------------------------------- sampling helpers
 def _column(value, num_envs: int, device) -> torch.Tensor:
     """A float [E] column from a scalar or an [E] tensor."""

@@ -359,7 +359,8 @@ def run(policy_spec: str, episodes: int = 1000, seed: int = 0, scenario: str = "
 
 def cmd_behaviour(args) -> int:
     from dualcl.cli import _policy_label, pick_device
-    from dualcl.eval.commands import check_min, check_out_dir, check_seeds, check_task_values, world_config
+    from dualcl.eval.commands import (DEFAULT_RESULTS, check_min, check_out_dir, check_seeds, check_task_values,
+                                      world_config)
     from dualcl.eval.experiments import _display_path, atomic_write_text
     device = pick_device(args.device)
     check_min("--episodes", args.episodes)
@@ -388,7 +389,7 @@ def cmd_behaviour(args) -> int:
     for flag, value, default in (("--scenario", args.scenario, "empty"), ("--catch-radius", args.catch_radius, 0.12),
                                  ("--evader-speed", args.evader_speed, 2.4), ("--seed", args.seed, 0),
                                  ("--steps", args.steps, 800), ("--window", args.window, 1.0),
-                                 ("--label", args.label, None), ("--out", args.out, "docs/results"),
+                                 ("--label", args.label, None), ("--out", args.out, DEFAULT_RESULTS),
                                  ("--threads", args.threads, None), ("--profile", args.profile, "release")):
         if value != default:
             parts.append(f"{flag} {value:g}" if isinstance(value, float) else f"{flag} {value}")
@@ -416,7 +417,7 @@ def cmd_behaviour(args) -> int:
 
 
 def register(sub) -> None:
-    from dualcl.eval.commands import _profile_args
+    from dualcl.eval.commands import DEFAULT_RESULTS, _profile_args
     b = sub.add_parser("behaviour", help="Fig. 6 behaviour analysis: roles (chasing / intercepting), enclosure, "
                                          "closing distance over many parallel episodes",
                        description=__doc__.split("\n\n")[1] if __doc__ else None)
@@ -430,7 +431,7 @@ def register(sub) -> None:
     b.add_argument("--window", type=float, default=1.0, help="final-approach window before capture [s] (default 1)")
     b.add_argument("--label", help="name in the output files (default: the policy's name / run folder)")
     b.add_argument("--compare", nargs="+", metavar="JSON", help="other behaviour-*.json to draw in the same plot")
-    b.add_argument("--out", default="docs/results", help="output folder (default docs/results)")
+    b.add_argument("--out", default=DEFAULT_RESULTS, help="output folder (default %(default)s)")
     b.add_argument("--deterministic", action="store_true", help="trained policies: play the mean action")
     b.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     b.add_argument("--threads", type=int, help="torch CPU threads")

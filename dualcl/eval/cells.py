@@ -65,9 +65,14 @@ def policy_identity(info: dict) -> dict:
     path = Path(info["path"])
     if not path.is_absolute():
         path = PACKAGE.parent / path
-    file = path / "checkpoint.pt" if path.is_dir() else path
+    if (path / "policy.json").is_file() and not (path / "checkpoint.pt").exists():
+        # a shipped policy's package data: the actor of the checkpoint its policy.json names (its
+        # digest is checked on load), so cells of that checkpoint stay valid
+        sha = json.loads((path / "policy.json").read_text())["source"]["checkpoint_sha256"]
+    else:
+        sha = file_sha256(path / "checkpoint.pt" if path.is_dir() else path)
     return {"kind": "checkpoint", "class": info.get("class"), "actions": info.get("actions"),
-            "checkpoint_sha256": file_sha256(file), "dacoop_grid": info.get("dacoop_grid"),
+            "checkpoint_sha256": sha, "dacoop_grid": info.get("dacoop_grid"),
             "apf_weights": info.get("apf_weights")}
 
 

@@ -9,8 +9,13 @@ import torch
 
 from dualcl.env.pursuit import EnvConfig
 
-DEFAULT_RESULTS = "docs/results"
-MACHINE_NOTE = "2-core CPU, this dev box"
+#: where experiment, tune and behaviour write when --out / --record is not given: never docs/ (the
+#: committed results), which only an explicit --out docs/... writes
+DEFAULT_RESULTS = "runs/results"
+import os  # noqa: E402
+
+#: the machine a record was made on, beside its CPU model (records name the CPU they ran on)
+MACHINE_NOTE = f"{os.cpu_count()} logical CPUs"
 
 
 def _device(name: str) -> torch.device:
@@ -129,8 +134,9 @@ def _common(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
 
 def _profile_args(p) -> None:
     from dualcl.env.profiles import PROFILE_NAMES
-    p.add_argument("--profile", default="release", choices=PROFILE_NAMES,
-                   help="world profile: release (the authors' code, default) or paper (the printed equations)")
+    p.add_argument("--profile", default=None, choices=PROFILE_NAMES,
+                   help="world profile: release (the authors' code) or paper (the printed equations); default: "
+                        "the one the trained policy was trained in, release for built-in policies")
     p.add_argument("--allow-profile-mismatch", action="store_true",
                    help="play a trained policy in another world profile than it was trained in")
     p.add_argument("--world", action="append", metavar="FIELD=VALUE", default=[],
@@ -138,13 +144,49 @@ def _profile_args(p) -> None:
                         "(fields: dualcl/env/profiles.py WorldConfig)")
 
 
+#: the world a built-in policy plays in when --profile is not given: the authors' code's
+DEFAULT_PROFILE = "release"
+
+
+def resolve_profile(args) -> str:
+    """Set ``args.profile`` when it is None: the world profile the command's trained policies
+    (``--policy``, ``--methods``) were trained in, DEFAULT_PROFILE when none is trained; refuse
+    trained policies of different worlds without --profile. Says once (stdout) which world plays
+    and why."""
+    from dualcl.policies.registry import trained_profile
+    if args.profile is not None:
+        why = "--profile"
+    else:
+        specs = [getattr(args, "policy", None)] + list(getattr(args, "methods", None) or [])
+        found = {s: trained_profile(s) for s in specs if s}
+        found = {s: p for s, p in found.items() if p}
+        profiles = sorted(set(found.values()))
+        if len(profiles) > 1:
+            raise ValueError("the trained policies come from different world profiles ("
+                             + ", ".join(f"{s}: {p}" for s, p in found.items())
+                             + "); pick one with --profile (and --allow-profile-mismatch for the others)")
+        if profiles:
+            args.profile = profiles[0]
+            names = ", ".join(found)
+            why = f"the world {names} {'was' if len(found) == 1 else 'were'} trained in"
+        else:
+            args.profile = DEFAULT_PROFILE
+            why = "the default for built-in policies; --profile paper plays the printed equations"
+    if not getattr(args, "_profile_said", False):
+        print(f"world profile: {args.profile} ({why})")
+        args._profile_said = True
+    return args.profile
+
+
 def world_config(args):
-    """WorldConfig of --profile and its --world FIELD=VALUE overrides (YAML values, checked)."""
+    """WorldConfig of --profile (resolve_profile: by default the trained policy's own) and its --world
+    FIELD=VALUE overrides (YAML values, checked)."""
     import dataclasses
 
     import yaml
 
     from dualcl.env.profiles import WorldConfig
+    resolve_profile(args)
     names = {f.name for f in dataclasses.fields(WorldConfig)} - {"profile"}
     over = {}
     for item in getattr(args, "world", None) or []:
@@ -260,7 +302,7 @@ def cmd_eval(args) -> int:
         done = list(finished.get("results", {}))
         missing = [s for s in scenarios if s not in done]
         if done:
-            _print_results(finished["results"])
+            _print_results(finished["results"], config.world)
         where = (f"the finished ones are in {args.json}" if args.json and done else
                  "nothing was finished" if not done else "give --json FILE to keep them on disk")
         print(f"{stop.name}: evaluation interrupted; finished: {', '.join(done) or 'none'}; "
@@ -286,22 +328,40 @@ def cmd_eval(args) -> int:
     print(f"policy {args.policy}{src}; world profile {config.world.profile}; "
           f"{task_text}; "
           f"{len(args.seeds)} seed(s) x {args.episodes} episodes x {args.steps} steps; "
-          "mean (std) over seeds")
-    _print_results(record["results"])
+          + ("mean (std) over seeds" if len(args.seeds) > 1 else "one seed: no spread"))
+    _print_results(record["results"], config.world)
     print(f"total {record['wall_s']:.1f} s on {record['device']} ({record['device_name']})")
     if args.json:
         print(f"wrote {_write_json(record, args.json)}")
     return 0
 
 
-def _print_results(results: dict) -> None:
+def boundary_label(world) -> tuple[str, str]:
+    """(column header, definition) of the out_of_arena rate in ``world``: in a solid arena (paper) no
+    drone can leave, the rate counts episodes in which the wall or ceiling stopped a drone; in an open
+    one (release) it counts episodes in which a drone flew beyond the wall or above the ceiling."""
+    if world.resolved().solid_arena:
+        return "wall/ceiling", ("wall/ceiling: share of episodes in which a drone touched the wall or the "
+                                "ceiling (solid in this world: no drone leaves)")
+    return "left arena", "left arena: share of episodes in which a drone flew beyond the wall or above the ceiling"
+
+
+#: what the collision rate printed beside a capture rate means (dualcl.eval.evaluate)
+COLLISION_DEFINITION = ("collision rate: share of episodes with any drone-obstacle contact (at any step, "
+                        "captured or not)")
+
+
+def _print_results(results: dict, world=None) -> None:
+    from dualcl.env.profiles import WorldConfig
+    header, definition = boundary_label(world or WorldConfig())
     w = max(16, *(len(s) for s in results))
     print(f"{'scenario':<{w}}  {'capture rate':>14}  {'capture timestep':>16}  {'collision rate':>14}  "
-          f"{'left arena':>14}  {'wall':>7}")
+          f"{header:>14}  {'wall-clock':>10}")
     for s, r in results.items():
         m = r["summary"]
         print(f"{s:<{w}}  {m['capture_rate']['text']:>14}  {m['capture_timestep']['text']:>16}  "
-              f"{m['collision_rate']['text']:>14}  {m['out_of_arena_rate']['text']:>14}  {r['wall_s']:6.1f}s")
+              f"{m['collision_rate']['text']:>14}  {m['out_of_arena_rate']['text']:>14}  {r['wall_s']:9.1f}s")
+    print(f"{COLLISION_DEFINITION}; {definition}")
 
 
 class Interrupted(Exception):

@@ -146,14 +146,16 @@ def seed_result(seed: int, sums: torch.Tensor, wall_s: float) -> SeedResult:
 
 
 def summarise(results: list[SeedResult]) -> dict:
-    """{metric: {"mean", "std", "text"}} over seeds, std the population std of the seed means."""
+    """{metric: {"mean", "std", "text"}} over seeds, std the population std of the seed means; the
+    text is "mean (std)", or the mean alone for one seed (a spread of one value says nothing)."""
     out = {}
     for m in METRICS:
         vals = [getattr(r, m) for r in results]
         mean = sum(vals) / len(vals)
         std = math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
         digits = 3 if m in ("capture_rate", "collision_rate", "min_distance", "out_of_arena_rate") else 1
-        out[m] = {"mean": mean, "std": std, "text": f"{mean:.{digits}f} ({std:.{digits}f})"}
+        text = f"{mean:.{digits}f}" if len(vals) == 1 else f"{mean:.{digits}f} ({std:.{digits}f})"
+        out[m] = {"mean": mean, "std": std, "text": text}
     return out
 
 

@@ -23,7 +23,7 @@ from dualcl.eval.evaluate import evaluate, run_metadata
 from dualcl.env.profiles import check_profile_match, profile_of_meta
 from dualcl.policies.heuristics import (DEFAULT_WEIGHTS_FILE, HEURISTIC_CLASSES, HeuristicPolicy,
                                         default_weights_file, make_heuristic, read_weights_file)
-from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy, shipped_path
+from dualcl.policies.registry import BUILTIN_POLICIES, SHIPPED_POLICIES, resolve_policy, shipped_path
 from dualcl.sim.geometry import NUM_DRONES
 
 TRAINING = "training"  # the scenario name of the training distribution (0-3 obstacles, grid spawns)
@@ -156,14 +156,21 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
                         "params": _jsonable(params)}
     if params:
         raise ValueError(f"--param applies to built-in policies only, not to {spec!r}")
-    path = shipped_path(spec)  # a shipped policy's name labels its rows; its folder is loaded
-    try:
-        policy = _dacoop_policy(path, device, world, deterministic)  # None: not a DACOOP run
-        if policy is None:
-            policy = resolve_policy(path, device=device, deterministic=deterministic)
-    except ImportError as e:
-        raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
-                         f"(dualcl.train.checkpoint) is not available: {e}") from None
+    if spec.endswith(".onnx"):  # an export (dualcl export): onnxruntime plays its graph
+        return _onnx_policy(spec, world, allow_profile_mismatch, deterministic)
+    if spec in SHIPPED_POLICIES:  # package data (dualcl.policies.packaged); the name labels its rows
+        from dualcl.policies.packaged import shipped_dir
+        path = str(shipped_dir(spec))
+        policy = resolve_policy(spec, device=device, deterministic=deterministic)
+    else:
+        path = shipped_path(spec)  # a kept baseline's name labels its rows; its folder is loaded
+        try:
+            policy = _dacoop_policy(path, device, world, deterministic)  # None: not a DACOOP run
+            if policy is None:
+                policy = resolve_policy(path, device=device, deterministic=deterministic)
+        except ImportError as e:
+            raise ValueError(f"cannot load the trained policy {spec!r}: the checkpoint loader "
+                             f"(dualcl.train.checkpoint) is not available: {e}") from None
     check_observation_layout(policy, spec, device)
     trained_in = profile_of_meta(getattr(policy, "meta", None) or {})
     check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
@@ -176,6 +183,29 @@ def load_policy_spec(spec: str, device: torch.device | str = "cpu", weights_file
                     dacoop_grid={"mu": list(policy.dacoop.mu), "lam": list(policy.dacoop.lam)},
                     apf_weights=_jsonable(policy.apf.weights()))
     return policy, info
+
+
+def _onnx_policy(spec: str, world, allow_profile_mismatch: bool, deterministic: bool):
+    """(OnnxPolicy, description) of an exported policy.onnx, refused in another world profile than
+    its metadata names unless ``allow_profile_mismatch``."""
+    if not Path(spec).is_file():
+        raise FileNotFoundError(f"policy {spec!r}: no such file")
+    try:
+        from dualcl.deploy.export import OnnxPolicy, layout_sha256
+        policy = OnnxPolicy(spec, deterministic=deterministic)
+    except ImportError as e:
+        raise ValueError(f"policy {spec!r}: playing an ONNX file needs onnxruntime (pip install 'dualcl[deploy]'): "
+                         f"{e}") from None
+    md = policy.meta
+    if md["observation"]["sha256"] != layout_sha256():
+        raise ValueError(f"policy {spec!r}: its observation layout is not this version's; re-export it")
+    trained_in = md["world"]["profile"]
+    check_profile_match(trained_in, world.profile, f"policy {spec!r}", allow_profile_mismatch)
+    counters = (md.get("source") or {}).get("counters") or {}
+    meta = {"config": md.get("config") or {"world": {"profile": trained_in}}, "counters": counters}
+    return policy, {"spec": spec, "kind": "onnx", "class": "OnnxPolicy", "path": _display_path(spec),
+                    "trained_in_profile": trained_in, "method": method_of_meta(meta),
+                    "actions": "mean" if deterministic else "sampled", **checkpoint_age(meta)}
 
 
 #: A trained policy's spec with this suffix plays its mean action (``runs/dualcl-s0:mean``), so one
@@ -428,6 +458,8 @@ def table_markdown(result: dict) -> str:
                     cell = result["results"][m][s][metric]
                     rows.append((s, m, metric.replace("_", " "), cell["mean"], cell["std"], pm, ps))
             lines.append(f"| {s} | {label} | " + " | ".join(cells) + " |")
+    lines.append("\nCollision rate: share of episodes with any drone-obstacle contact (at any step, captured or "
+                 "not); the paper prints none.")
     return "\n".join(lines) + "\n" + differences_markdown(rows)
 
 

@@ -12,6 +12,7 @@ pyplot global state is touched and no display is needed.
 """
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
@@ -34,7 +35,9 @@ EVADER_COLOUR = "tab:red"
 TALL_COLOUR, LOW_COLOUR = "0.35", "0.78"
 MAX_FRAMES = 220  # the animation's stride grows until it has at most this many frames
 TRAIL_SECONDS = 0.5  # length of the trails behind the markers in the animation
-ANIMATION_SIZE_IN, ANIMATION_DPI = 4.0, 60
+# the animation: top and side view side by side, 800 x 480 px (even sides, as H.264 needs)
+ANIMATION_SIZE_IN, ANIMATION_DPI = (8.0, 4.8), 100
+AFTER_CAPTURE_S = 1.0  # the animation ends this long after the capture (the episode runs on to T)
 GIF_COLOURS, GIF_PALETTE_SAMPLES = 64, 8
 
 
@@ -120,8 +123,8 @@ def top_view_image(ep: Episode, size_in: float = 4.0, dpi: int = 80, title: str 
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def draw_side_view(ax: Axes, ep: Episode) -> None:
-    """Side view (x-z): floor, ceiling, walls, obstacles as rectangles to scale, trajectories."""
+def draw_arena_side(ax: Axes, ep: Episode) -> None:
+    """Floor, ceiling, walls and obstacles (rectangles to scale) in the x-z plane."""
     R, H = ep.arena_radius, ep.arena_height
     ax.plot([-R, R], [0, 0], color="k", linewidth=1.2)
     ax.plot([-R, R], [H, H], color="k", linewidth=1.2)
@@ -130,10 +133,15 @@ def draw_side_view(ax: Axes, ep: Episode) -> None:
     for x, _, h, r in ep.obstacles:
         ax.add_patch(Rectangle((x - r, 0), 2 * r, h, facecolor=obstacle_colour(h, ep), edgecolor="0.2",
                                linewidth=0.6, alpha=0.8, zorder=2))
-    draw_trajectories(ax, ep, (0, 2))
     ax.set_xlim(-1.06 * R, 1.06 * R)
     ax.set_ylim(-0.06 * R, H + 0.06 * R)
     ax.set_aspect("equal")
+
+
+def draw_side_view(ax: Axes, ep: Episode) -> None:
+    """Side view (x-z): floor, ceiling, walls, obstacles as rectangles to scale, trajectories."""
+    draw_arena_side(ax, ep)
+    draw_trajectories(ax, ep, (0, 2))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.set_title("side view (x-z)")
@@ -175,37 +183,58 @@ def frame_steps(num_states: int, stride: int) -> np.ndarray:
     return np.arange(0, num_states, stride)
 
 
+def animation_steps(ep: Episode, num_states: int, stride: int, after_capture_s: float | None) -> np.ndarray:
+    """The recorded steps the animation shows (frame_steps), cut ``after_capture_s`` seconds after
+    the capture (None: the whole episode); the cut step itself is the last frame."""
+    last = num_states - 1
+    if ep.captured and after_capture_s is not None:
+        last = min(last, ep.capture_step + math.ceil(after_capture_s / ep.dt))
+    steps = frame_steps(last + 1, stride)
+    return steps if steps[-1] == last else np.append(steps, last)
+
+
 def animation_frames(ep: Episode, steps: np.ndarray):
-    """Yield the top-view animation frames as [H, W, 3] uint8 arrays."""
-    fig = Figure(figsize=(ANIMATION_SIZE_IN, ANIMATION_SIZE_IN), dpi=ANIMATION_DPI)
+    """Yield the animation frames (top view and side view side by side) as [H, W, 3] uint8 arrays."""
+    fig = Figure(figsize=ANIMATION_SIZE_IN, dpi=ANIMATION_DPI)
     canvas = FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.02, 0.02, 0.96, 0.88))
-    draw_arena_top(ax, ep)
-    ax.set_xticks([])
-    ax.set_yticks([])
+    top = fig.add_axes((0.01, 0.02, 0.47, 0.86))
+    side = fig.add_axes((0.52, 0.02, 0.47, 0.86))
+    draw_arena_top(top, ep)
+    draw_arena_side(side, ep)
+    for ax, name in ((top, "top (x-y)"), (side, "side (x-z)")):
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.text(0.02, 0.98, name, transform=ax.transAxes, va="top", fontsize=8, color="0.3")
     n = ep.drone_pos.shape[1]
     colours = [DRONE_COLOURS[i % len(DRONE_COLOURS)] for i in range(n)] + [EVADER_COLOUR]
-    paths = [ep.drone_pos[:, i, :2] for i in range(n)] + [ep.evader_pos[:, :2]]
-    trails = [ax.plot([], [], color=c, linewidth=1.2, zorder=3)[0] for c in colours]
-    markers = [ax.plot([], [], marker="o", markersize=6, color=c, markeredgecolor="k", zorder=4)[0]
-               for c in colours]
-    markers[-1].set_marker("s")
-    catch = ax.add_patch(Circle((0, 0), ep.catch_radius, fill=False, edgecolor=EVADER_COLOUR, linestyle="--",
-                                linewidth=0.8, zorder=4))
-    star = ax.plot([], [], marker="*", markersize=12, color="gold", markeredgecolor="k", zorder=6)[0]
-    if ep.captured:
-        star.set_data(*ep.evader_pos[ep.capture_step, :2, None])
-    title = ax.set_title("", fontsize=10)
+    paths = [ep.drone_pos[:, i] for i in range(n)] + [ep.evader_pos]
+    views = ((top, (0, 1)), (side, (0, 2)))
+    trails = [[ax.plot([], [], color=c, linewidth=1.2, zorder=3)[0] for c in colours] for ax, _ in views]
+    markers = [[ax.plot([], [], marker="o", markersize=6, color=c, markeredgecolor="k", zorder=4)[0]
+                for c in colours] for ax, _ in views]
+    catches, stars = [], []
+    for (ax, axes), dots in zip(views, markers):
+        dots[-1].set_marker("s")
+        catches.append(ax.add_patch(Circle((0, 0), ep.catch_radius, fill=False, edgecolor=EVADER_COLOUR,
+                                           linestyle="--", linewidth=0.8, zorder=4)))
+        star = ax.plot([], [], marker="*", markersize=12, color="gold", markeredgecolor="k", zorder=6)[0]
+        if ep.captured:
+            star.set_data(*ep.evader_pos[ep.capture_step, list(axes), None])
+        stars.append(star)
+    title = fig.suptitle("", fontsize=10)
+    head = " | ".join(f"{ep.meta[k]}" for k in ("scenario", "policy") if k in (ep.meta or {}))
     trail = max(1, round(TRAIL_SECONDS / ep.dt))
     for k in steps:
         lo = max(0, k - trail)
-        for line, dot, path in zip(trails, markers, paths):
-            line.set_data(path[lo:k + 1, 0], path[lo:k + 1, 1])
-            dot.set_data(path[k:k + 1, 0], path[k:k + 1, 1])
-        catch.center = tuple(ep.evader_pos[k, :2])
         caught = ep.captured and k >= ep.capture_step
-        star.set_visible(caught)
-        title.set_text(f"t = {k * ep.dt:.2f} s" + ("   captured" if caught else ""))
+        for (ax, axes), lines, dots, catch, star in zip(views, trails, markers, catches, stars):
+            for line, dot, path in zip(lines, dots, paths):
+                line.set_data(path[lo:k + 1, axes[0]], path[lo:k + 1, axes[1]])
+                dot.set_data(path[k:k + 1, axes[0]], path[k:k + 1, axes[1]])
+            catch.center = tuple(ep.evader_pos[k, list(axes)])
+            star.set_visible(caught)
+        title.set_text((f"{head}   " if head else "") + f"t = {k * ep.dt:.2f} s"
+                       + (f"   captured at {ep.capture_step * ep.dt:.2f} s" if caught else ""))
         canvas.draw()
         yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
@@ -250,19 +279,23 @@ def save_mp4(frames, path: Path, fps: int, exe: str) -> None:
 
 
 def render_episode(ep: Episode, out_dir: str | Path, name: str = "episode", video: str | None = "gif",
-                   fps: int = 25, stride: int = 4) -> dict[str, Path]:
-    """Write ``<name>.png`` (top and side view) and, unless ``video`` is None, the top-view
-    animation ``<name>.gif`` or ``<name>.mp4`` into ``out_dir`` (created if needed).
+                   fps: int = 25, stride: int = 4, after_capture_s: float | None = AFTER_CAPTURE_S) -> dict[str, Path]:
+    """Write ``<name>.png`` (top and side view of the whole episode) and, unless ``video`` is None,
+    the animation ``<name>.gif`` or ``<name>.mp4`` (top and side view, 800 x 480 px) into
+    ``out_dir`` (created if needed).
 
     The animation shows every ``stride``-th recorded step (more if that would exceed MAX_FRAMES
-    frames) at ``fps`` frames per second. Returns the written paths keyed "png" and "gif"/"mp4".
+    frames) at ``fps`` frames per second, up to ``after_capture_s`` seconds after the capture
+    (None: to the end). Returns the written paths keyed "png" and "gif"/"mp4".
     """
     num_states = check_episode(ep)
     if video not in (None, "gif", "mp4"):
         raise ValueError(f"video must be 'gif', 'mp4' or None, got {video!r}")
     if fps < 1:
         raise ValueError(f"fps must be >= 1, got {fps}")
-    steps = frame_steps(num_states, stride)
+    if after_capture_s is not None and not after_capture_s >= 0:
+        raise ValueError(f"after_capture_s must be >= 0 or None, got {after_capture_s!r}")
+    steps = animation_steps(ep, num_states, stride, after_capture_s)
     ffmpeg = find_ffmpeg() if video == "mp4" else None  # fail before any work is done
     check_plausible_episode(ep)
     out_dir = Path(out_dir)

@@ -118,9 +118,10 @@ def dynamic_traces(ep: Episode, step: int, trail: int) -> list[dict]:
     return out
 
 
-def replay_figure(ep: Episode, stride: int = 1, trail_seconds: float = TRAIL_SECONDS):
+def replay_figure(ep: Episode, stride: int = 1, trail_seconds: float = TRAIL_SECONDS, progress: bool = False):
     """The plotly Figure of a recorded episode: static arena and obstacles, moving traces with
-    one frame per shown step, slider and play/pause. Frame ``k`` is named ``str(step)``."""
+    one frame per shown step, slider and play/pause. Frame ``k`` is named ``str(step)``.
+    ``progress``: a bar over the frames (seconds each on a busy machine: hundreds of frames)."""
     from dualcl.eval.render import check_episode
     go = _import_plotly()
     n = check_episode(ep)
@@ -150,9 +151,10 @@ def replay_figure(ep: Episode, stride: int = 1, trail_seconds: float = TRAIL_SEC
     first = dynamic_traces(ep, int(steps[0]), trail)
     fig = go.Figure(data=[*static, *start, *first])
     dyn = list(range(len(static) + 1, len(static) + 1 + len(first)))
+    from tqdm import tqdm
     frames = [go.Frame(name=str(int(s)), data=dynamic_traces(ep, int(s), trail), traces=dyn,
                        layout=dict(title=dict(text=_title(ep, int(s)))))
-              for s in steps]
+              for s in tqdm(steps, desc="page frames", unit=" frames", disable=not progress, leave=False)]
     fig.frames = frames
     anim = dict(mode="immediate", frame=dict(duration=0, redraw=True), transition=dict(duration=0))
     play = dict(frame=dict(duration=max(20, int(1000 * ep.dt * (steps[1] - steps[0] if len(steps) > 1 else 1))),
@@ -178,10 +180,11 @@ def replay_figure(ep: Episode, stride: int = 1, trail_seconds: float = TRAIL_SEC
     return fig
 
 
-def write_replay(ep: Episode, path: str | Path, stride: int = 1, trail_seconds: float = TRAIL_SECONDS) -> Path:
+def write_replay(ep: Episode, path: str | Path, stride: int = 1, trail_seconds: float = TRAIL_SECONDS,
+                 progress: bool = False) -> Path:
     """Write the self-contained page (atomically: a temporary file, then rename)."""
     from dualcl.eval.experiments import atomic_write_text
-    fig = replay_figure(ep, stride, trail_seconds)
+    fig = replay_figure(ep, stride, trail_seconds, progress)
     html = fig.to_html(include_plotlyjs=True, full_html=True, div_id=DIV_ID, auto_play=False,
                        config={"displaylogo": False, "responsive": True})
     meta = {k: v for k, v in ep.meta.items()}
@@ -195,6 +198,7 @@ def write_replay(ep: Episode, path: str | Path, stride: int = 1, trail_seconds: 
 # ---------------------------------------------------------------------- command
 def cmd_replay(args) -> int:
     import torch
+    from tqdm import tqdm
 
     from dualcl.cli import _policy_label, pick_device
     from dualcl.env.pursuit import EnvConfig
@@ -217,15 +221,25 @@ def cmd_replay(args) -> int:
     sampler = make_sampler(scenario, args.catch_radius, args.evader_speed, device, config)
     check_plausible(args.catch_radius, args.evader_speed, sampler)
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
+    print(f"replay: playing {args.scenario} / {args.policy} (seed {args.seed}), one episode of {args.steps} steps",
+          flush=True)
     policy, _ = load_policy_spec(args.policy, device, config=config, allow_profile_mismatch=args.allow_profile_mismatch,
                                  deterministic=args.deterministic)
     meta = {"scenario": args.scenario, "policy": _policy_label(args.policy), "seed": args.seed,
             "profile": config.world.profile}
-    ep = record_episode(policy, tasks, config, meta=meta)
-    path = write_replay(ep, args.out, args.stride, args.trail)
+    # the bar counts the policy's calls: one per step (record_episode plays exactly the episode)
+    with tqdm(total=args.steps, desc="playing", unit=" steps", leave=False, dynamic_ncols=True) as bar:
+        def stepped(obs):
+            action = policy(obs)
+            bar.update(1)
+            return action
+        ep = record_episode(stepped, tasks, config, meta=meta)
     print(f"{args.scenario} / {args.policy} (seed {args.seed}, d_c = {ep.catch_radius:.3g} m, v_e = "
           f"{ep.evader_speed:.3g} m/s): " + (f"captured at step {ep.capture_step} ({ep.capture_step * ep.dt:.2f} s)"
                                             if ep.captured else f"not captured in {args.steps} steps"))
+    shown = len(shown_steps(ep.drone_pos.shape[0], args.stride, ep.capture_step if ep.captured else None))
+    print(f"replay: building the page ({shown} frames) and writing {args.out} ...", flush=True)
+    path = write_replay(ep, args.out, args.stride, args.trail, progress=True)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, opens offline in any browser)")
     return 0
 

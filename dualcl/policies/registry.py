@@ -1,10 +1,13 @@
 """Turn a policy spec from the command line into a callable obs [E, N, OBS_DIM] -> actions [E, N, 4].
 
-A spec is either a built-in name (scripted policies, heuristics), the name of a trained policy
-shipped in docs/results/ (``dualcl``, ``dualcl-posts``, ``dualcl-assigned``, ``dualcl-lid``) or of a kept baseline run in runs-kept/ (``mappo-target``,
-``mappo-external``, ``mappo-intrinsic``, ``dacoop``), or a path to a trained run folder / checkpoint file. Built-ins register here; trained policies load through
+One rule for every command that takes a policy: a spec is a built-in name (scripted policies,
+heuristics), the name of a shipped trained policy (``dualcl``, ``dualcl-posts``, ``dualcl-assigned``,
+``dualcl-lid``: package data, dualcl.policies.packaged), the name of a kept baseline run in runs-kept/
+(``mappo-target``, ``mappo-external``, ``mappo-intrinsic``, ``dacoop``; a source checkout), or a path
+to a trained run folder / checkpoint file. Built-ins register here; run folders load through
 ``dualcl.train.checkpoint.load_policy`` (which checks the checkpoint against the observation
-layout).
+layout). A trained policy plays in the world profile it was trained in (:func:`trained_profile`)
+unless the command's ``--profile`` says otherwise.
 """
 from __future__ import annotations
 
@@ -19,8 +22,9 @@ BUILTIN_POLICIES = dict(SCRIPTED)
 from dualcl.policies.heuristics import HEURISTICS; BUILTIN_POLICIES.update(HEURISTICS)  # noqa: E402,E702
 
 
-#: Trained policies that ship with the source tree, by name (``--policy dualcl``): name -> folder
-#: under docs/results/ (each has a README with its training command, seed, frames and machine).
+#: Trained policies that ship with the package, by name (``--policy dualcl``): name -> the folder of its
+#: training records under docs/results/ (README with its training command, seed, frames and machine;
+#: the checkpoint a resume starts from). What plays is the package data (dualcl.policies.packaged).
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 #: ``dualcl-posts``: DualCL with a demonstration (`make dualcl-posts`; the open-arena skill distilled
 #: from the posts team, then PPO; not the paper's method, docs/results/dualcl.md).
@@ -40,9 +44,9 @@ BASELINE_POLICIES = {"mappo-target": "mappo-target-paper-s0", "mappo-external": 
 
 
 def shipped_path(spec: str) -> str:
-    """The run folder of a shipped policy's or a kept baseline's name; any other spec unchanged.
-    FileNotFoundError when the folder is missing (an installation without the source tree, or a
-    baseline not trained yet)."""
+    """The run folder (training records) of a shipped policy's or a kept baseline's name; any other
+    spec unchanged. FileNotFoundError when the folder is missing (an installation without the source
+    tree, or a baseline not trained yet). Playing a shipped name needs no folder: resolve_policy."""
     if spec in BASELINE_POLICIES:
         path = KEPT_DIR / BASELINE_POLICIES[spec]
         if not (path / "checkpoint.pt").exists():
@@ -53,16 +57,21 @@ def shipped_path(spec: str) -> str:
         return spec
     path = SHIPPED_DIR / SHIPPED_POLICIES[spec]
     if not (path / "checkpoint.pt").exists():
-        raise FileNotFoundError(f"shipped policy {spec!r}: {path} is missing (shipped policies come with a "
-                                "source checkout, installed with `pip install -e .`)")
+        raise FileNotFoundError(f"shipped policy {spec!r}: its training records ({path}: the full checkpoint with "
+                                "critic and optimiser) are missing; the package plays, exports and flies it, "
+                                "distilling from it or resuming it needs a source checkout")
     return str(path)
 
 
 def resolve_policy(spec: str, device: torch.device | str = "cpu", deterministic: bool = False, **kwargs):
-    """A built-in policy by name, a shipped trained policy by name (SHIPPED_POLICIES), or a trained
-    policy from a run folder or checkpoint path (its sampled actions, or with ``deterministic`` the mean)."""
+    """A built-in policy by name, a shipped trained policy by name (SHIPPED_POLICIES, loaded from the
+    package data: dualcl.policies.packaged), or a trained policy from a run folder or checkpoint path
+    (its sampled actions, or with ``deterministic`` the mean)."""
     if spec in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[spec](**kwargs)
+    if spec in SHIPPED_POLICIES:
+        from dualcl.policies.packaged import load_shipped_policy
+        return load_shipped_policy(spec, device=device, deterministic=deterministic)
     path = Path(shipped_path(spec))
     if path.exists():
         from dualcl.train.checkpoint import load_policy
@@ -72,3 +81,36 @@ def resolve_policy(spec: str, device: torch.device | str = "cpu", deterministic:
     raise ValueError(f"unknown policy {spec!r}; built-in policies: {', '.join(sorted(BUILTIN_POLICIES))}; "
                      f"shipped: {', '.join(sorted(SHIPPED_POLICIES))}; kept baselines: "
                      f"{', '.join(sorted(BASELINE_POLICIES))}; or give a run folder / checkpoint path")
+
+
+def trained_profile(spec: str) -> str | None:
+    """The world profile a trained policy spec (shipped name, kept baseline, run folder, checkpoint;
+    an optional ``:mean`` suffix) was trained in, read from its metadata without loading weights;
+    None for a built-in or a spec that names nothing (the loader then says what is wrong)."""
+    import json
+
+    from dualcl.env.profiles import profile_of_meta
+    if spec.endswith(":mean") and len(spec) > 5:
+        spec = spec[:-5]
+    if spec in BUILTIN_POLICIES:
+        return None
+    if spec in SHIPPED_POLICIES:
+        from dualcl.policies.packaged import read_metadata
+        try:
+            return profile_of_meta(read_metadata(spec))
+        except FileNotFoundError:
+            return None
+    try:
+        path = Path(shipped_path(spec))
+    except FileNotFoundError:
+        return None
+    if path.suffix == ".onnx" and path.is_file():
+        meta = path.with_name("policy.json")
+        return json.loads(meta.read_text())["world"]["profile"] if meta.is_file() else None
+    record = path / "checkpoint.json" if path.is_dir() else path.with_name("checkpoint.json")
+    if not record.is_file():
+        return None
+    try:
+        return profile_of_meta(json.loads(record.read_text()))
+    except (ValueError, KeyError, TypeError):
+        return None

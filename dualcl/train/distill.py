@@ -16,9 +16,10 @@ stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198, AMD EPYC
 mean action elsewhere (so the obstacle skill is a target too, not something to forget; or another
 trained actor's, ``obstacle_source``). With ``extra_catch_radius`` a share of the training tasks is
 played at a second d_c (the observation holds no d_c: states that only a smaller d_c reaches are
-labelled only if they are played). ``anchor_scenarios`` (e.g. 4-Curve Search, 5-Central Tower, whose 4 and 5
-obstacles the training distribution never holds) are played too and labelled as the other obstacle
-layouts, so the student keeps what the source does there. DAgger (Ross
+labelled only if they are played). ``anchor_scenarios`` (scenario layout files of one's own, e.g. with 4
+or 5 obstacles, which the training distribution never holds; never a test scenario nor a file that
+repeats one's obstacles: test layouts measure generalisation) are played too and labelled as the
+other obstacle layouts, so the student keeps what the source does there. DAgger (Ross
 et al. 2011): round 0 plays the teacher; every later round plays the student (its sampled actions),
 labels the states it visits with the teacher's actions, and adds them to the data; the student's mean
 is fitted to all the data so far by mean squared error over the four action components (Adam, cosine
@@ -126,10 +127,16 @@ class DistillConfig:
                 raise ValueError(f"distill: {name} must be in [0, 1), got {getattr(self, name)}")
         if not 0 <= self.anchor_share < 1:
             raise ValueError(f"distill: anchor_share must be in [0, 1), got {self.anchor_share}")
-        from dualcl.env.scenarios import SCENARIO_NAMES
-        for name in self.anchor_scenarios:
-            if name not in SCENARIO_NAMES:
-                raise ValueError(f"distill: anchor scenario {name!r} is not a test scenario ({', '.join(SCENARIO_NAMES)})")
+        from dualcl.env.scenarios import SCENARIO_NAMES, load_scenario_file, test_layout_of
+        for name in self.anchor_scenarios:  # layout files of one's own; never a test layout
+            if name in SCENARIO_NAMES:
+                raise ValueError(f"distill: anchor scenario {name!r} is a test scenario: test layouts never enter a "
+                                 "distillation (they measure generalisation); give a layout file of your own")
+            spec = load_scenario_file(name)  # FileNotFoundError / ValueError name a bad file
+            same = test_layout_of(spec)
+            if same is not None:
+                raise ValueError(f"distill: anchor layout {name} repeats the test scenario {same!r}'s obstacles: test "
+                                 "layouts never enter a distillation (they measure generalisation)")
         if self.central_share + self.low_central_share >= 1:
             raise ValueError(f"distill: central_share + low_central_share must be < 1 (the rest is the training "
                              f"distribution), got {self.central_share} + {self.low_central_share}")
@@ -389,7 +396,8 @@ def register(subparsers) -> None:
                    "default none: the source's own actions there)")
     d.add_argument("--low-central-share", type=float, help="share of each round's episodes in that layout when a "
                    "low-central teacher is given (default 0.15)")
-    d.add_argument("--anchor-scenarios", nargs="+", help="test scenarios also played (at --catch-radius) and "
+    d.add_argument("--anchor-scenarios", nargs="+", help="scenario layout files (YAML; never a test scenario or "
+                   "a copy of one's obstacles) also played (at --catch-radius) and "
                    "labelled as the layouts with obstacles, e.g. 4-curve-search 5-central-tower (default none)")
     d.add_argument("--anchor-share", type=float, help="their share of each round's episodes, split evenly "
                    "(default 0.2)")

@@ -61,7 +61,7 @@ import yaml
 from tqdm import tqdm
 
 from dualcl.env.profiles import WorldConfig
-from dualcl.eval.evaluate import evaluate, run_seed_shared, summarise
+from dualcl.eval.evaluate import SeedResult, evaluate, run_seed_shared, summarise
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM, EnvConfig, PursuitEvasionEnv, RewardConfig
 from dualcl.train import checkpoint as ckpt
 from dualcl.train import lock as run_lock
@@ -539,8 +539,18 @@ class Trainer:
         if self.world.size > 1:  # (the final evaluation: the other workers have finished, use their cores)
             torch.set_num_threads(min(self.world.size, os.cpu_count() or 1))
         try:
-            result = evaluate(policy, make_sampler(self.cfg.task, self.device, self.cfg.world), episodes, tuple(seeds),
-                              self.device, env_config(self.cfg), progress=False, label=label)
+            # seed by seed (each seed's episodes are its own: run_seed reseeds the policy, so this is the
+            # one-call result), a bar over each seed's episodes unless --no-progress, a line per seed
+            sampler, per_seed = make_sampler(self.cfg.task, self.device, self.cfg.world), []
+            for k, seed in enumerate(seeds):
+                r = evaluate(policy, sampler, episodes, (seed,), self.device, env_config(self.cfg),
+                             progress=self.progress, label=f"{label} {k + 1}/{len(seeds)}")
+                per_seed.append(SeedResult(**r["per_seed"][0]))
+                if self.world.is_main:
+                    tqdm.write(f"{label}: seed {seed} ({k + 1}/{len(seeds)}): capture rate "
+                               f"{per_seed[-1].capture_rate:.3f} over {episodes:,} episodes "
+                               f"({per_seed[-1].wall_s:.0f} s)", file=sys.stderr)
+            result = {"per_seed": [dataclasses.asdict(r) for r in per_seed], "summary": summarise(per_seed)}
         finally:
             torch.set_num_threads(threads)
             self.learner.actor.train()
@@ -614,6 +624,42 @@ class Trainer:
         flags = self.world.all_reduce_sum(flags)
         return bool(flags[0] > 0), bool(flags[1] > 0)
 
+    # -- what the run says before and while it trains (no silent minutes)
+    def _say_frames(self, frames_per_iter: int) -> None:
+        """The frame budget rounded up to whole iterations (or already reached, on a resume)."""
+        cfg, done = self.cfg, self.counters["frames"]
+        if done >= cfg.frames:
+            if self.resumed:
+                tqdm.write(f"frames {cfg.frames:,} reached already (the run is at {done:,}): no training; to "
+                           f"train on: dualcl train --resume {self.run_dir} --frames N (N > {done:,})")
+            return
+        end = done + -(-(cfg.frames - done) // frames_per_iter) * frames_per_iter
+        if end != cfg.frames:
+            size = self.world.size
+            tqdm.write(f"frames {cfg.frames:,} rounds up to {end:,}: whole iterations of {self.num_envs} envs x "
+                       f"{cfg.ppo.rollout_steps} steps x {size} worker{'s' if size > 1 else ''} "
+                       f"({frames_per_iter:,} frames each)")
+
+    def _say_compiling(self) -> None:
+        cfg = self.cfg
+        parts = (["the env step"] if cfg.compile_env else []) + \
+            (["the actor and critic MLPs and the PPO loss"] if cfg.ppo.compile else [])
+        if parts:
+            tqdm.write(f"compiling {' and '.join(parts)} (torch.compile, ~30-150 s once) ...")
+
+    def _say_max_minutes(self, iterations: int) -> None:
+        """Why the loop stops when max_minutes did it (frames and signals say so elsewhere)."""
+        cfg, c = self.cfg, self.counters
+        if self.stop_signal is not None or c["frames"] >= cfg.frames or not (
+                cfg.max_minutes > 0 and c["wall_s"] >= cfg.max_minutes * 60):
+            return
+        spent = c["wall_s"] / 60
+        when = (f"{iterations} iteration{'s' if iterations != 1 else ''} this session" if iterations else
+                "spent before this session started: no iteration ran")
+        tqdm.write(f"stopping: max_minutes {cfg.max_minutes:g} reached ({spent:.1f} min of training wall-clock, all "
+                   f"sessions of this run; {when}) at {c['frames']:,} of {cfg.frames:,} frames; to train on: "
+                   f"dualcl train --resume {self.run_dir} --set max_minutes=M (M > {spent:.1f}, or 0 for no limit)")
+
     def run(self) -> dict:
         try:
             return self._run()
@@ -629,6 +675,9 @@ class Trainer:
             self.runlog = RunLogger(self.run_dir, to_dict(cfg), c["frames"], self.resumed, cfg.logging.wandb)
         old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
         frames_per_iter = cfg.ppo.rollout_steps * cfg.ppo.num_envs  # all workers together
+        if main:
+            self._say_frames(frames_per_iter)
+        updates0 = c["updates"]
         bar = tqdm(total=cfg.frames, initial=min(c["frames"], cfg.frames), unit=" frames", unit_scale=True,
                    disable=not self.progress, dynamic_ncols=True, smoothing=0.3)
         last_ckpt = time.monotonic()
@@ -642,7 +691,12 @@ class Trainer:
                     self._passed = self._best = None  # (on the workers that do not write)
                     last_ckpt = time.monotonic()
                 if not go:
+                    if main:
+                        self._say_max_minutes(c["updates"] - updates0)
                     break
+                first = c["updates"] == updates0  # this process's first iteration: torch.compile compiles in it
+                if first and main:
+                    self._say_compiling()
                 t0 = time.perf_counter()
                 self.obs, self.state = collect_rollout(self.env, self.learner, self.storage, self.obs, self.state,
                                                        self._on_episode)
@@ -652,6 +706,9 @@ class Trainer:
                 stats = self.learner.update(batch)
                 self.learner.update_obs_norm(self.storage)
                 t2 = time.perf_counter()
+                if first and main and (cfg.compile_env or cfg.ppo.compile):
+                    tqdm.write(f"compiled: the first iteration took {t2 - t0:.0f} s (rollout {t1 - t0:.0f} s, update "
+                               f"{t2 - t1:.0f} s), torch.compile's warm-up included")
                 mean_reward = self._collect_episode_stats(float(self.storage.rewards.mean()))
                 c["frames"] += frames_per_iter
                 c["updates"] += 1
@@ -723,6 +780,9 @@ class Trainer:
                   f"(update {c['updates']}); continue with: dualcl train --resume {self.run_dir}", file=sys.stderr)
             return result
         if cfg.final_eval_episodes > 0:
+            n = len(cfg.final_eval_seeds)
+            print(f"final eval: {n} seed{'s' if n > 1 else ''} x {cfg.final_eval_episodes:,} episodes of "
+                  f"{cfg.episode_length} steps ...", file=sys.stderr, flush=True)
             t = time.perf_counter()
             # the checkpoint is written: a signal now stops the evaluation only (rc 0, one message)
             class _Stop(BaseException):
