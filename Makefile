@@ -51,7 +51,7 @@ bench: setup
 # count, the two Fig. 4 sweeps with the learned lines, Fig. 6's behaviour measures against APF.
 # --compile: the env step compiled (same statistics as eager, not the same episodes; README).
 # RUN: the DualCL run (configs/dualcl-paper-world.yaml, seed 0; the first lineage, runs/dualcl-s0 and its
-# continuations in the release world, parked drones and was lost with its machine; docs/results/dualcl.md).
+# continuations in the release world, parked drones and was lost with its machine; lab/dualcl.md).
 # PROFILE: the world it trained in; every row is evaluated there.
 RUN ?= runs/dualcl-paper-s0
 PROFILE ?= paper
@@ -140,7 +140,7 @@ baseline-%: setup
 
 # Issue 9, item 5: DualCL with the narrower [128, 64, 64] actor and critic (1.83x the paper width's
 # env-steps/s in bf16, 2.39x in fp32 on an Intel Xeon with AMX, docs/results/train-bench.md; 1.64x in
-# bf16 on an AMD EPYC with AVX-512 BF16, docs/results/dualcl.md), otherwise the DualCL run's config
+# bf16 on an AMD EPYC with AVX-512 BF16, lab/dualcl.md), otherwise the DualCL run's config
 # and seed: does the narrow network reach the paper width's phases and capture rates, in fewer minutes?
 # Starts runs/dualcl-narrow-paper-s0 in the background or resumes it (from runs-kept/ where runs/ lacks
 # it); log runs/dualcl-narrow-paper-s0.log.
@@ -182,7 +182,7 @@ endef
 # obstacles), then PPO on from phase 19 (d_c 0.198) at the DualCL run's last learning rate (2e-4), in
 # fp32, the critic first learning alone for 29 updates (3.8 M frames, ppo.actor_lr_scale=0), then the
 # actor at a quarter of the rate (without the two, the capture rate fell 0.92 -> 0.71 in 2.5 M frames;
-# docs/results/dualcl.md, "DualCL with a demonstration"). The distilled start is kept in
+# lab/dualcl.md, "DualCL with a demonstration"). The distilled start is kept in
 # runs-kept/distill-posts-s0 (made here when missing, ~30-45 min on 2 cores); the run starts in the
 # background or resumes (from runs-kept/ where runs/ lacks it); log runs/dualcl-posts-paper-s0.log.
 POSTS_START := runs-kept/distill-posts-s0
@@ -194,7 +194,7 @@ dualcl-posts: setup
 
 # The same, moved to the target phase by hand (issue 9; not the paper's method either): phase 19's judge
 # (0.98 at d_c 0.198) is out of reach while the lone central tower, ~5 % of the tasks, is caught by no
-# method here (docs/results/dualcl.md, "The lone central tower"), so this run starts from the shipped
+# method here (lab/dualcl.md, "The lone central tower"), so this run starts from the shipped
 # dualcl-posts checkpoint (phase 19 evaluations 0.90-0.93) at the target phase 20 (d_c 0.12) and
 # trains there with the same two stages (critic alone for 3.8 M frames, then the actor at 0.25 x lr).
 POSTS_TARGET_RUN := runs/dualcl-posts-target-paper-s0

@@ -3,7 +3,7 @@
 # Why not the release world (the project's default): there the team parks drones on the floor from
 # the first phase of any from-scratch run (the release's individual -100 per step out-of-arena penalty
 # with a team capture reward); in this world the drones fly the pursuit and pass phase 0 in 10.1 M
-# frames (docs/results/dualcl.md, "Half the team parks on the floor"). Evaluate it in this world too
+# frames (lab/dualcl.md, "Half the team parks on the floor"). Evaluate it in this world too
 # (its heuristic rows: docs/results/paper-profile/).
 # Changed from the paper, as in configs/dualcl.yaml: curriculum phase evaluations every 2.5 M frames
 # (the paper gives no interval) with a fresh seed each time.

@@ -49,6 +49,20 @@ def test_hover_against_a_far_evader_captures_nothing_in_800_steps():
     assert s["capture_timestep"]["mean"] == 800.0
 
 
+def test_a_compiled_evaluation_says_once_that_it_compiles(capsys, monkeypatch):
+    """The first compiled step takes 30-150 s with the bar at 0: the evaluation says so, once per
+    process. (env.compile is a no-op here; the real compile: tests/test_compiled_env.py.)"""
+    from dualcl.env.pursuit import PursuitEvasionEnv
+    from dualcl.eval import evaluate as ev
+    monkeypatch.setattr(ev, "_COMPILE_SAID", [])
+    monkeypatch.setattr(PursuitEvasionEnv, "compile", lambda self, **kw: self)
+    sampler = FixedSampler([[0.5, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.5, 0.6])
+    evaluate(HoverPolicy(), sampler, episodes=2, seeds=(0, 1), config=EnvConfig(episode_length=3), progress=True,
+             compile_env=True)
+    err = capsys.readouterr().err
+    assert err.count("compiling the env step (torch.compile") == 1 and err.count("compiled in ") == 1
+
+
 def test_progress_bar_counts_episodes(capsys):
     sampler = FixedSampler([[0.5, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.5, 0.6])
     evaluate(HoverPolicy(), sampler, episodes=5, seeds=(0, 1), config=EnvConfig(episode_length=4), progress=True)

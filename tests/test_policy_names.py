@@ -142,9 +142,11 @@ def test_the_built_wheel_plays_a_shipped_policy_in_a_fresh_venv(tmp_path):
     folder, run from there: `dualcl eval --policy dualcl` plays one episode from the installed
     package (its dependencies come from this environment's site-packages through a .pth line, so no
     download; the editable install of the checkout is not on that path)."""
-    wheels = tmp_path / "wheels"
+    wheels, src = tmp_path / "wheels", tmp_path / "src"  # built from a copy: no build/ in the checkout
+    shutil.copytree(ROOT / "dualcl", src / "dualcl", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", src)
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                    "-w", str(wheels), str(ROOT)], check=True, capture_output=True, timeout=600)
+                    "-w", str(wheels), str(src)], check=True, capture_output=True, timeout=600)
     wheel = next(wheels.glob("dualcl-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     for name in SHIPPED_POLICIES:

@@ -117,7 +117,7 @@ def test_the_shipped_assigned_policy_catches_round_the_lone_central_tower():
     from dualcl.eval.experiments import load_policy_spec
     paper = EnvConfig(world=WorldConfig("paper"))
     policy, info = load_policy_spec("dualcl-assigned", config=paper)
-    assert info["path"].endswith("docs/results/dualcl-assigned-policy") and info["trained_in_profile"] == "paper"
+    assert info["path"].endswith("dualcl/policies/shipped/dualcl-assigned") and info["trained_in_profile"] == "paper"
     caught = {name: 48 * evaluate(policy, get_scenario(name, 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
                                   config=paper)["summary"]["capture_rate"]["mean"]
               for name in ("1-central-tower", "5-central-tower")}
@@ -144,7 +144,7 @@ def test_the_shipped_lid_policy_is_at_the_target_phase_and_catches_in_the_open_a
     assert float(rows[-1]["capture_rate"]) >= 0.98
     paper = EnvConfig(world=WorldConfig("paper"))
     policy, info = load_policy_spec("dualcl-lid", config=paper)
-    assert info["path"].endswith("docs/results/dualcl-lid-policy") and info["trained_in_profile"] == "paper"
+    assert info["path"].endswith("dualcl/policies/shipped/dualcl-lid") and info["trained_in_profile"] == "paper"
     caught = {name: 48 * evaluate(policy, get_scenario(name, 0.12, 2.4), episodes=48, seeds=(11,), progress=False,
                                   config=paper)["summary"]["capture_rate"]["mean"]
               for name in ("empty", "3-central-tower")}
@@ -153,4 +153,4 @@ def test_the_shipped_lid_policy_is_at_the_target_phase_and_catches_in_the_open_a
     assert "Not the paper's method" in text and "dualcl distill --source runs-kept/distill-assigned2-s0" in text
     # `make run` plays this one
     run_recipe = re.search(r"^run: setup\n\t(.+)$", (ROOT / "Makefile").read_text(), re.M).group(1)
-    assert "--policy dualcl-lid " in run_recipe and "--profile paper" in run_recipe
+    assert "--policy dualcl-lid " in run_recipe  # played in its own (paper) world: tests/test_policy_names.py

@@ -16,7 +16,7 @@ each a team all four drones run with roles from the state (as a shared actor wou
 
 (The team that does catch there, found after these: the built-in ``cage``, CentralCagePolicy, whose
 gates cage the evader against the wall-floor corner as the static cages below say: 0.998 at d_c 0.198;
-`dualcl eval --policy cage`, figures in its docstring and docs/results/dualcl.md.)
+`dualcl eval --policy cage`, figures in its docstring and lab/dualcl.md.)
 
 The second part is static: the evader climbs Phi = sum log|x - p_i| + log(r - 0.3) + log(0.9 - r) +
 log z + log(1.2 - z) (Eq. (1) of the paper world is its gradient, normalised), so with the drones

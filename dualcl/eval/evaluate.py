@@ -11,6 +11,7 @@ population standard deviation over the seed means, as the paper reports.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 
@@ -117,13 +118,23 @@ def play_tasks(policy, tasks, env_seed: int, device: torch.device | str = "cpu",
     if compile_env:
         env.compile()
     obs, _ = env.reset(tasks)
+    announce = compile_env and progress is not None and not _COMPILE_SAID
     with torch.no_grad():
-        for _ in range(env.config.episode_length):
+        for t in range(env.config.episode_length):
+            if announce and t == 0:  # torch.compile compiles lazily, at this first step: say so
+                tqdm.write("compiling the env step (torch.compile, ~30-150 s once per process) ...", file=sys.stderr)
+                start = time.perf_counter()
             out = env.step(policy(obs))
+            if announce and t == 0:
+                tqdm.write(f"compiled in {time.perf_counter() - start:.0f} s", file=sys.stderr)
+                _COMPILE_SAID.append(True)
             obs = out.obs
             if progress is not None:
                 progress.update(tasks.num_envs)
     return out.info["episode"]
+
+
+_COMPILE_SAID: list = []  # non-empty once this process said it compiles (the compiled step is cached)
 
 
 #: The per-episode sums a SeedResult is made of; summed over workers when an evaluation is split.

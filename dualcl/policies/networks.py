@@ -219,7 +219,7 @@ class TrainedPolicy:
     every evaluation seed (so each seed's episodes are reproducible on their own);
     ``deterministic=True``: the mean. Policies trained here can depend on their noise: the
     Empty d_c = 0.3 run captured in 100% of episodes sampled and 29% with the mean
-    (docs/results/mappo.md), so sampled is the default."""
+    (lab/mappo.md), so sampled is the default."""
 
     def __init__(self, actor: Actor, meta: dict | None = None, deterministic: bool = False, seed: int = 0):
         self.actor = actor.eval()

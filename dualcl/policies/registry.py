@@ -27,7 +27,7 @@ from dualcl.policies.heuristics import HEURISTICS; BUILTIN_POLICIES.update(HEURI
 #: the checkpoint a resume starts from). What plays is the package data (dualcl.policies.packaged).
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 #: ``dualcl-posts``: DualCL with a demonstration (`make dualcl-posts`; the open-arena skill distilled
-#: from the posts team, then PPO; not the paper's method, docs/results/dualcl.md).
+#: from the posts team, then PPO; not the paper's method, lab/dualcl.md).
 #: ``dualcl-assigned``: the same with two more demonstrations (`make dualcl-assigned`: the cage round a
 #: lone central tower, the posts with stable roles, obstacles labelled by dualcl-posts at d_c 0.198 and 0.12).
 #: ``dualcl-lid``: the run that reached the target phase (`make dualcl-lid`: dualcl-assigned taught the lid

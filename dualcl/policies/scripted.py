@@ -111,7 +111,7 @@ class WallPostsPolicy:
     """An open-arena strategy, not learned: three drones hold posts on the ring R - ``wall_gap`` at
     azimuths 0, a, 2a (a = ``spacing_deg``, each at the evader's height), the fourth chases (ChasePolicy's
     velocity). The evader, which orbits near the wall, is turned back by the posts and caught in the
-    pocket a post makes with the wall and the chaser (docs/results/dualcl.md, "The open arena is
+    pocket a post makes with the wall and the chaser (lab/dualcl.md, "The open arena is
     catchable here"; the teacher of ``dualcl distill``).
 
     The roles come from the state, the same for every drone, so one shared actor can imitate it (no
@@ -177,7 +177,7 @@ class WallPostsPolicy:
 
 
 class CentralCagePolicy:
-    """A strategy for a lone central tower, not learned (docs/results/dualcl.md, "The lone central
+    """A strategy for a lone central tower, not learned (lab/dualcl.md, "The lone central
     tower"): the arena is then an annulus round which the evader circulates; two gates of two drones
     come round it from both sides and close on the evader, and in each gate the drone nearer the
     corner the wall makes with the floor (evader below mid-height) or the ceiling (above) blocks at
@@ -253,7 +253,7 @@ class CentralCagePolicy:
 
 
 class LidPolicy:
-    """A strategy for the open arena and a low central cylinder, not learned (docs/results/dualcl.md,
+    """A strategy for the open arena and a low central cylinder, not learned (lab/dualcl.md,
     "The lid"): three drones hold low posts on a ring near the wall (azimuths 0, 120, 240 degrees,
     radius ``post_radius``, height ``post_height``), the fourth, the lid, climbs to ``lid_height``,
     flies over the evader and comes straight down on it once it is within ``over`` m of the

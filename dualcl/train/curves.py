@@ -4,7 +4,7 @@
         --out docs/results/mappo-learning-curve.png
 
 Solid lines with markers: the periodic evaluations (eval.csv: fresh episodes; in the runs of
-docs/results/mappo.md, deterministic clip(mean) actions); thin lines: the training episodes'
+lab/mappo.md, deterministic clip(mean) actions); thin lines: the training episodes'
 capture rate (metrics.csv, sampled actions). X: final_eval.json (the trainer's final evaluation,
 mean over its seeds); star: final_eval_sampled.json (`dualcl eval --policy RUN --json ...`,
 sampled actions, of the run's last checkpoint) when present. Bottom row: the

@@ -2,7 +2,7 @@
 
 Why it exists: the DualCL run in the paper's world never learned to catch in the open arena (0.160 at
 d_c 0.198, 0.001 at the target) although its archive was full of open-arena tasks, while a scripted
-team of wall posts and a chaser catches ~0.9 there at d_c 0.198 (docs/results/dualcl.md). This copies
+team of wall posts and a chaser catches ~0.9 there at d_c 0.198 (lab/dualcl.md). This copies
 that skill into the trained actor so that PPO can go on from it (``dualcl train --set init_from=OUT``).
 It is not part of the paper's method: a run warm-started from a distilled actor is "DualCL with a
 demonstration", and its results pages say so.
@@ -26,7 +26,7 @@ is fitted to all the data so far by mean squared error over the four action comp
 learning-rate decay). Plain behaviour cloning (round 0 alone) does not work here: the clone catches
 0.01 in the open arena, because its small errors put the drones in states the teacher never visits;
 with the student's states labelled it catches 0.48 after round 2 and 0.87 after round 3 (an
-open-arena-only run, d_c 0.198; docs/results/dualcl.md, "DualCL with a demonstration").
+open-arena-only run, d_c 0.198; lab/dualcl.md, "DualCL with a demonstration").
 
 Everything is saved as it is produced: after every round OUT/checkpoint.pt (a run folder that
 ``dualcl eval --policy OUT`` and ``init_from`` read: the source checkpoint with the actor replaced and
@@ -85,7 +85,7 @@ class DistillConfig:
     # a second d_c for a share of the training-distribution episodes (None: all at catch_radius). The
     # observation holds no d_c, so the states of the longer episodes at a smaller d_c (the target's) are
     # unlabelled unless they are played: distilled at 0.198 alone, 5-Central Tower at the target fell
-    # 0.88 -> 0.64 (AMD EPYC; docs/results/dualcl.md, "The posts' roles kept stable")
+    # 0.88 -> 0.64 (AMD EPYC; lab/dualcl.md, "The posts' roles kept stable")
     extra_catch_radius: float | None = None
     extra_radius_share: float = 0.5
     # named test scenarios played too, at catch_radius, labelled as every layout with obstacles is (the
@@ -106,7 +106,7 @@ class DistillConfig:
     # is 1.70 = e^0.53); None: the source's. The student keeps the source's std (only its mean is fitted):
     # with the yaw-rate std of 0.05 kept, fp32 PPO from the distilled actor clipped 28-57 % of its samples,
     # with the source's 11-24 %, and the distilled actor catches the same with either (0.845 / 0.835 in
-    # the open arena at d_c 0.198, 200 episodes; AMD EPYC, docs/results/dualcl.md)
+    # the open arena at d_c 0.198, 200 episodes; AMD EPYC, lab/dualcl.md)
     rollout_yaw_log_std: float | None = -3.0
     eval_episodes: int = 200  # per evaluation (open arena and the whole training distribution), sampled actions
     seed: int = 0

@@ -97,12 +97,12 @@ class CurriculumConfig:
     # files judged the mean capture of training batches, its later scripts the mean action). Measured
     # on runs/dualcl-s0 at 344 M frames, phase 17 (d_c 0.354, v_e 2.4), 1000 training-distribution
     # episodes: sampled 0.995, mean action 0.977 -- the mean action had held the phase below 0.98 for
-    # 260 M frames while the sampled policy cleared it (docs/results/dualcl.md)
+    # 260 M frames while the sampled policy cleared it (lab/dualcl.md)
     eval_deterministic: bool = False
     # Not the paper (its Alg. 1 judges one mixed rate): the phase also needs the threshold in each
     # obstacle count 0-3 among the same evaluation episodes (~250 each of 1000), written to
     # RUN/curriculum-by-count.csv. Why: the mixed rate let the obstacle-wall pockets carry phase 18
-    # with the open arena at ~0.90 (docs/results/dualcl.md), and the open arena is what the run lacks.
+    # with the open arena at ~0.90 (lab/dualcl.md), and the open arena is what the run lacks.
     judge_by_count: bool = False
     p: float = 0.7  # share of tasks replayed from the archive
     capacity: int = 2000  # archive rows (per worker)
