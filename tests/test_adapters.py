@@ -34,6 +34,7 @@ def random_actions(steps, num_envs, seed=0):
 
 
 # ---------------------------------------------------------------------- PettingZoo
+@pytest.mark.slow
 def test_pettingzoo_passes_its_api_seed_and_state_tests():
     need("pettingzoo")
     from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
@@ -177,6 +178,7 @@ def test_gymnasium_vector_render_gives_one_frame_per_copy():
 
 
 # ---------------------------------------------------------------------- TorchRL
+@pytest.mark.slow
 def test_torchrl_passes_check_env_specs():
     need("torchrl")
     from torchrl.envs.utils import check_env_specs
@@ -242,6 +244,7 @@ def test_torchrl_partial_reset_restarts_only_the_asked_copy():
 
 
 # ---------------------------------------------------------------------- bench
+@pytest.mark.slow
 def test_bench_sim_prints_the_adapters_beside_the_native_step():
     r = subprocess.run([sys.executable, "-m", "dualcl.cli", "bench", "sim", "--envs", "4", "--steps", "3",
                         "--loop-envs", "1", "--profiles", "release", "--adapters"], cwd=ROOT,

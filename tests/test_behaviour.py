@@ -139,6 +139,7 @@ def test_batched_play_measures_the_env_state():
     assert (rec["n_chasing"] + rec["n_intercepting"] <= 4).all()
 
 
+@pytest.mark.slow
 def test_drones_without_thrust_fall_and_rest_grounded_hovering_ones_do_not():
     """Zero thrust from the spawn heights (<= 1.2 m; the fall is held to v_p = 1 m/s, so it ends within
     1.2 s = 75 steps): from then on every drone rests on the release world's floor (its collision
@@ -171,6 +172,7 @@ def test_drones_without_thrust_fall_and_rest_grounded_hovering_ones_do_not():
     assert washed["n_grounded"][-1].sum() > 0
 
 
+@pytest.mark.slow
 def test_behaviour_command_writes_json_png_md(tmp_path, capsys):
     from dualcl.cli import main
     assert main(["behaviour", "--policy", "chase", "--episodes", "6", "--steps", "40", "--out", str(tmp_path),

@@ -15,6 +15,8 @@ from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import OBS_LAYOUT, EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import TrainingTaskSampler
 
+pytestmark = pytest.mark.slow  # torch.compile of the env step: every test here compiles
+
 EVADER_VEL = [i for k in ("evader_rel_vel", "evader_vel") for i in range(OBS_LAYOUT[k].start, OBS_LAYOUT[k].stop)]
 
 

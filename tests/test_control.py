@@ -87,6 +87,7 @@ def test_step_response_in_each_axis(profile):
         assert abs(vel[round(0.2 / DT), i, axis]) > 0.2 * STEP
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", PROFILES)
 def test_zero_command_holds_position_for_5_s(profile):
     starts = [[-0.4, -0.4, 0.3], [0.4, -0.4, 0.6], [-0.4, 0.4, 0.9], [0.4, 0.4, 1.1]]
@@ -95,6 +96,7 @@ def test_zero_command_holds_position_for_5_s(profile):
     assert drift < 0.02, f"drifted {drift * 100:.2f} cm in 5 s"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", PROFILES)
 def test_zero_command_holds_position_after_braking_from_a_step(profile):
     # 1 s at 0.5 m/s, 0.5 s of zero command to brake, then 5 s more of zero command.

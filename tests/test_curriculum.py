@@ -339,6 +339,7 @@ def test_sampling_share_and_uniform_rows():
 
 
 # 7 ------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_replay_is_bit_identical():
     T, policy = 50, ChasePolicy()
 

@@ -36,6 +36,7 @@ def _rows(path):
     return list(csv.DictReader(open(path)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_resumed_curriculum_run_is_the_uninterrupted_one(tmp_path, workers):
     from dualcl.train.trainer import train
@@ -55,6 +56,7 @@ def test_resumed_curriculum_run_is_the_uninterrupted_one(tmp_path, workers):
     assert ma["counters"]["curriculum_evals"] == 4
 
 
+@pytest.mark.slow
 def test_a_run_judged_by_count_writes_each_counts_rate_and_waits_for_all(tmp_path):
     """curriculum.judge_by_count: curriculum-by-count.csv holds each obstacle count's rate of the phase
     evaluation, weighted back to its mixed rate; with threshold 0 every count passes (the phase
@@ -76,6 +78,7 @@ def test_a_run_judged_by_count_writes_each_counts_rate_and_waits_for_all(tmp_pat
         assert r["advanced"] == str(int(all(x >= 0.9 for x in rates)))
 
 
+@pytest.mark.slow
 def test_progress_is_visible_and_the_archive_fills(tmp_path):
     from dualcl.curriculum.intrinsic import paper_schedule
     from dualcl.train.trainer import train
@@ -100,6 +103,7 @@ def test_progress_is_visible_and_the_archive_fills(tmp_path):
     assert kept == ["best-00"]  # no phase passed: only the best evaluation of phase 0 is kept
 
 
+@pytest.mark.slow
 def test_the_best_evaluation_of_a_phase_keeps_its_checkpoint_and_survives_resume(tmp_path):
     """threshold above 1, phase 0 (d_c 0.9, v_e 0: some episodes caught, rates differ): phases/best-00
     is the checkpoint after the first evaluation that reached the phase's highest rate (strictly
@@ -130,6 +134,7 @@ def test_the_best_evaluation_of_a_phase_keeps_its_checkpoint_and_survives_resume
     assert same_tree(load_checkpoint(tmp_path / "a")[0], load_checkpoint(tmp_path / "b")[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_each_passed_phase_keeps_its_checkpoint(tmp_path, workers):
     """threshold 0: the evaluation after iteration k passes phase k-1; the checkpoint taken before
@@ -161,6 +166,7 @@ def test_curriculum_needs_the_training_distribution(tmp_path):
         Trainer(_cfg(task={"scenario": "empty"}), tmp_path / "x", progress=False)
 
 
+@pytest.mark.slow
 def test_resume_may_change_the_phase_judge_and_records_it(tmp_path, capsys):
     """`--resume RUN --set curriculum.eval_deterministic=...` changes how phases are judged (not what
     was trained): the checkpoint carries the new value, RUN/changes.csv says from which frame on, an
@@ -187,6 +193,7 @@ def test_resume_may_change_the_phase_judge_and_records_it(tmp_path, capsys):
     assert yaml.safe_load((run / "config.yaml").read_text())["curriculum"]["eval_deterministic"] is True
 
 
+@pytest.mark.slow
 def test_resume_may_drop_the_learning_rate_and_records_it(tmp_path):
     """`--resume RUN --set ppo.lr=...` (a hand-made schedule, trainer.SCHEDULE_KEYS): the restored
     Adam state steps at the new rate, not the one saved with it, and changes.csv says from which frame."""
@@ -215,6 +222,7 @@ def test_resume_may_drop_the_learning_rate_and_records_it(tmp_path):
     assert plot_curriculum_run(run).stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_two_workers_share_the_evaluations(tmp_path):
     """With 2 workers the periodic and the phase evaluations are split (each worker plays its half
     of the same tasks, dualcl.eval.evaluate.run_seed_shared): the numbers the run wrote are those
@@ -290,6 +298,7 @@ CURRICULUM_CONFIGS = {"mappo-target": "none", "mappo-intrinsic": "intrinsic", "m
                       "dualcl": "dualcl"}
 
 
+@pytest.mark.slow
 def test_the_four_learners_configs_differ_in_the_curriculum_only_and_each_trains(tmp_path):
     """configs/{mappo-target,mappo-intrinsic,mappo-external,dualcl}.yaml are the paper's four learners:
     the same config but curriculum.kind. Each trains two iterations here, its curriculum section as

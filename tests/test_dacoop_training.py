@@ -135,6 +135,7 @@ def test_trainer_evaluates_dacoop_through_its_policy(tmp_path):
         res["final_eval"]["capture_rate"]["mean"]
 
 
+@pytest.mark.slow
 def test_two_worker_dacoop_run_resumes_bitwise(tmp_path):
     """workers: 2 (as configs/dacoop.yaml): each worker wraps its own envs; resume is bitwise too."""
     from dualcl.train.trainer import train

@@ -185,6 +185,7 @@ def hover_policy(obs):
     return a
 
 
+@pytest.mark.slow
 def test_50hz_schedule_over_10s_with_jitter_and_overruns():
     # virtual clock: every sleep overshoots by U(0, 3) ms (a loaded OS), every cycle computes for
     # U(2, 8) ms, every 100th for 26 ms (longer than the 20 ms period). The absolute schedule must
@@ -306,6 +307,7 @@ class ListLog:
         pass
 
 
+@pytest.mark.slow
 def test_ideal_sim_flight_is_the_batched_episode(shipped):
     # The loop at the training rate on a virtual clock, no radio or mocap effects, true
     # velocities: the plant (8 ms physics steps) and the flight world (the env's features,
@@ -333,6 +335,7 @@ def test_ideal_sim_flight_is_the_batched_episode(shipped):
     assert diff[30] < 1e-5
 
 
+@pytest.mark.slow
 @pytest.mark.realtime
 def test_sim_backend_flies_the_shipped_policy_in_real_time(tmp_path):
     # `dualcl fly --backend sim` on the shipped policy (trained on Empty, d_c 0.3, v_e 1.0, paper
@@ -411,6 +414,7 @@ def test_dry_run_prints_cflib_setpoints_and_sends_nothing(tmp_path, capsys):
             assert 10001 <= c[3] <= 60000
 
 
+@pytest.mark.slow
 def test_fly_exits_non_zero_when_the_real_time_loop_missed_its_ticks(tmp_path, capsys, monkeypatch, shipped):
     # `dualcl fly` on a stand-in for the wall clock whose every sleep overshoots by 105 ms (a starved
     # machine): at 50 Hz each cycle then misses 5 ticks, so a 0.5 s flight (25 ticks) runs 5 cycles,
@@ -472,6 +476,7 @@ def test_fly_refuses_bad_options(tmp_path):
         commands.build_flight(fly_args("--policy", str(tmp_path / "no-such"), "--log", str(tmp_path / "x.jsonl")))
 
 
+@pytest.mark.slow
 def test_render_draws_a_flight_log(tmp_path, capsys):
     from dualcl import cli
     log = tmp_path / "f.jsonl"
@@ -487,6 +492,7 @@ def test_render_draws_a_flight_log(tmp_path, capsys):
     assert cli.main(["render", "--log", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path / "r")]) == 2
 
 
+@pytest.mark.slow
 def test_fly_an_exported_onnx_policy(tmp_path):
     pytest.importorskip("onnxruntime", reason="the deploy extra (onnxruntime) is not installed")
     from dualcl.deploy import export as ex

@@ -148,6 +148,7 @@ def test_geofence_lands_all():
     assert "not finite" in g.violation(np.array([[np.nan, 0.0, 0.5]]))
 
 
+@pytest.mark.slow
 def test_geofence_in_the_simulator_release_world():
     # full thrust in the open (release) arena: the drones climb through the ceiling until the
     # fence at 1.2 + 0.2 m lands them all; the plant then descends and stops its motors

@@ -74,6 +74,7 @@ def test_assigned_posts_keep_their_holders_when_the_evader_comes_near_one():
         WallPostsPolicy(chaser="closest")
 
 
+@pytest.mark.slow
 def test_assigned_posts_catch_more_at_the_target_than_the_nearest_chaser_rule():
     # Measured (AMD EPYC, paper world, obstacle-free training layouts, d_c 0.12, v_e 2.4, seed 7):
     # "unassigned" 0.73 / "nearest" 0.28 over these 100 episodes (0.715 / 0.335 over 200); the
@@ -93,6 +94,7 @@ def test_posts_rejects_a_bad_geometry():
         WallPostsPolicy(spacing_deg=270)
 
 
+@pytest.mark.slow
 def test_posts_catches_in_the_open_arena_where_a_lone_chaser_does_not():
     # Measured (AMD EPYC, 200 episodes, seed 7, paper world, d_c 0.198, v_e 2.4): posts 0.890, and the
     # DualCL policy 0.160 / every heuristic ~0 there; 100 episodes here, so a margin of ~3 std.
@@ -132,6 +134,7 @@ def test_distill_config_names_the_bad_value(tmp_path):
         distill(DistillConfig(source=str(tmp_path / "no-such-run")), tmp_path / "d")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (SHIPPED / "checkpoint.pt").exists(), reason="shipped DualCL policy missing")
 def test_distill_writes_a_checkpoint_per_round_that_eval_and_init_from_read(tmp_path):
     out = tmp_path / "distilled"
@@ -176,6 +179,7 @@ def test_cage_rejects_a_bad_value():
             CentralCagePolicy(**{name: -1})
 
 
+@pytest.mark.slow
 def test_cage_catches_round_a_lone_central_tower_where_chase_and_posts_do_not():
     # Measured (AMD EPYC, paper world, 1-Central Tower, d_c 0.198, v_e 2.4): cage 0.998 (0.002) over
     # 3 x 500 episodes; chase 0.020, posts (6, 12) 0.035 (200 episodes, docs/results/central-tower-teams.json).
@@ -287,6 +291,7 @@ def test_lid_rejects_a_bad_geometry():
         LidPolicy(over=0)
 
 
+@pytest.mark.slow
 def test_lid_catches_in_the_open_arena_at_the_target_more_than_posts_assigned():
     # Measured (AMD EPYC, paper world, obstacle-free training layouts, d_c 0.12, v_e 2.4, seed 7):
     # lid 0.983 over 300 episodes, posts-assigned 0.73 over these 100 (test above); bounds ~4 std away.
@@ -298,6 +303,7 @@ def test_lid_catches_in_the_open_arena_at_the_target_more_than_posts_assigned():
     assert rate["posts-assigned"] <= 0.88
 
 
+@pytest.mark.slow
 def test_lid_catches_over_a_lone_low_central_cylinder_where_the_cage_does_not():
     # Measured (AMD EPYC, paper world, one 0.6 m cylinder in the centre, d_c 0.198, v_e 2.4, seed 7):
     # lid 0.99 over 300 episodes; cage 0.041 (0.008) over 3 x 500 (CentralCagePolicy's docstring).
@@ -350,6 +356,7 @@ def test_low_central_share_is_of_the_whole_batch_and_the_shares_are_checked():
         distill(DistillConfig(source="dualcl", low_central_teacher="nobody"), Path("unused"))
 
 
+@pytest.mark.slow
 def test_the_tight_cage_catches_round_the_lone_tower_at_the_target_where_the_default_does_not():
     # Measured (AMD EPYC, paper world, 1-Central Tower, d_c 0.12, v_e 2.4, seed 7): cage-tight 1.00 over
     # these 60 episodes (0.985 over 200), cage (blockers 0.2 m of arc short of the evader, beyond d_c)

@@ -100,6 +100,7 @@ def test_body_rate_reached_within_settling_time(axis, rate):
     assert s.ang_vel[0, 0, others].abs().max() < 0.01 * abs(target) + 1e-4
 
 
+@pytest.mark.slow
 def test_quaternion_stays_unit_and_speed_limited_over_long_random_runs():
     dyn = CrazyflieDynamics()
     g = torch.Generator().manual_seed(3)

@@ -121,6 +121,7 @@ def test_observation_layout_matches_the_state():
     assert torch.allclose(torch.linalg.vector_norm(heading, dim=-1), torch.ones(3, 4), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_drones_and_evader_stay_in_free_space():
     n = 32
     env = PursuitEvasionEnv(n, EnvConfig(episode_length=400, world=WorldConfig("paper")), seed=1)
@@ -170,6 +171,7 @@ def test_floor_holds_a_landed_drone_still(profile, floor):
     assert s.pos[0, 0, :2].tolist() == pytest.approx([0.3, 0.0], abs=1e-3)
 
 
+@pytest.mark.slow
 def test_same_seed_same_trajectory_and_batch_independence():
     def run(tasks, seed, steps=150):
         env = PursuitEvasionEnv(tasks.num_envs)
@@ -252,6 +254,7 @@ def test_bad_task_geometry_is_named():
         PursuitEvasionEnv(0)
 
 
+@pytest.mark.slow
 def test_auto_reset_from_a_sampler_is_seeded():
     from dualcl.env.scenarios import TrainingTaskSampler
 

@@ -107,6 +107,7 @@ def test_spaces_have_the_layout_shapes_and_bounds():
     assert env.observation_space.high[0, 0, vel].tolist() == [2.0] * 3  # sqrt(4) v_p with contacts
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["release", "paper"])
 def test_random_steps_stay_inside_the_spaces(profile):
     cfg = PROFILES[profile]

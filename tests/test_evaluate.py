@@ -41,6 +41,7 @@ def test_drones_spawned_within_catch_radius_capture_at_step_1():
     assert [p["seed"] for p in r["per_seed"]] == [0, 1]
 
 
+@pytest.mark.slow
 def test_hover_against_a_far_evader_captures_nothing_in_800_steps():
     sampler = FixedSampler([[0.5, 0.0, 0.6]] + DRONES_FAR, [0.0, 0.5, 0.6], evader_speed=2.4)
     r = evaluate(HoverPolicy(), sampler, episodes=2, seeds=(0,), progress=False)
@@ -180,6 +181,7 @@ def test_tune_writes_weights_and_record(tmp_path, capsys):
     assert rc == 0 and set(yaml.safe_load(weights.read_text())) == {"janosov", "apf"}
 
 
+@pytest.mark.slow
 def test_experiments_write_tables_plots_and_commands(tmp_path, capsys):
     rc, _, _ = run_cli(capsys, "experiment", "table", "--methods", "apf", "hover", "--scenarios", "empty",
                        "1-central-tower", "--out", str(tmp_path), "--seeds", "0", "1", "--weights", "none", *FAST)
@@ -218,6 +220,7 @@ class _Share:
         return t
 
 
+@pytest.mark.slow
 def test_shared_evaluation_plays_every_task_exactly_once():
     """run_seed_shared: the workers' shares partition the seed's tasks (7 episodes: 3 + 4, 2 + 2 + 3)
     and their sums add up to the unshared evaluation's; one worker is run_seed itself. APF with no
@@ -249,6 +252,7 @@ def test_shared_evaluation_plays_every_task_exactly_once():
             assert abs(total - getattr(whole, field) * 7) < tolerance, name
 
 
+@pytest.mark.slow
 def test_shared_evaluation_by_obstacle_count_partitions_its_episodes():
     """run_seed_shared(by_count=True): per obstacle count, the episodes and captures of the same
     tasks; they add up to the whole (7 episodes, 2 workers) and to the task batch's own counts."""
@@ -289,6 +293,7 @@ def _sampled_policies():
             "dacoop": lambda det: DACOOPPolicy(categorical, deterministic=det)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["trained", "dacoop"])
 def test_a_seed_of_a_sampled_policy_does_not_depend_on_what_it_played_before(kind):
     """run_seed restarts a noisy policy's generator from the seed (reseed): seed 1 alone, seed 1 after

@@ -91,6 +91,7 @@ def test_onnx_matches_pytorch_on_recorded_observations(exported):
         assert torch.equal(back.mean(x), policy.actor.mean(x))
 
 
+@pytest.mark.slow
 def test_closed_loop_same_captures(exported):
     run, out, _, cfg = exported
     n, length = 100, 60

@@ -75,6 +75,7 @@ def _copy(run, dest):
 
 
 # ---------------------------------------------------------------- 1. integrity
+@pytest.mark.slow
 def test_flipped_weights_are_refused_naming_the_file(trained, tmp_path):
     run = _copy(trained, tmp_path / "run")
     before = load_checkpoint(run)[0]["learner"]["actor"]
@@ -161,6 +162,7 @@ while True:
 """
 
 
+@pytest.mark.slow
 def test_kill_9_while_saving_and_reading_beside_it(tmp_path):
     """A process saving in a loop, read concurrently (a live run evaluated) and then killed with
     SIGKILL at an arbitrary moment: every read verifies, the folder always loads, the counter
@@ -207,6 +209,7 @@ time.sleep(300)
 """
 
 
+@pytest.mark.slow
 def test_second_resume_of_a_live_run_is_refused_with_its_pid(trained, tmp_path, capsys):
     run = _copy(trained, tmp_path / "run")
     before = _snapshot(run)
@@ -230,6 +233,7 @@ def test_second_resume_of_a_live_run_is_refused_with_its_pid(trained, tmp_path, 
     assert load_checkpoint(run)[1]["counters"]["frames"] == 3 * PER_ITER
 
 
+@pytest.mark.slow
 def test_two_new_runs_into_one_folder(tmp_path, capsys):
     run = tmp_path / "run"
     cfg = tmp_path / "tiny.yaml"

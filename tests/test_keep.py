@@ -8,6 +8,7 @@ from dualcl.train.checkpoint import load_checkpoint
 from dualcl.train.keep import keep_run
 
 
+@pytest.mark.slow
 def test_a_kept_run_resumes_as_the_uninterrupted_run(tmp_path):
     from dualcl.train.trainer import train
     train(_cfg(frames=4 * PER_ITER), tmp_path / "a", progress=False)
@@ -28,6 +29,7 @@ def test_a_kept_run_resumes_as_the_uninterrupted_run(tmp_path):
     assert strip(_rows(tmp_path / "a" / "curriculum.csv")) == strip(_rows(kept / "curriculum.csv"))
 
 
+@pytest.mark.slow
 def test_the_kept_copy_leaves_out_the_rows_logged_after_its_checkpoint(tmp_path):
     """A live run logs between checkpoints: rows of updates past the checkpoint describe a later
     policy than the one kept, so the copy (and the README written from it) stops at the checkpoint,

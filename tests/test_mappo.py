@@ -184,6 +184,7 @@ def test_update_flops_per_env_step_by_hand():
     assert update_flops_per_env_step(MAPPOConfig()) == 12 * (4 * 2 * 67_584 + 4 * 2 * 82_048)
 
 
+@pytest.mark.slow
 def test_bench_train_times_the_widths_it_is_given():
     """`dualcl bench train --hidden 16,8`: the learner it times has those widths (its parameter count
     and FLOPs by hand), and the row says which widths it timed."""

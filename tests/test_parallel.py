@@ -28,6 +28,7 @@ def _sum_job(world):
     return world.all_reduce_sum(x), world.gather({"rank": world.rank})
 
 
+@pytest.mark.slow
 def test_all_reduce_sums_over_ranks_and_gather_orders_by_rank():
     total, gathered = launch(_sum_job, 3, capacity=8)
     assert total.tolist() == [6.0, 60.0]  # 1 + 2 + 3, 10 + 20 + 30
@@ -58,6 +59,7 @@ def _grad_job(world, critic_input):
     return world.gather((grads, params))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("critic_input", ["state+id", "heads"])
 def test_averaged_gradient_is_the_gradient_of_the_whole_minibatch(critic_input):
     (g0, p0), (g1, p1) = launch(_grad_job, 2, (critic_input,))
@@ -75,6 +77,7 @@ def _failing_job(world):
     world.barrier()  # rank 0 would wait here forever without the abort
 
 
+@pytest.mark.slow
 def test_a_failing_worker_stops_rank_zero_instead_of_hanging():
     t = time.monotonic()
     with pytest.raises(WorkerFailed):
@@ -98,6 +101,7 @@ def _cfg(**over):
     return from_dict(TrainConfig, {**json.loads(json.dumps(TINY2)), **over})
 
 
+@pytest.mark.slow
 def test_two_workers_resume_equals_uninterrupted(tmp_path):
     from dualcl.train.trainer import train
     train(_cfg(frames=4 * PER_ITER), tmp_path / "a", progress=False)
@@ -111,6 +115,7 @@ def test_two_workers_resume_equals_uninterrupted(tmp_path):
     assert not torch.equal(ta["workers"][0]["obs"], ta["workers"][1]["obs"])
 
 
+@pytest.mark.slow
 def test_two_workers_sigterm_saves_and_resumes_to_the_same_result(tmp_path):
     cfg = json.loads(json.dumps(TINY2))
     cfg["frames"] = 40 * PER_ITER

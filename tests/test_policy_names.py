@@ -23,6 +23,7 @@ from dualcl.policies.registry import SHIPPED_DIR, SHIPPED_POLICIES, resolve_poli
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_every_shipped_policy_is_package_data_that_acts_as_its_checkpoint():
     """Each shipped name has actor.safetensors + policy.json in the package, with the SHA-256 of the
     weights, and plays the very actions of the checkpoint it was written from: the same tensors and
@@ -120,9 +121,7 @@ def test_a_shipped_name_plays_through_every_command(tmp_path, monkeypatch, capsy
     ]
     for argv in commands:
         assert main(argv) == 0, argv
-        out = capsys.readouterr().out
-        if argv[0] != "fly":  # fly takes the world from the policy itself (and names it in its log)
-            assert "world profile: paper (the world" in out, argv
+        assert "world profile: paper (the world" in capsys.readouterr().out, argv
     assert sorted(p.name for p in (tmp_path / "runs" / "results").iterdir()) == [
         "behaviour-dualcl.json", "behaviour-dualcl.md", "behaviour-dualcl.png", "robustness.json",
         "robustness.md", "table.cells.json", "table.json", "table.md"]

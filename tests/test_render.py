@@ -33,6 +33,7 @@ def synthetic_episode(steps: int = T, captured: bool = True) -> Episode:
                    0.016, 0.9, 1.2, {"scenario": "synthetic", "policy": "none"})
 
 
+@pytest.mark.slow
 def test_writes_png_and_gif(tmp_path):
     out = render_episode(synthetic_episode(), tmp_path / "sub", name="ep", stride=4)
     assert set(out) == {"png", "gif"}
@@ -55,6 +56,7 @@ def test_writes_png_and_gif(tmp_path):
         assert gif.n_frames == 31  # no capture: the whole episode
 
 
+@pytest.mark.slow
 def test_stride_grows_to_cap_frames(tmp_path):
     ep = synthetic_episode(steps=800, captured=False)
     out = render_episode(ep, tmp_path, stride=1)

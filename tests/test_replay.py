@@ -39,6 +39,7 @@ def _trace(frame_or_fig, name):
 
 
 # ---------------------------------------------------------------------- the figure (no browser)
+@pytest.mark.slow
 def test_frames_hold_the_recorded_positions_and_the_capture_mark():
     ep = synthetic_episode()
     fig = replay_figure(ep, stride=7)
@@ -81,6 +82,7 @@ def test_obstacles_and_arena_are_to_scale():
     assert np.allclose(np.hypot(ax, ay), 0.9) and az.min() == 0 and np.isclose(az.max(), 1.2)
 
 
+@pytest.mark.slow
 def test_page_is_self_contained(tmp_path):
     path = write_replay(synthetic_episode(), tmp_path / "ep.html")
     html = path.read_text()
@@ -111,6 +113,7 @@ def test_replay_command_says_what_it_does(tmp_path, capsys):
                  "--stride", "3", "--out", str(out)]) == 0
     cap = capsys.readouterr()
     lines = cap.out.splitlines()
+    assert lines.pop(0).startswith("world profile: release (the default for built-in policies")
     assert lines[0] == "replay: playing 3-central-tower / chase (seed 2), one episode of 30 steps"
     assert lines[1].startswith("3-central-tower / chase (seed 2, d_c = 0.12 m")  # the outcome, once played
     assert lines[2] == f"replay: building the page (11 frames) and writing {out} ..."  # steps 0, 3, ..., 30

@@ -101,6 +101,7 @@ def test_grid_spawns_follow_the_rejection_distribution():
     assert (torch.sign(tasks.drone_pos[..., 0]) == side[:, None]).all()
 
 
+@pytest.mark.realtime
 def test_training_sampler_speed_sanity():
     # the real figure is measured by benchmarks; this only guards against a Python loop per task
     import time

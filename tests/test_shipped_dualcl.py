@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "docs" / "results" / "dualcl-policy"
 
 
+@pytest.mark.slow
 def test_the_shipped_dualcl_policy_still_captures_on_3_central_tower():
     """3-Central Tower at the target (d_c 0.12, v_e 2.4), sampled actions as trained, 48 episodes:
     >= 0.70. Measured for the shipped checkpoint (617.5 M frames, AMD EPYC, after the reseed fix of
@@ -80,6 +81,7 @@ def test_the_kept_baselines_load_by_name_and_a_missing_one_says_how_to_train_it(
         registry.resolve_policy("dacoop")
 
 
+@pytest.mark.slow
 def test_the_shipped_posts_policy_catches_in_the_open_arena_too(monkeypatch):
     """`--policy dualcl-posts` (docs/results/dualcl-posts-policy: DualCL with a demonstration, not the
     paper's method) at the target, sampled actions, 48 episodes of seed 11: 3-Central Tower >= 0.70
@@ -106,6 +108,7 @@ def test_the_shipped_posts_policy_catches_in_the_open_arena_too(monkeypatch):
     assert "Not the paper's method" in text
 
 
+@pytest.mark.slow
 def test_the_shipped_assigned_policy_catches_round_the_lone_central_tower():
     """`--policy dualcl-assigned` (docs/results/dualcl-assigned-policy: DualCL with demonstrations, not the
     paper's method) at the target, sampled actions, 48 episodes of seed 11: 1-Central Tower >= 5 / 48
@@ -126,6 +129,7 @@ def test_the_shipped_assigned_policy_catches_round_the_lone_central_tower():
     assert "Not the paper's method" in text and "dualcl distill --source runs-kept/distill-assigned-s0" in text
 
 
+@pytest.mark.slow
 def test_the_shipped_lid_policy_is_at_the_target_phase_and_catches_in_the_open_arena():
     """`--policy dualcl-lid` (docs/results/dualcl-lid-policy: the DualCL run with demonstrations, not the
     paper's method, after phase 19's judge passed; what `make run` plays). Its curriculum.csv holds the

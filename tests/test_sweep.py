@@ -39,6 +39,7 @@ def _rows(run_dir):
     return len(path.read_text().splitlines()) - 1 if path.exists() else 0
 
 
+@pytest.mark.slow
 def test_sweep_runs_stops_resumes_and_skips_on_local_ray(tmp_path):
     try:
         import ray  # noqa: F401

@@ -94,6 +94,7 @@ def test_every_csv_column_the_config_hparams_and_final_eval_are_in_the_events(tm
     assert ea.SummaryMetadata("custom_scalars__config__").plugin_data.plugin_name == "custom_scalars"
 
 
+@pytest.mark.slow
 def test_a_resume_purges_what_was_logged_after_the_checkpoint(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
     run = tmp_path / "run"

@@ -63,6 +63,7 @@ def _cli(*args, **kw):
                             env=dict(os.environ, OMP_NUM_THREADS="1"), **kw)
 
 
+@pytest.mark.slow
 def test_sigterm_saves_and_resume_reaches_the_same_result(tmp_path):
     cfg = json.loads(json.dumps(TINY))
     cfg["frames"] = 40 * PER_ITER
@@ -151,6 +152,7 @@ def test_trained_run_is_a_policy_for_eval_and_render(tmp_path):
     assert 0 <= res["summary"]["capture_rate"]["mean"] <= 1
 
 
+@pytest.mark.slow
 def test_shipped_checkpoint_still_captures():
     """The shipped point-5 policy (docs/results/mappo-runs/fast-paper-bf16-s0: 1.000 over 3 x 1000
     episodes when trained) must keep capturing in the current simulator; a changed observation,

@@ -48,6 +48,7 @@ def _collectives(world):
     return dist.get_backend(), f32, f64, world.gather({"rank": world.rank, "t": torch.full((2,), world.rank)})
 
 
+@pytest.mark.slow
 def test_gloo_collectives_over_loopback():
     backend, f32, f64, gathered = launch(_collectives, 3)
     assert backend == "gloo"
@@ -76,6 +77,7 @@ def _grad_job(world):
     return world.gather(grad)
 
 
+@pytest.mark.slow
 def test_two_ranks_give_the_gradient_of_the_union_batch():
     g0, g1 = launch(_grad_job, 2)
     single = MAPPO(MAPPOConfig(**SMALL), OBS_DIM, STATE_DIM, 4, seed=5)
@@ -97,6 +99,7 @@ def _killed_job(world):
         time.sleep(0.01)
 
 
+@pytest.mark.slow
 def test_a_killed_rank_stops_the_others_quickly_with_a_clear_message():
     t = time.monotonic()
     with pytest.raises(WorkerFailed, match="another training process failed or was killed"):
@@ -104,6 +107,7 @@ def test_a_killed_rank_stops_the_others_quickly_with_a_clear_message():
     assert time.monotonic() - t < 30  # the closed connection fails the collective, no timeout waited out
 
 
+@pytest.mark.slow
 def test_a_killed_training_worker_ends_the_run_with_one_line(tmp_path):
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump({**TINY2, "frames": 10_000 * PER_ITER}))
@@ -131,6 +135,7 @@ def _torchrun(*args):
                           text=True, timeout=240, env=dict(os.environ, OMP_NUM_THREADS="1"))
 
 
+@pytest.mark.slow
 def test_torchrun_resume_is_bitwise_and_equals_the_local_launcher(tmp_path):
     from dualcl.train.trainer import train
     train(_cfg(frames=4 * PER_ITER), tmp_path / "local", progress=False)  # --workers 2: spawned, gloo

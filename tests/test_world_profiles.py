@@ -235,6 +235,7 @@ def test_contact_passes_resolve_a_chain_of_three_by_hand(passes):
     assert touching.item() == 2
 
 
+@pytest.mark.slow
 def test_drone_contact_never_lets_two_drones_overlap():
     """Drones spawned 2.5-5 cm apart in tight stacks and clusters, flown with random full rates and
     thrusts for 150 steps: after every step no pair is closer than the contact shape allows

@@ -177,6 +177,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
     if args.profile is not None and args.profile != policy.profile:
         check_profile_match(policy.profile, args.profile, f"policy {args.policy!r}", args.allow_profile_mismatch)
         world = WorldConfig(args.profile)
+    printer(f"world profile: {world.profile} (" + ("--profile" if args.profile is not None else
+                                                     f"the world {args.policy} was trained in") + ")")
     dc, ve = _task_defaults(policy, args)
     check_task_values(dc, ve)
     sampler = get_scenario(args.scenario, catch_radius=dc, evader_speed=ve)
