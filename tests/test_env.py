@@ -75,6 +75,36 @@ def test_capture_and_collision_rewards_add():
     assert out.reward[0].tolist() == [9.0, 10.0, 10.0, 10.0]
 
 
+@pytest.mark.parametrize("d_c", [0.1, 0.5])
+def test_distance_rewards_per_drone_and_for_the_team(d_c):
+    """A still evader 0.3 m from drone 0 (the others 0.64-1.06 m away), no obstacle, weight 0.5:
+    "drone" pays each drone -0.5 x its own distance; "team" (the release's) pays every drone -0.5 x
+    the team's smallest distance while it is above d_c, and nothing once a drone is within d_c (then
+    only the +10 capture reward). The distances are the env's own after the step (hover drifts by
+    less than a millimetre), so the sums agree to float32 rounding (1e-5)."""
+    from dualcl.env.pursuit import RewardConfig
+    tasks = TaskBatch.single([[0.3, 0.0, 0.6]] + FAR, [0.0, 0.0, 0.6], catch_radius=d_c, evader_speed=0.0)
+    out = {}
+    for kind in ("drone", "team"):
+        env = PursuitEvasionEnv(1, EnvConfig(rewards=RewardConfig(distance_shaping=True, distance_weight=0.5,
+                                                                  distance_shaping_kind=kind)))
+        env.reset(tasks)
+        out[kind] = env.step(hover(env))
+        if kind == "drone":  # every drone's distance after the step, which the reward reads
+            dist = torch.linalg.vector_norm(env.drones.pos - env.evader_pos[:, None], dim=-1)[0]
+    env = PursuitEvasionEnv(1)
+    env.reset(tasks)
+    base = env.step(hover(env)).reward[0]
+    after = out["drone"].info["min_distance"][0]
+    assert after == dist.min() and abs(after - 0.3) < 1e-3
+    assert torch.allclose(out["drone"].reward[0], base - 0.5 * dist, atol=1e-5)
+    caught = bool(out["team"].info["captured"][0])
+    assert caught is (d_c > 0.3)
+    assert torch.allclose(out["team"].reward[0], base - (0.0 if caught else 0.5 * after), atol=1e-5)
+    with pytest.raises(ValueError, match="distance_shaping_kind must be one of .*got 'min'"):
+        EnvConfig(rewards=RewardConfig(distance_shaping_kind="min"))
+
+
 def test_episode_end_statistics():
     cfg = EnvConfig(episode_length=5)
     tasks = TaskBatch.cat([

@@ -9,15 +9,27 @@ to :meth:`CurriculumSampler.observe_episode` and evaluation capture rates to
 
 :func:`make_curriculum` builds the four learners of the paper: MAPPO ("none"), MAPPO+Intrinsic,
 MAPPO+External and DualCL, in the paper's or the release's variant (``mode``).
+
+Failing-class share (``failing_class_share``, not the paper: the authors' open-arena-only stages,
+automated; 0 = off): the judge by obstacle count (curriculum.judge_by_count) leaves the counts
+whose rate failed the threshold in :attr:`CurriculumSampler.failing_classes` (empty after a judge
+that passed every count, or one not by count). While that is not empty, of the rows a ``sample``
+draws fresh from Q_valid (not replayed from the archive), the first round(share x fresh) in env
+order (half up) are redrawn from the failing counts only, row i of them from count
+failing_classes[i % len]: the Q_valid sampler restricted to that count (TrainingTaskSampler's
+``obstacle_count``, as the evaluation's ``training:K``). The other rows are the ones drawn without
+the share, bit for bit (the extra rows are drawn after them). The failing counts are in the state.
 """
 from __future__ import annotations
 
-from dataclasses import replace
+import math
+from dataclasses import fields, replace
 
 import torch
 
-from dualcl.curriculum.external import ARCHIVE_CAPACITY, REPLAY_PROBABILITY, ExternalGenerator
-from dualcl.curriculum.intrinsic import (CAPTURE_THRESHOLD, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED,
+from dualcl.curriculum.external import (ARCHIVE_BETA, ARCHIVE_CAPACITY, ARCHIVE_RHO, ARCHIVE_SCORES,
+                                        REPLAY_PROBABILITY, ExternalGenerator)
+from dualcl.curriculum.intrinsic import (CAPTURE_THRESHOLD, MIN_STEP, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED,
                                          IntrinsicCurriculum)
 from dualcl.env.scenarios import TrainingTaskSampler
 from dualcl.env.task import TaskBatch
@@ -32,14 +44,58 @@ class CurriculumSampler:
     """Task sampler of a (possibly absent) intrinsic and external curriculum."""
 
     def __init__(self, intrinsic: IntrinsicCurriculum | None = None, external: ExternalGenerator | None = None,
-                 base_sampler=None):
+                 base_sampler=None, failing_class_share: float = 0.0):
         if external is None and base_sampler is None:
             raise ValueError("CurriculumSampler needs an external generator or a base sampler")
         self.intrinsic, self.external, self.base_sampler = intrinsic, external, base_sampler
+        share = failing_class_share
+        if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0.0 <= share <= 1.0:
+            raise ValueError(f"failing_class_share = {share!r}: a share of the fresh tasks in [0, 1] (0 = off)")
+        self.failing_class_share = float(share)
+        if share > 0:
+            if intrinsic is None:
+                raise ValueError(f"failing_class_share = {share!r} needs an intrinsic curriculum (its judge "
+                                 "names the failing obstacle counts): kind intrinsic or dualcl")
+            valid = self._valid_sampler()
+            if not isinstance(valid, TrainingTaskSampler) or valid.obstacle_count is not None:
+                raise ValueError(f"failing_class_share = {share!r} needs the training distribution (0-3 "
+                                 f"obstacles, a TrainingTaskSampler) as Q_valid, got {type(valid).__name__}")
+        self.failing_classes: tuple[int, ...] = ()  # obstacle counts that failed the last judge by count
+        self._class_samplers: dict[int, TrainingTaskSampler] = {}
+
+    def _valid_sampler(self):
+        return self.external.valid_sampler if self.external is not None else self.base_sampler
+
+    def _class_sampler(self, count: int) -> TrainingTaskSampler:
+        """Q_valid restricted to ``count`` obstacles (built once per count)."""
+        if count not in self._class_samplers:
+            v = self._valid_sampler()
+            self._class_samplers[count] = TrainingTaskSampler(v.catch_radius, v.evader_speed, v.num_drones, v.device,
+                                                              v.layout_weighting, obstacle_count=count)
+        return self._class_samplers[count]
+
+    def _failing_class_rows(self, tasks: TaskBatch, generator: torch.Generator | None) -> TaskBatch:
+        """The failing-class share of the fresh rows, redrawn from the failing counts (module docstring)."""
+        E = tasks.num_envs
+        fresh = (~self.external.last_from_archive.to(tasks.device) if self.external is not None
+                 else torch.ones(E, dtype=torch.bool, device=tasks.device))
+        rows = fresh.nonzero().squeeze(1)
+        n = math.floor(self.failing_class_share * rows.numel() + 0.5)
+        if n == 0:
+            return tasks
+        rows, k = rows[:n], len(self.failing_classes)
+        at = [rows[i::k] for i in range(k)]
+        drawn = [self._class_sampler(c).sample(idx.numel(), generator).to(tasks.device)
+                 for c, idx in zip(self.failing_classes, at) if idx.numel() > 0]
+        at, new = torch.cat([idx for idx in at if idx.numel() > 0]), TaskBatch.cat(drawn)
+        return TaskBatch(**{f.name: getattr(tasks, f.name).index_copy(0, at, getattr(new, f.name).to(
+            getattr(tasks, f.name).dtype)) for f in fields(TaskBatch)})
 
     def sample(self, num_envs: int, generator: torch.Generator | None = None) -> TaskBatch:
         source = self.external if self.external is not None else self.base_sampler
         tasks = source.sample(num_envs, generator)
+        if self.failing_class_share > 0 and self.failing_classes:
+            tasks = self._failing_class_rows(tasks, generator)
         if self.intrinsic is not None:
             d_c, v_e = self.intrinsic.params()
             tasks = replace(tasks, catch_radius=torch.full_like(tasks.catch_radius, d_c),
@@ -52,7 +108,11 @@ class CurriculumSampler:
 
     def observe_eval(self, rate: float, rates_by_count: dict | None = None) -> bool:
         """An evaluation capture rate at the current phase (and, judged by count, each obstacle
-        count's: IntrinsicCurriculum.observe_eval); return whether the phase advanced."""
+        count's: IntrinsicCurriculum.observe_eval); return whether the phase advanced. The counts
+        whose rate failed become :attr:`failing_classes` (failing_class_share)."""
+        if self.intrinsic is not None:
+            self.failing_classes = tuple(sorted(int(k) for k, r in (rates_by_count or {}).items()
+                                                if not self.intrinsic.passes(float(r))))
         if self.intrinsic is None or not self.intrinsic.observe_eval(rate, rates_by_count):
             return False
         if self.external is not None:
@@ -81,6 +141,7 @@ class CurriculumSampler:
         d = {}
         if self.intrinsic is not None:
             d["intrinsic"] = self.intrinsic.state_dict()
+            d["failing_classes"] = list(self.failing_classes)
         if self.external is not None:
             d["external"] = self.external.state_dict()
         return d
@@ -93,12 +154,16 @@ class CurriculumSampler:
                                  f"{'in the checkpoint' if name in d else 'not in the checkpoint'}")
             if part is not None:
                 part.load_state_dict(d[name])
+        self.failing_classes = tuple(int(k) for k in d.get("failing_classes", ()))
 
 
 def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str | list | None = None,
                     threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0, p: float = REPLAY_PROBABILITY,
                     capacity: int = ARCHIVE_CAPACITY, admission: str | None = None, mixing: str | None = None,
-                    replay_from: str | None = None,
+                    replay_from: str | None = None, archive_score: str = "none",
+                    archive_beta: float = ARCHIVE_BETA, archive_rho: float = ARCHIVE_RHO,
+                    adaptive_after: int = 0, min_step=MIN_STEP, grow_after: int = 0,
+                    failing_class_share: float = 0.0,
                     catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,
                     valid_sampler=None, device: torch.device | str = "cpu") -> CurriculumSampler:
     """One of the paper's four learners' task samplers.
@@ -106,8 +171,14 @@ def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str 
     kind: "none" (MAPPO: Q_valid at (catch_radius, evader_speed)), "intrinsic", "external",
     "dualcl" (both). mode: "paper" or "release" picks the defaults of schedule, admission and
     mixing (see the modules' docstrings); each can be overridden. replay_from: what an archived row
-    starts from, "spawn" or "closest" (None: the admission's own; dualcl.curriculum.external). valid_sampler: Q_valid (default
+    starts from, "spawn" or "closest" (None: the admission's own; dualcl.curriculum.external).
+    archive_score: how a replay picks its row, "none" (uniform: paper and release) or
+    "learnability" (p(1 - p) rank weights with staleness, ``archive_beta``, ``archive_rho``;
+    dualcl.curriculum.external). valid_sampler: Q_valid (default
     ``TrainingTaskSampler(catch_radius, evader_speed)``), any object with ``sample(E, generator)``.
+    adaptive_after, min_step, grow_after: the intrinsic curriculum's adaptive steps
+    (dualcl.curriculum.intrinsic); failing_class_share: above (all off by default; they need an
+    intrinsic curriculum, ValueError naming the option otherwise).
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -117,9 +188,19 @@ def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str 
     valid = valid_sampler if valid_sampler is not None else TrainingTaskSampler(catch_radius, evader_speed,
                                                                                 device=device)
     intrinsic = external = None
+    if kind not in ("intrinsic", "dualcl"):
+        for name, value, off in (("adaptive_after", adaptive_after, 0), ("grow_after", grow_after, 0),
+                                 ("failing_class_share", failing_class_share, 0)):
+            if value != off:
+                raise ValueError(f"{name} = {value!r} needs an intrinsic curriculum (kind intrinsic or "
+                                 f"dualcl), got kind {kind!r}")
     if kind in ("intrinsic", "dualcl"):
-        intrinsic = IntrinsicCurriculum(schedule or default_schedule, threshold, start_phase)
+        intrinsic = IntrinsicCurriculum(schedule or default_schedule, threshold, start_phase,
+                                        adaptive_after=adaptive_after, min_step=min_step, grow_after=grow_after)
     if kind in ("external", "dualcl"):
         external = ExternalGenerator(valid, p, capacity, admission or default_admission,
-                                     mixing or default_mixing, device, replay_from)
-    return CurriculumSampler(intrinsic, external, valid)
+                                     mixing or default_mixing, device, replay_from, archive_score,
+                                     archive_beta, archive_rho)
+    elif archive_score not in ARCHIVE_SCORES:  # (no archive to score, but a bad value is still refused)
+        raise ValueError(f"archive_score must be one of {ARCHIVE_SCORES}, got {archive_score!r}")
+    return CurriculumSampler(intrinsic, external, valid, failing_class_share)

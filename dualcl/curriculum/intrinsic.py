@@ -25,6 +25,38 @@ is never trained. Here the phase stops at the last row and training goes on ther
 
 Rates within RATE_TOLERANCE of the threshold count as equal to it: a capture rate of 980/1000
 averaged in float32 reads 0.98000002, which must not pass a strict "> 0.98".
+
+The release order (the authors' hand-run chain, /work/shared/release-training.md: d_c brought down
+at a low v_e, then v_e raised) is ``schedule="release"`` above: d_c 0.5 -> 0.12 at v_e 1.3, then
+v_e 1.3 -> 2.4 at d_c 0.12. Nothing is added for it.
+
+Adaptive steps (not the paper: what the authors did by hand; every option off by default, so a
+schedule is walked exactly as above). State: ``phase`` (index into the schedule, inserted rows
+included), ``last_passed`` (the row the last advance left; ``start_phase - 1`` at the start, None
+at row 0), ``evals`` / ``fails`` (evaluations / consecutive failed evaluations of the current row),
+``streak`` (consecutive phases passed at their first evaluation) and ``stride`` (rows an advance
+moves, 1 unless grown). An evaluation *passes* as :meth:`IntrinsicCurriculum.observe_eval` judges it.
+  * pass, not at the last row: ``streak`` += 1 when it was the row's first evaluation, else
+    ``streak = 0`` and ``stride = 1``; with ``grow_after`` > 0, when ``streak`` reaches
+    ``grow_after`` the stride doubles (``streak`` back to 0); then ``last_passed = phase`` and
+    ``phase = min(phase + stride, last row)``: a grown step skips rows, never past the target.
+  * pass at the last row: nothing moves (``fails = 0``).
+  * fail: ``fails`` += 1; with ``adaptive_after`` > 0, when ``fails`` reaches ``adaptive_after``
+    (``fails``, ``streak`` back to 0, ``stride = 1``) the proposer backs off between ``last_passed``
+    (L) and the current row (p): when the last step skipped rows (p - L >= 2) it moves to the
+    existing row L + (p - L) // 2 (the step's midpoint on an evenly spaced schedule); when p = L + 1
+    it inserts the midpoint row ((d_L + d_p) / 2, (v_L + v_p) / 2) at index p and trains there
+    (the old row p, now p + 1, comes next), but only when every parameter that changes over the
+    step changes by at least its ``min_step`` (d_c m, v_e m/s) in the half step; otherwise (and at
+    row 0, where nothing was passed) nothing moves. The last row is backed off from like any other.
+    An archive is kept on a back-off (only an advance calls ``on_phase_advance``).
+Example (tests/test_curriculum_proposer.py): rows (0.3, 2.4), (0.2, 2.4), (0.12, 2.4),
+adaptive_after 2, min_step (0.03, 0.05): pass at 0.3 -> 0.2; fail, fail -> 0.25 inserted; pass ->
+0.2; fail, fail -> no row (half step 0.025 < 0.03), stays at 0.2; pass -> 0.12; fail, fail -> 0.16
+inserted; pass -> 0.12. The inserted rows are in state_dict ("rows", "inserted"); a state from
+before them loads as the plain schedule. ``base_phase``: the schedule row the current one leads to
+(the number of the schedule's own rows before it), so settings named by phase
+(curriculum.distance_reward_until_phase) do not move when rows are inserted.
 """
 from __future__ import annotations
 
@@ -39,6 +71,8 @@ PAPER_STEPS = 10  # equal parts per interval: 11 values per parameter
 RELEASE_START = (0.5, 1.3)
 RELEASE_VALUES = 10  # np.linspace(start, end, 10)
 RATE_TOLERANCE = 1e-6  # far below the 1/1000 resolution of a 1000-episode evaluation
+MIN_STEP = (0.005, 0.05)  # adaptive steps: the smallest (d_c [m], v_e [m/s]) half step inserted
+STEP_TOLERANCE = 1e-9  # (0.3 - 0.2) / 2 reads 0.049999999999999996: still a 0.05 step
 
 
 def _lerp(start: float, end: float, k: int, n: int) -> float:
@@ -78,11 +112,30 @@ def custom_schedule(rows) -> list[tuple[float, float]]:
     return out
 
 
+def check_count(name: str, value) -> int:
+    """An integer >= 0 (adaptive_after, grow_after; 0 = off); ValueError naming it otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} = {value!r}: an integer >= 0 (0 = off)")
+    return value
+
+
+def check_min_step(value, name: str = "min_step") -> tuple[float, float]:
+    """(d_c, v_e) steps, both finite and > 0; ValueError naming ``name`` otherwise."""
+    import math
+    ok = isinstance(value, (list, tuple)) and len(value) == 2 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in value)
+    if not ok:
+        raise ValueError(f"{name} = {value!r}: expected [d_c step > 0, v_e step > 0]")
+    return float(value[0]), float(value[1])
+
+
 class IntrinsicCurriculum:
     """The phase index into a schedule L of (d_c, v_e), advanced by evaluation capture rates.
-    ``schedule``: "paper", "release", or a list of [d_c, v_e] rows (advanced as the paper's: >=)."""
+    ``schedule``: "paper", "release", or a list of [d_c, v_e] rows (advanced as the paper's: >=).
+    ``adaptive_after``, ``min_step``, ``grow_after``: adaptive steps (module docstring; 0 = off)."""
 
-    def __init__(self, schedule="paper", threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0):
+    def __init__(self, schedule="paper", threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0, *,
+                 adaptive_after: int = 0, min_step=MIN_STEP, grow_after: int = 0):
         if isinstance(schedule, (list, tuple)):
             self.mode, self.schedule = "custom", custom_schedule(schedule)
         elif schedule not in SCHEDULES:
@@ -94,10 +147,24 @@ class IntrinsicCurriculum:
         if not 0 <= start_phase < len(self.schedule):
             raise ValueError(f"start_phase must be in [0, {len(self.schedule) - 1}], got {start_phase}")
         self.phase = start_phase
+        self.adaptive_after = check_count("adaptive_after", adaptive_after)
+        self.grow_after = check_count("grow_after", grow_after)
+        self.min_step = check_min_step(min_step)
+        self.base_schedule = list(self.schedule)  # the schedule's own rows; self.schedule gains inserted ones
+        self.inserted = [False] * len(self.schedule)
+        self.last_passed = start_phase - 1 if start_phase > 0 else None
+        self.evals = self.fails = self.streak = 0
+        self.stride = 1
+        self.last_move = None  # what the last observe_eval did: "advance", "back_off" or None
 
     @property
     def num_phases(self) -> int:
         return len(self.schedule)
+
+    @property
+    def base_phase(self) -> int:
+        """The schedule's own row the current row is or leads to (rows inserted before it not counted)."""
+        return self.phase - sum(self.inserted[:self.phase])
 
     @property
     def at_last_phase(self) -> bool:
@@ -114,14 +181,58 @@ class IntrinsicCurriculum:
         return rate > self.threshold
 
     def observe_eval(self, rate: float, rates_by_count: dict | None = None) -> bool:
-        """Advance one phase when ``rate`` passes (never past the last); return whether it advanced.
-        ``rates_by_count`` {obstacle count: capture rate} (curriculum.judge_by_count; not the paper's
-        Alg. 1, which judges the one mixed rate): every count's rate must pass too."""
-        if self.at_last_phase or not self.passes(float(rate)):
+        """Advance one phase (``stride`` phases when grown) when ``rate`` passes (never past the last);
+        return whether it advanced. ``rates_by_count`` {obstacle count: capture rate}
+        (curriculum.judge_by_count; not the paper's Alg. 1, which judges the one mixed rate): every
+        count's rate must pass too. A failed evaluation may back off (adaptive_after; then
+        ``last_move == "back_off"`` and False is returned)."""
+        passed = self.passes(float(rate)) and not (
+            rates_by_count and not all(self.passes(float(r)) for r in rates_by_count.values()))
+        self.last_move = None
+        self.evals += 1
+        if passed:
+            self.fails = 0
+            if self.at_last_phase:
+                return False
+            self._advance()
+            return True
+        self.fails += 1
+        if self.adaptive_after and self.fails >= self.adaptive_after:
+            self.fails = self.streak = 0
+            self.stride = 1
+            if self._back_off():
+                self.last_move = "back_off"
+        return False
+
+    def _advance(self) -> None:
+        first = self.evals == 1
+        if not first:
+            self.streak, self.stride = 0, 1
+        else:
+            self.streak += 1
+            if self.grow_after and self.streak >= self.grow_after:
+                self.stride, self.streak = 2 * self.stride, 0
+        self.last_passed = self.phase
+        self.phase = min(self.phase + self.stride, self.num_phases - 1)
+        self.evals = self.fails = 0
+        self.last_move = "advance"
+
+    def _back_off(self) -> bool:
+        """Move towards the last passed row (module docstring); return whether the row changed."""
+        last = self.last_passed
+        if last is None:
             return False
-        if rates_by_count and not all(self.passes(float(r)) for r in rates_by_count.values()):
-            return False
-        self.phase += 1
+        if self.phase - last >= 2:
+            self.phase = last + (self.phase - last) // 2
+        else:
+            (d0, v0), (d1, v1) = self.schedule[last], self.schedule[self.phase]
+            halves = [(abs(b - a) / 2, m) for a, b, m in ((d0, d1, self.min_step[0]), (v0, v1, self.min_step[1]))
+                      if a != b]
+            if not halves or any(h < m - STEP_TOLERANCE for h, m in halves):
+                return False
+            self.schedule.insert(self.phase, ((d0 + d1) / 2, (v0 + v1) / 2))
+            self.inserted.insert(self.phase, True)
+        self.evals = 0
         return True
 
     def eval_sampler(self, device="cpu", **sampler_kwargs) -> TrainingTaskSampler:
@@ -131,10 +242,30 @@ class IntrinsicCurriculum:
         return TrainingTaskSampler(d_c, v_e, device=device, **sampler_kwargs)
 
     def state_dict(self) -> dict:
-        return {"schedule": self.mode, "threshold": self.threshold, "phase": self.phase}
+        return {"schedule": self.mode, "threshold": self.threshold, "phase": self.phase,
+                "rows": [list(r) for r in self.schedule], "inserted": list(self.inserted),
+                "last_passed": self.last_passed, "evals": self.evals, "fails": self.fails,
+                "streak": self.streak, "stride": self.stride}
 
     def load_state_dict(self, d: dict) -> None:
+        """A state of this schedule; one from before the adaptive steps (no "rows") loads as the plain
+        schedule with the row before the phase as the last passed one."""
         if d["schedule"] != self.mode:
             raise ValueError(f"checkpoint holds the {d['schedule']!r} schedule, "
                              f"this curriculum runs {self.mode!r}")
         self.threshold, self.phase = float(d["threshold"]), int(d["phase"])
+        if "rows" in d:
+            rows = [(float(a), float(b)) for a, b in d["rows"]]
+            inserted = [bool(x) for x in d["inserted"]]
+            own = [r for r, ins in zip(rows, inserted) if not ins]
+            if len(inserted) != len(rows) or len(own) != len(self.base_schedule) or any(
+                    abs(a - c) > STEP_TOLERANCE or abs(b - e) > STEP_TOLERANCE
+                    for (a, b), (c, e) in zip(own, self.base_schedule)):
+                raise ValueError(f"checkpoint's schedule rows {d['rows']} are not this curriculum's "
+                                 f"{[list(r) for r in self.base_schedule]} (plus inserted rows)")
+            self.schedule, self.inserted = rows, inserted
+        else:
+            self.schedule, self.inserted = list(self.base_schedule), [False] * len(self.base_schedule)
+        self.last_passed = d.get("last_passed", self.phase - 1 if self.phase > 0 else None)
+        self.evals, self.fails = int(d.get("evals", 0)), int(d.get("fails", 0))
+        self.streak, self.stride = int(d.get("streak", 0)), int(d.get("stride", 1))

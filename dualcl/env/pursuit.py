@@ -45,6 +45,9 @@ from dualcl.sim.geometry import (DRONE_COLLISION_RADIUS, MAX_OBSTACLES, NUM_DRON
 from dualcl.sim.vec import pack, quat_axes, unpack
 
 
+DISTANCE_SHAPING_KINDS = ("drone", "team")
+
+
 @dataclass
 class RewardConfig:
     """The paper's rewards are on; the release's two penalties are on in the ``release`` world
@@ -62,8 +65,11 @@ class RewardConfig:
     # solid arena, -100 per step when the wall or ceiling pushes the drone back
     out_of_arena_penalty: bool | None = None
     out_of_arena_value: float = -100.0
-    distance_shaping: bool = False  # -weight * (drone-evader distance) per step and drone
+    distance_shaping: bool = False  # a distance reward per step (distance_shaping_kind says which)
     distance_weight: float = 1.0
+    # "drone": -weight * each drone's own distance to the evader; "team" (the release's first
+    # stages): -weight * the team's smallest distance, to every drone, while it is above d_c
+    distance_shaping_kind: str = "drone"
 
 
 @dataclass
@@ -89,6 +95,9 @@ class EnvConfig:
         self.world = dataclasses.replace(self.world, dt=dt).resolved()
         self.dt = dt
         switches = PROFILE_REWARDS[self.world.profile]
+        if self.rewards.distance_shaping_kind not in DISTANCE_SHAPING_KINDS:
+            raise ValueError(f"rewards.distance_shaping_kind must be one of {DISTANCE_SHAPING_KINDS}, "
+                             f"got {self.rewards.distance_shaping_kind!r}")
         if self.rewards.speed_penalty_reads not in (None, "asked", "measured"):
             raise ValueError(f"rewards.speed_penalty_reads must be 'asked' or 'measured', "
                              f"got {self.rewards.speed_penalty_reads!r}")
@@ -630,7 +639,9 @@ class PursuitEvasionEnv:
             else:  # the release: each of "beyond the wall" and "above the ceiling" costs the value
                 beyond = (pos[0] ** 2 + pos[1] ** 2) > arena.radius ** 2
                 reward = reward + rw.out_of_arena_value * (beyond.float() + (pos[2] > arena.height).float())
-        if rw.distance_shaping:
+        if rw.distance_shaping and rw.distance_shaping_kind == "team":  # shared, until within d_c
+            reward = reward - rw.distance_weight * (min_dist * (~captured).to(min_dist.dtype))[:, None]
+        elif rw.distance_shaping:
             reward = reward - rw.distance_weight * dist
 
         first = captured & ~ep_captured

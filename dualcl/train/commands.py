@@ -169,6 +169,13 @@ def check_train_config(cfg) -> None:
         at_least("curriculum.eval_every_frames", cc.eval_every_frames, 1)
         at_least("curriculum.eval_episodes", cc.eval_episodes, 1)
         at_least("curriculum.start_phase", cc.start_phase, 0)
+    from dualcl.curriculum.external import ARCHIVE_SCORES, REPLAY_FROM
+    if cc.archive_score not in ARCHIVE_SCORES:
+        raise ValueError(f"curriculum.archive_score = {cc.archive_score!r}: one of {', '.join(ARCHIVE_SCORES)}")
+    if cc.replay_from is not None and cc.replay_from not in REPLAY_FROM:
+        raise ValueError(f"curriculum.replay_from = {cc.replay_from!r}: one of {', '.join(REPLAY_FROM)}")
+    from dualcl.train.trainer import check_proposer
+    check_proposer(cfg)  # the proposer's options (adaptive steps, failing-class share, ...)
 
 
 def _check_scenario_digest(run_dir: Path, scenario: str, allow: bool) -> None:

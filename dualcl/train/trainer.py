@@ -104,6 +104,19 @@ class CurriculumConfig:
     # RUN/curriculum-by-count.csv. Why: the mixed rate let the obstacle-wall pockets carry phase 18
     # with the open arena at ~0.90 (lab/dualcl.md), and the open arena is what the run lacks.
     judge_by_count: bool = False
+    # The proposer the release's authors ran by hand (not the paper; all off by default; semantics
+    # in dualcl.curriculum.intrinsic / dualcl.curriculum.dualcl): after this many failed evaluations
+    # in a row, back off to the step's midpoint (an inserted row), never by a half step below
+    # min_step [d_c m, v_e m/s] (0 = off)
+    adaptive_after: int = 0
+    min_step: list[float] = field(default_factory=lambda: [0.005, 0.05])
+    grow_after: int = 0  # after this many phases passed at their first evaluation, double the step (0 = off)
+    # share of the fresh (Q_valid) tasks drawn from the obstacle counts that failed the last judge by
+    # count (the authors' open-arena-only stages, automated; needs judge_by_count; 0 = off)
+    failing_class_share: float = 0.0
+    # rewards.distance_weight is 0 from this schedule row on (its own rows: inserted ones count as the
+    # row they lead to), as the release's first stages shaped and the later ones did not; None = never
+    distance_reward_until_phase: int | None = None
     p: float = 0.7  # share of tasks replayed from the archive
     capacity: int = 2000  # archive rows (per worker)
     admission: str | None = None  # paper (uncaptured episodes) | release (closest approach rule)
@@ -112,6 +125,12 @@ class CurriculumConfig:
     # release's code: the positions at the team's closest approach, at zero velocity); None: the
     # admission's own (release -> closest, paper -> spawn); dualcl.curriculum.external
     replay_from: str | None = None
+    # Not the paper: how a replay picks its archive row. none (uniform: the paper's and the
+    # release's) | learnability (PLR-style: rank weights of the row's capture-rate score p (1 - p),
+    # p = (k + 1) / (n + 2) over its replays, mixed with staleness; dualcl.curriculum.external)
+    archive_score: str = "none"
+    archive_beta: float = 0.3  # rank temperature (Robust PLR / ACCEL)
+    archive_rho: float = 0.3  # staleness share (Robust PLR / ACCEL)
 
 
 @dataclass
@@ -215,8 +234,15 @@ JUDGE_KEYS = ("curriculum.eval_deterministic", "curriculum.judge_by_count")
 #: JUDGE_KEYS in RUN/changes.csv; the learner applies the new rate to the restored Adam state.
 SCHEDULE_KEYS = ("ppo.lr", "ppo.entropy_coef", "ppo.actor_lr_scale")
 #: What the curriculum feeds the learner from the change on (an arm of an experiment warm-started
-#: from a run's checkpoint): what an archive row replays from. Recorded like JUDGE_KEYS.
-CURRICULUM_KEYS = ("curriculum.replay_from",)
+#: from a run's checkpoint): what an archive row replays from, how a replay picks its row (the
+#: rows' replay statistics are in the checkpoint either way). Recorded like JUDGE_KEYS.
+CURRICULUM_KEYS = ("curriculum.replay_from", "curriculum.archive_score", "curriculum.archive_beta",
+                   "curriculum.archive_rho")
+#: The proposer's options a warm-started arm (or a resumed run) may switch on from the change on
+#: (their state, inserted rows and failing counts included, is in the checkpoint either way).
+PROPOSER_KEYS = ("curriculum.adaptive_after", "curriculum.min_step", "curriculum.grow_after",
+                 "curriculum.failing_class_share", "curriculum.distance_reward_until_phase")
+CURRICULUM_KEYS = CURRICULUM_KEYS + PROPOSER_KEYS
 #: every key `dualcl train --resume RUN --set KEY=VALUE` may change and records
 RECORDED_KEYS = JUDGE_KEYS + SCHEDULE_KEYS + CURRICULUM_KEYS
 
@@ -245,10 +271,55 @@ def make_sampler(task: TaskConfig, device, world: WorldConfig | None = None):
     return get_scenario(task.scenario, task.catch_radius, task.evader_speed, device=device)
 
 
+def check_proposer(cfg: TrainConfig) -> None:
+    """The proposer's options (curriculum.adaptive_after ... distance_reward_until_phase): one
+    ValueError naming the key and the value, whatever the kind; a non-default value needs an
+    intrinsic curriculum (and failing_class_share the judge by count, distance_reward_until_phase
+    the distance reward), since it would do nothing otherwise."""
+    import math
+    cc = cfg.curriculum
+    for key in ("adaptive_after", "grow_after"):
+        v = getattr(cc, key)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"curriculum.{key} = {v!r}: an integer >= 0 (0 = off)")
+    m = cc.min_step
+    if not (isinstance(m, (list, tuple)) and len(m) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in m)):
+        raise ValueError(f"curriculum.min_step = {m!r}: expected [d_c step > 0, v_e step > 0]")
+    s = cc.failing_class_share
+    if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0.0 <= s <= 1.0:
+        raise ValueError(f"curriculum.failing_class_share = {s!r}: a share of the fresh tasks in [0, 1] (0 = off)")
+    u = cc.distance_reward_until_phase
+    if u is not None and (isinstance(u, bool) or not isinstance(u, int) or u < 0):
+        raise ValueError(f"curriculum.distance_reward_until_phase = {u!r}: a phase >= 0, or null (never)")
+    on = {"adaptive_after": cc.adaptive_after != 0, "grow_after": cc.grow_after != 0,
+          "failing_class_share": s != 0, "distance_reward_until_phase": u is not None}
+    for key, value in on.items():
+        if value and cc.kind not in ("intrinsic", "dualcl"):
+            raise ValueError(f"curriculum.{key} = {getattr(cc, key)!r} needs an intrinsic curriculum: "
+                             f"curriculum.kind intrinsic or dualcl, got {cc.kind!r}")
+    if s != 0 and not cc.judge_by_count:
+        raise ValueError(f"curriculum.failing_class_share = {s!r} needs curriculum.judge_by_count = true "
+                         "(the judge by count names the failing obstacle counts)")
+    if u is not None and not cfg.rewards.distance_shaping:
+        raise ValueError(f"curriculum.distance_reward_until_phase = {u!r} needs rewards.distance_shaping = true "
+                         "(there is no distance reward to switch off)")
+
+
+def phase_distance_weight(weight: float, phase: int, until_phase: int | None) -> float:
+    """rewards.distance_weight at schedule row ``phase`` (IntrinsicCurriculum.base_phase):
+    ``weight`` while phase < until_phase, 0.0 from it on; ``weight`` always when until_phase is None."""
+    return float(weight) if until_phase is None or phase < until_phase else 0.0
+
+
 def make_curriculum_sampler(cfg: TrainConfig, device):
     """The curriculum's task sampler (None for kind "none"): Q_valid is the training distribution
     at the task's d_c / v_e, weighted as the world profile says."""
     cc = cfg.curriculum
+    check_proposer(cfg)
+    from dualcl.curriculum.external import ARCHIVE_SCORES
+    if cc.archive_score not in ARCHIVE_SCORES:  # (refused whatever the kind)
+        raise ValueError(f"curriculum.archive_score must be one of {ARCHIVE_SCORES}, got {cc.archive_score!r}")
     if cc.kind == "none":
         return None
     if cfg.task.scenario != "train":
@@ -260,6 +331,9 @@ def make_curriculum_sampler(cfg: TrainConfig, device):
                          "schedule of its own, leave schedule unset")
     return make_curriculum(cc.kind, cc.mode, schedule=cc.rows if cc.rows is not None else cc.schedule, threshold=cc.threshold, start_phase=cc.start_phase,
                            p=cc.p, capacity=cc.capacity, admission=cc.admission, mixing=cc.mixing, replay_from=cc.replay_from,
+                           archive_score=cc.archive_score, archive_beta=cc.archive_beta, archive_rho=cc.archive_rho,
+                           adaptive_after=cc.adaptive_after, min_step=tuple(cc.min_step), grow_after=cc.grow_after,
+                           failing_class_share=cc.failing_class_share,
                            catch_radius=cfg.task.catch_radius, evader_speed=cfg.task.evader_speed,
                            valid_sampler=make_sampler(cfg.task, device, cfg.world), device=device)
 
@@ -388,6 +462,8 @@ class Trainer:
                 digest = scenario_digest(cfg.task.scenario)
                 if digest is not None:  # `dualcl train --resume` refuses a resume on an edited file
                     (self.run_dir / SCENARIO_DIGEST_NAME).write_text(f"{digest}  {cfg.task.scenario}\n")
+        self._backed_off = False  # the last curriculum evaluation moved the phase back (adaptive steps)
+        self._apply_phase_rewards()  # (the env's reward config is not in the checkpoint: set from the phase)
         if cfg.auto_precision and world.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "precision.json").write_text(json.dumps(self.precision, indent=2) + "\n")
@@ -577,6 +653,17 @@ class Trainer:
         from dualcl.policies.networks import TrainedPolicy
         return TrainedPolicy(self.learner.actor, deterministic=deterministic, seed=seed)
 
+    def _apply_phase_rewards(self) -> None:
+        """curriculum.distance_reward_until_phase: the env's distance weight for the current schedule
+        row (phase_distance_weight of rewards.distance_weight); nothing when the option is unset."""
+        until = self.cfg.curriculum.distance_reward_until_phase
+        if until is None or self.curriculum is None or self.curriculum.intrinsic is None:
+            return
+        env = self.env.env if self.cfg.policy == "dacoop" else self.env  # (DACOOPEnv wraps the env)
+        w = phase_distance_weight(self.cfg.rewards.distance_weight, self.curriculum.intrinsic.base_phase, until)
+        if env.config.rewards.distance_weight != w:
+            env.config.rewards = dataclasses.replace(env.config.rewards, distance_weight=w)
+
     def curriculum_step(self) -> dict | None:
         """Collective: the workers evaluate the phase together, every worker applies the same capture rate."""
         cfg, c = self.cfg, self.counters
@@ -593,6 +680,9 @@ class Trainer:
             rates = {k: float(per_count[k, 1] / per_count[k, 0]) for k in range(len(per_count)) if per_count[k, 0] > 0}
         before = self.curriculum.stats()
         advanced = self.curriculum.observe_eval(rate, rates)
+        intrinsic = self.curriculum.intrinsic
+        self._backed_off = intrinsic is not None and intrinsic.last_move == "back_off"
+        self._apply_phase_rewards()
         if rates is not None and self.world.is_main:
             self._append("curriculum-by-count.csv", {
                 "update": c["updates"], "frames": c["frames"], "phase": before["phase"], "capture_rate": round(rate, 5),
@@ -722,6 +812,8 @@ class Trainer:
                         "frames": c["frames"], "wall_s": round(c["wall_s"], 2)}  # (as in its curriculum.csv row)
                     if crow["advanced"]:
                         self._passed, c["best_phase_rate"] = kept, -1.0
+                    elif self._backed_off:  # an easier row now: its best starts at its first evaluation
+                        c["best_phase_rate"] = -1.0
                     elif crow["capture_rate"] > c.get("best_phase_rate", -1.0):  # (every worker: same rate)
                         self._best, c["best_phase_rate"] = kept, crow["capture_rate"]
                 res = None
@@ -735,7 +827,9 @@ class Trainer:
                                                     "wall_s": round(c["wall_s"], 2), **crow})
                     tqdm.write(f"curriculum eval @ {c['frames']:,} frames: phase {crow['phase']} (d_c {crow['d_c']:g}, "
                                f"v_e {crow['v_e']:g}) capture rate {crow['capture_rate']:.3f}"
-                               + (f" -> phase {crow['new_phase']}" if crow["advanced"] else ""))
+                               + (f" -> phase {crow['new_phase']}" if crow["advanced"] else "")
+                               + (" -> backs off to phase {phase} (d_c {d_c:.4g}, v_e {v_e:.4g})".format(
+                                   **self.curriculum.stats()) if self._backed_off else ""))
                 row = {"update": c["updates"], "frames": c["frames"], "wall_s": round(c["wall_s"], 2),
                        "sps": round(frames_per_iter / (t2 - t0), 1),
                        "rollout_sps": round(frames_per_iter / (t1 - t0), 1),
