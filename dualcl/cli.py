@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", help="write the table here")
     b.add_argument("--profiles", nargs="+", default=["release", "paper"],
                    help="sim: world profiles timed side by side (default: release paper)")
-    b.add_argument("--adapters", action="store_true", help="sim: also time the PettingZoo / Gymnasium / TorchRL "
+    b.add_argument("--adapters", action="store_true", help="sim: also time the PettingZoo / Gymnasium / TorchRL / SB3 "
                    "adapters' step against the native step (dualcl.adapters; those whose library is installed)")
     # bench train (dualcl.bench.train): end-to-end MAPPO iterations
     b.add_argument("--train-envs", type=int, nargs="+", default=[1024], help="train: num_envs settings")

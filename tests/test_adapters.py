@@ -19,8 +19,8 @@ TIME = OBS_LAYOUT["time_fraction"].start  # t / T in each drone's observation
 KW = dict(catch_radius=0.8, evader_speed=1.0)
 
 
-def need(lib: str):
-    return pytest.importorskip(lib, reason=f"{lib} is not installed (pip install 'dualcl[{lib}]')")
+def need(lib: str, extra: str | None = None):
+    return pytest.importorskip(lib, reason=f"{lib} is not installed (pip install 'dualcl[{extra or lib}]')")
 
 
 def native(num_envs, episode_length, seed=0):
@@ -252,13 +252,15 @@ def test_bench_sim_prints_the_adapters_beside_the_native_step():
     assert r.returncode == 0, r.stderr
     rows = [line.split("|")[1:-1] for line in r.stdout.splitlines() if line.startswith("| ")]
     table = {(c[0].strip(), c[1].strip()): c for c in rows if c[0].strip() in
-             ("native", "pettingzoo", "gymnasium", "torchrl")}
-    assert set(table) == {("native", "1"), ("pettingzoo", "1"), ("native", "4"), ("gymnasium", "4"), ("torchrl", "4")}
+             ("native", "pettingzoo", "gymnasium", "torchrl", "sb3")}
+    assert set(table) == {("native", "1"), ("pettingzoo", "1"), ("native", "4"), ("gymnasium", "4"), ("torchrl", "4"),
+                          ("sb3", "4")}
     assert table["native", "4"][3].strip() == "1.00"
     import importlib.util
-    for name, n in (("pettingzoo", "1"), ("gymnasium", "4"), ("torchrl", "4")):
+    for name, n, module in (("pettingzoo", "1", "pettingzoo"), ("gymnasium", "4", "gymnasium"),
+                            ("torchrl", "4", "torchrl"), ("sb3", "4", "stable_baselines3")):
         cell = table[name, n][2]
-        if importlib.util.find_spec(name) is None:
-            assert "not installed" in cell
+        if importlib.util.find_spec(module) is None:
+            assert "not installed" in cell and f"dualcl[{name}]" in cell  # names the extra
         else:
             assert float(cell.replace(",", "")) > 0

@@ -22,7 +22,15 @@ The vector env resets finished copies in the same step (``AutoresetMode.SAME_STE
 env does): the returned observation is the next episode's first, ``infos["final_obs"]`` (an object
 array, None where not done, with mask ``"_final_obs"``) holds the last one and
 ``infos["final_info"]`` the native episode statistics. Observations are numpy arrays (a CPU env
-shares memory with its tensors, no copy). Requires the ``gymnasium`` extra.
+shares memory with its tensors, no copy). Actions must have exactly the space's shape ((16,) for
+one env, (num_envs, 16) for the vector env); any other, a transposed batch included, is refused.
+
+Task metrics per finished episode (``dualcl.adapters.native.EPISODE_KEYS``: captured,
+capture_step, collisions, return, min_distance, out_of_arena, drone_contacts) under
+``"episode_stats"``, beside the ``"episode"`` (return, length, time) that RecordEpisodeStatistics
+adds: the single env's info of the episode's last step holds a dict of scalars; the vector env's
+infos a dict of arrays over the copies (0 where not done) with mask ``"_episode_stats"``, as
+RecordEpisodeStatistics writes its own. Requires the ``gymnasium`` extra.
 """
 from __future__ import annotations
 
@@ -49,15 +57,18 @@ def _numpy(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().numpy()
 
 
-def _team_actions(actions, num_envs: int, num_drones: int):
-    """[E, N * 4] (or a single env's [N * 4]) -> [E, N, 4], a tensor or numpy array as given."""
-    shape = (num_envs, num_drones, 4)
+def _team_actions(actions, num_envs: int, num_drones: int, single: bool = False):
+    """[E, N * 4] (or, ``single``, one env's [N * 4]) -> [E, N, 4], a tensor or numpy array as
+    given. Any other shape is refused, naming both: a batch of the right size but another shape
+    (a transposed [N * 4, E]) would otherwise be reshaped into different actions."""
+    expected = (num_drones * 4,) if single else (num_envs, num_drones * 4)
     if not isinstance(actions, torch.Tensor):
         actions = np.asarray(actions)
-    if int(np.prod(actions.shape)) != num_envs * num_drones * 4:
-        raise ValueError(f"actions have shape {tuple(actions.shape)}, expected ({num_envs}, {num_drones * 4}) "
-                         f"= [num_envs, drones x (roll rate, pitch rate, yaw rate, thrust)]")
-    return actions.reshape(shape)
+    if tuple(actions.shape) != expected:
+        what = "drones x" if single else "num_envs, drones x"
+        raise ValueError(f"actions have shape {tuple(actions.shape)}, expected {expected} "
+                         f"= [{what} (roll rate, pitch rate, yaw rate, thrust)]")
+    return actions.reshape(num_envs, num_drones, 4)
 
 
 class PursuitEvasionVectorEnv(VectorEnv):
@@ -101,7 +112,11 @@ class PursuitEvasionVectorEnv(VectorEnv):
                 final_obs[i] = final[i]
             stats = episode_stats(out.info["episode"])
             infos.update(final_obs=final_obs, _final_obs=done.copy(), _final_info=done.copy(),
-                         final_info={**stats, **{f"_{k}": done.copy() for k in stats}})
+                         final_info={**stats, **{f"_{k}": done.copy() for k in stats}},
+                         # the task metrics as RecordEpisodeStatistics writes "episode" (which it
+                         # refuses to find taken): arrays over the copies, 0 where not done, and a mask
+                         episode_stats={k: np.where(done, v, np.zeros_like(v)) for k, v in stats.items()},
+                         _episode_stats=done.copy())
         return obs, reward, _numpy(out.terminated), _numpy(out.truncated), infos
 
     def render(self):
@@ -139,7 +154,7 @@ class PursuitEvasionGymEnv(gym.Env):
         return _numpy(obs.reshape(-1)), {}
 
     def step(self, action):
-        out = self.env.step(_team_actions(action, 1, self.env.num_drones))
+        out = self.env.step(_team_actions(action, 1, self.env.num_drones, single=True))
         done = bool(out.done[0])
         obs = out.info["final_obs"] if done else out.obs
         info = {"captured": bool(out.info["captured"][0])}

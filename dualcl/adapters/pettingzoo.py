@@ -18,6 +18,14 @@ observations and state (the native env's ``final_obs`` / ``final_state``) and em
 from its sampler: ``reset()`` without a seed or tasks goes on from that restart, so a run of
 episodes is the native env's run under the same actions (a seed or tasks reset it anew).
 
+Every step's ``infos[agent]`` holds ``captured`` (the team, this step) and ``collision`` (the
+drone); the episode's last step adds ``"episode_stats"``, the task metrics of the episode
+(``dualcl.adapters.native.EPISODE_KEYS``: captured, capture_step, collisions, return,
+min_distance, out_of_arena, drone_contacts), the same for every agent. ``step`` refuses an agent
+name that is not live (``drone_9``) and an action whose shape is not (4,), naming the agent.
+``render_mode``: ``"rgb_array"`` (top view) or ``"human"`` (the same frames in a matplotlib
+figure, non-blocking). ``env(...)`` is the AEC form.
+
 The observation and state spaces carry the native bounds widened by the float-rounding tolerance
 that the native ``Box.contains`` allows (see :func:`dualcl.adapters.native.bounds`).
 Requires the ``pettingzoo`` extra.
@@ -31,11 +39,12 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from dualcl.adapters.native import bounds, check_seed, episode_stats, one_copy
+from dualcl.adapters.native import HumanView, bounds, check_seed, episode_stats, one_copy
 
 
 class PursuitEvasionParallelEnv(ParallelEnv):
-    metadata = {"name": "dualcl_pursuit_evasion_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
+    metadata = {"name": "dualcl_pursuit_evasion_v0", "render_modes": ["human", "rgb_array"],
+                "is_parallelizable": True}
 
     def __init__(self, render_mode: str | None = None, **native_kwargs):
         self.render_mode = render_mode
@@ -52,6 +61,7 @@ class PursuitEvasionParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(slow[0], shigh[0], dtype=np.float32)
         self._state = None
         self._restarted = None  # (obs, state) of the copy the native env restarted at an episode's end
+        self._view = HumanView(self.metadata["name"]) if render_mode == "human" else None
 
     # the same object on every call (PettingZoo's test asks for it: seeding a space must stick)
     @functools.lru_cache(maxsize=None)
@@ -76,15 +86,25 @@ class PursuitEvasionParallelEnv(ParallelEnv):
         self._restarted = None
         self.agents = list(self.possible_agents)
         self._state = state[0].detach().cpu().numpy()
+        if self._view is not None:
+            self.render()
         return self._split(obs), {a: {} for a in self.agents}
 
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("the episode is over (agents is empty): call reset()")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise ValueError(f"actions name {unknown}, not agents of this env: the agents are {self.agents}")
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions lack {missing}: the drones act together, every live agent needs one")
-        act = np.stack([np.asarray(actions[a], dtype=np.float32) for a in self.possible_agents])[None]
+        rows = [np.asarray(actions[a], dtype=np.float32) for a in self.possible_agents]
+        for a, row in zip(self.possible_agents, rows):
+            if row.shape != (4,):
+                raise ValueError(f"the action of {a} has shape {row.shape}, expected (4,) "
+                                 "= (roll rate, pitch rate, yaw rate, thrust)")
+        act = np.stack(rows)[None]
         out = self.env.step(act)  # [1, N, 4], cast and checked by the native env
         done = bool(out.done[0])
         obs, state = (out.info["final_obs"], out.info["final_state"]) if done else (out.obs, out.state)
@@ -103,6 +123,8 @@ class PursuitEvasionParallelEnv(ParallelEnv):
         if done:
             self.agents = []
             self._restarted = (out.obs, out.state)
+        if self._view is not None:
+            self.render()
         return result
 
     def state(self) -> np.ndarray:
@@ -112,15 +134,29 @@ class PursuitEvasionParallelEnv(ParallelEnv):
 
     def render(self):
         """Top view (RGB array) of the native env now. After the step that ended an episode the
-        native env has already restarted, so this shows the next episode's start."""
+        native env has already restarted, so this shows the next episode's start.
+        ``render_mode="human"``: the same frame shown in a matplotlib figure (non-blocking; drawn
+        on every reset and step too, as the convention is), returning None."""
         if self.render_mode is None:
             return None
-        return self.env.render()
+        frame = self.env.render()
+        if self._view is None:
+            return frame
+        self._view.show(frame)
+        return None
 
     def close(self):
-        pass
+        if self._view is not None:
+            self._view.close()
 
 
 def parallel_env(**kwargs) -> PursuitEvasionParallelEnv:
     """PettingZoo's constructor convention (``module.parallel_env(...)``)."""
     return PursuitEvasionParallelEnv(**kwargs)
+
+
+def env(**kwargs):
+    """The AEC form (PettingZoo's ``module.env(...)``): :func:`parallel_env` through PettingZoo's
+    ``parallel_to_aec`` (what ``pettingzoo.test.render_test`` and ``api_test`` take)."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+    return parallel_to_aec(parallel_env(**kwargs))

@@ -14,6 +14,13 @@ Batch size ``[num_envs]``; one group ``agents`` of the four drones (group map
 - ``("agents", "reward")`` [E, 4, 1]: each drone's native reward
 - ``"done"``, ``"terminated"``, ``"truncated"`` [E, 1]: episodes end at the time limit only, so
   terminated is always False and done = truncated
+- ``("stats", k)`` [E, 1] float32, k in ``dualcl.adapters.native.EPISODE_KEYS`` (captured,
+  capture_step, collisions, return, min_distance, out_of_arena, drone_contacts): the task metrics
+  of each copy's episode so far (OmniDrones' convention); at a step that ends an episode,
+  ``("next", "stats", k)`` is that episode's final value, so
+  ``td["next", "stats"][td["next", "done"].squeeze(-1)]`` are the finished episodes' metrics.
+  A new episode starts at captured 0, capture_step T (not captured), collisions 0, min_distance
+  the spawn's.
 
 Observation and state specs are ``Unbounded``: several features have no bound (body rates,
 relative evader velocity) and a ``Bounded`` spec with infinite entries samples NaN; the native
@@ -32,9 +39,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from dualcl.adapters.native import check_seed, make_native
+from dualcl.adapters.native import EPISODE_KEYS, check_seed, make_native, running_stats
 
 GROUP = "agents"
+STATS = "stats"  # the episode's task metrics so far (OmniDrones' convention)
 
 
 class PursuitEvasionTorchRLEnv(EnvBase):
@@ -50,7 +58,9 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         self.group_map = {GROUP: [f"drone_{i}" for i in range(N)]}
         self.observation_spec = Composite(
             {GROUP: Composite({"observation": Unbounded((E, N, obs_dim), device=dev, dtype=f32)}, shape=(E, N)),
-             "state": Unbounded((E, state_dim), device=dev, dtype=f32)}, shape=(E,), device=dev)
+             "state": Unbounded((E, state_dim), device=dev, dtype=f32),
+             STATS: Composite({k: Unbounded((E, 1), device=dev, dtype=f32) for k in EPISODE_KEYS}, shape=(E,))},
+            shape=(E,), device=dev)
         act = native.action_space
         self.action_spec = Composite(
             {GROUP: Composite({"action": Bounded(act.low.clone(), act.high.clone(), (E, N, 4), device=dev, dtype=f32)},
@@ -65,7 +75,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         self._restarted = torch.zeros(E, dtype=torch.bool, device=dev)
         self._seed = None
 
-    def _out(self, obs, state, done=None, terminated=None, truncated=None, reward=None) -> TensorDict:
+    def _out(self, obs, state, stats: dict, done=None, terminated=None, truncated=None, reward=None) -> TensorDict:
         E = self.batch_size[0]
         zeros = torch.zeros(E, 1, dtype=torch.bool, device=self.device)
         agents = {"observation": obs}
@@ -73,6 +83,8 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             agents["reward"] = reward.unsqueeze(-1)
         return TensorDict(
             {GROUP: TensorDict(agents, batch_size=obs.shape[:2], device=self.device), "state": state,
+             STATS: TensorDict({k: v.to(torch.float32).unsqueeze(-1) for k, v in stats.items()},
+                               batch_size=self.batch_size, device=self.device),
              "done": zeros if done is None else done.unsqueeze(-1),
              "terminated": zeros if terminated is None else terminated.unsqueeze(-1),
              "truncated": zeros if truncated is None else truncated.unsqueeze(-1)},
@@ -90,7 +102,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
                 # the native env's own partial restart (what its automatic reset runs)
                 self._obs, self._state = self.env._auto_reset(stale)
         self._restarted.zero_()
-        return self._out(self._obs, self._state)
+        return self._out(self._obs, self._state, running_stats(self.env))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         out = self.env.step(tensordict.get((GROUP, "action")))
@@ -98,7 +110,8 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         self._restarted = out.done.clone()
         final = "final_obs" in out.info  # some copies ended: TorchRL wants their last step as "next"
         obs, state = (out.info["final_obs"], out.info["final_state"]) if final else (out.obs, out.state)
-        return self._out(obs, state, out.done, out.terminated, out.truncated, out.reward)
+        return self._out(obs, state, running_stats(self.env, out), out.done, out.terminated, out.truncated,
+                         out.reward)
 
     def _set_seed(self, seed: int | None) -> None:
         """The next full reset reseeds the native generator with ``seed`` (tasks and automatic

@@ -22,9 +22,10 @@ Python loop (same model, batch of one each, eager), timed over min(steps, 50) st
 
 ``--adapters``: the ecosystem adapters' step (dualcl.adapters) against the native step under the
 same conditions, actions made beforehand in each interface's own format (numpy rows for
-Gymnasium, a dict of per-agent numpy arrays for PettingZoo, a tensor set into the TensorDict for
-TorchRL) so only the step is timed: the Gymnasium ``VectorEnv`` and the TorchRL ``EnvBase``
-(``step_and_maybe_reset``, as its collectors call it) at every ``--envs`` setting, the PettingZoo
+Gymnasium and Stable-Baselines3, a dict of per-agent numpy arrays for PettingZoo, a tensor set
+into the TensorDict for TorchRL) so only the step is timed: the Gymnasium ``VectorEnv``, the
+TorchRL ``EnvBase`` (``step_and_maybe_reset``, as its collectors call it) and the SB3 ``VecEnv``
+(``step``, as SB3's rollouts call it) at every ``--envs`` setting, the PettingZoo
 ``ParallelEnv`` (one env copy by design) against the native env with one copy. The interfaces
 of a setting are stepped in turn, one step each, so a busy machine's load falls on all alike.
 The first profile of ``--profiles`` is used; an adapter whose library is not installed is
@@ -156,7 +157,9 @@ def machine_info(device: torch.device) -> dict:
     return info
 
 
-ADAPTER_EXTRAS = {"gymnasium": "gymnasium", "torchrl": "torchrl", "pettingzoo": "pettingzoo"}
+# interface -> (the module it needs, the extra that installs it)
+ADAPTER_EXTRAS = {"gymnasium": ("gymnasium", "gymnasium"), "torchrl": ("torchrl", "torchrl"),
+                  "pettingzoo": ("pettingzoo", "pettingzoo"), "sb3": ("stable_baselines3", "sb3")}
 
 
 def _time_interleaved(calls: list, steps: int, limit: int, device) -> list[list[float]]:
@@ -222,6 +225,15 @@ def adapter_calls(kind: str, num_envs: int, steps: int, device, profile: str = "
             td.set((GROUP, "action"), acts[k])
             _, state["td"] = env.step_and_maybe_reset(td)  # what TorchRL's collectors call
         return step, reset, env.env.config.episode_length
+    if kind == "sb3":
+        from dualcl.adapters.sb3 import PursuitEvasionVecEnv
+        env = PursuitEvasionVecEnv(num_envs, **kw)
+        rows = acts.reshape(n_act, num_envs, -1).numpy()
+
+        def reset():
+            env.seed(0)
+            env.reset()
+        return (lambda k: env.step(rows[k])), reset, env.env.config.episode_length  # what SB3's rollouts call
     raise ValueError(f"unknown interface {kind!r}")
 
 
@@ -231,13 +243,13 @@ def bench_adapters(envs: list[int], steps: int, device, profile: str) -> list[di
     number of copies (1 = no overhead), ``overhead_ms_per_step`` the difference of median steps."""
     import importlib.util
     rows = []
-    settings = [(1, ["native", "pettingzoo"])] + [(n, ["native", "gymnasium", "torchrl"]) for n in envs]
+    settings = [(1, ["native", "pettingzoo"])] + [(n, ["native", "gymnasium", "torchrl", "sb3"]) for n in envs]
     for n, kinds in settings:
         present = []
         for kind in kinds:
-            lib = ADAPTER_EXTRAS.get(kind)
+            lib, extra = ADAPTER_EXTRAS.get(kind, (None, None))
             if lib is not None and importlib.util.find_spec(lib) is None:
-                rows.append({"interface": kind, "envs": n, "missing": f"not installed (pip install 'dualcl[{lib}]')"})
+                rows.append({"interface": kind, "envs": n, "missing": f"not installed (pip install 'dualcl[{extra}]')"})
             else:
                 present.append(kind)
         _log(f"[bench] {', '.join(present)} in turn, {n} envs, {profile} profile, {steps} steps ...")
