@@ -73,10 +73,19 @@ FLY_EXAMPLES = """examples:
       --uris radio://0/80/2M/E7E7E7E701 radio://0/80/2M/E7E7E7E702 radio://0/80/2M/E7E7E7E703 \\
       radio://0/80/2M/E7E7E7E704 --mocap vicon --mocap-host 192.168.1.10 --log flights/cf.jsonl --dry-run
   dualcl render --log flights/cf.jsonl --out flights/render
+  # motors off at once on every listed drone (when no dualcl fly holds the radio; during a
+  # flight a second Ctrl-C / SIGTERM / SIGHUP / SIGQUIT is the kill)
+  dualcl fly --backend crazyflie --kill --uris radio://0/80/2M/E7E7E7E701 radio://0/80/2M/E7E7E7E702
 
-exit status: 0 a flight that ended normally; 1 a safety landing; 2 a refused option; 3 invalid: in
-real time the loop kept fewer than 95 % of its ticks (a busy machine), so the policy did not fly at
-its rate (the log's "end" event records "valid" and the kept share)
+The mean action flies by default; --sample draws the policy's action noise (as it was trained).
+SIGINT (Ctrl-C), SIGTERM, SIGHUP and SIGQUIT land every drone and close the log with an "end"
+event; a second signal stops every drone's motors at once.
+
+exit status: 0 a flight that ended normally; 1 a safety landing (a signal, a safety check, an
+emergency stop, an error in flight) or, with --kill, a drone that could not be reached; 2 a refused
+option (nothing was started); 3 invalid: in real time the loop kept fewer than 95 % of its ticks (a
+busy machine), so the policy did not fly at its rate (the log's "end" event records "valid" and the
+kept share)
 """
 
 #: Hover command assumed by a dry run of the crazyflie backend without --calibration (a
@@ -112,6 +121,9 @@ class DryRunSink:
     def land(self, which, reason=""):
         pass
 
+    def emergency_stop(self, which, reason=""):
+        self.printer(f"dry run: would send the emergency stop to drone(s) {', '.join(map(str, which))} ({reason})")
+
     def wait_landed(self, timeout=10.0):
         return True
 
@@ -136,6 +148,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
     """(runner, log) of ``dualcl fly``'s arguments; every check happens before anything starts."""
     import torch
 
+    import math
+
     from dualcl.deploy import flightlog, observe, runner, safety, sim
     from dualcl.deploy.policy import load_flight_policy
     from dualcl.env.profiles import WorldConfig, check_profile_match
@@ -143,21 +157,26 @@ def build_flight(args, clock=None, printer=print, policy=None):
     from dualcl.eval.commands import check_out_file, check_seeds, check_task_values
     from dualcl.sim.crazyflie import GRAVITY
 
+    if args.policy is None:
+        raise ValueError("--policy is required (the policy to fly; only --kill goes without)")
+    if args.log is None:
+        raise ValueError("--log is required (the flight log file; only --kill goes without)")
     check_out_file(args.log, "--log")
+    from pathlib import Path
+    if Path(args.log).exists() and not args.force:
+        raise ValueError(f"--log {args.log}: exists (an earlier flight's log?); pick another name or pass --force "
+                         "to overwrite it")
     check_seeds([args.seed], "--seed")
-    for flag, v, lo in (("--rate", args.rate, 0.0), ("--pose-timeout", args.pose_timeout, 0.0)):
-        if not v > lo:
-            raise ValueError(f"{flag} {v}: must be > {lo}")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration}: must be > 0 s")
+    # every safety parameter finite and within its stated bounds (dualcl.deploy.safety.BOUNDS)
+    for name in ("rate", "pose_timeout", "fence_margin", "kill_margin", "tumble_angle", "min_vbat",
+                 "link_timeout", "gyro_timeout"):
+        safety.check_bound(name, getattr(args, name))
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration {args.duration}: must be a finite number > 0 s")
     if args.dry_run_cycles < 1:
         raise ValueError(f"--dry-run-cycles {args.dry_run_cycles}: must be >= 1")
-    if not args.fence_margin >= 0:
-        raise ValueError(f"--fence-margin {args.fence_margin}: must be >= 0 m")
-    if not 0 < args.min_vbat < 5:
-        raise ValueError(f"--min-vbat {args.min_vbat}: a single-cell LiPo voltage is between 0 and 5 V")
-    if args.plant_dt is not None and not args.plant_dt > 0:
-        raise ValueError(f"--plant-dt {args.plant_dt}: must be > 0 s")
+    if args.plant_dt is not None and not (math.isfinite(args.plant_dt) and 0 < args.plant_dt <= 0.05):
+        raise ValueError(f"--plant-dt {args.plant_dt}: must be in (0, 0.05] s (a physics step)")
     from dualcl.deploy.estimate import AlphaBetaFilter
     try:
         AlphaBetaFilter(args.alpha)
@@ -172,7 +191,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
         raise ValueError("--uris / --mocap apply to --backend crazyflie only")
     if args.virtual_time and args.backend != "sim":
         raise ValueError("--virtual-time applies to --backend sim only")
-    policy = policy or load_flight_policy(args.policy, deterministic=args.deterministic, seed=args.seed)
+    # the mean action unless --sample (--deterministic: the old spelling of the default, accepted)
+    policy = policy or load_flight_policy(args.policy, deterministic=not args.sample, seed=args.seed)
     world = policy.world()
     if args.profile is not None and args.profile != policy.profile:
         check_profile_match(policy.profile, args.profile, f"policy {args.policy!r}", args.allow_profile_mismatch)
@@ -185,6 +205,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
     check_plausible(dc, ve, sampler)
     task = sampler.sample(1, torch.Generator().manual_seed(args.seed))
     n = task.num_drones
+    if hasattr(policy, "check_widths"):
+        policy.check_widths(n)  # a wrong observation / action width: refused here, before take-off
     if args.uris and len(args.uris) != n:
         raise ValueError(f"--uris: {len(args.uris)} given, the task flies {n} drones")
     if args.bodies and len(args.bodies) != n:
@@ -212,7 +234,8 @@ def build_flight(args, clock=None, printer=print, policy=None):
     if args.dry_run:
         from dualcl.deploy.crazyflie import ThrustMap
         uris = args.uris or [f"drone{i}" for i in range(n)]
-        maps = [ThrustMap((calibration or {}).get(u, DRY_RUN_HOVER_CMD), hover_thrust) for u in uris]
+        maps = [ThrustMap((calibration or {}).get(u, DRY_RUN_HOVER_CMD), hover_thrust, law=args.thrust_law)
+                for u in uris]
         source, sink = sim_plant(), DryRunSink(args.backend, maps, printer)
         duration = (args.dry_run_cycles - 0.5) / args.rate
     elif args.backend == "sim":
@@ -222,7 +245,9 @@ def build_flight(args, clock=None, printer=print, policy=None):
         from dualcl.deploy.sources import MocapSource
         bodies = args.bodies or [f"cf{i + 1}" for i in range(n)]
         source = MocapSource(args.mocap, args.mocap_host, bodies, clock)
-        sink = CrazyflieSwarm(args.uris, clock, hover_thrust, calibration=calibration, pose_timeout=args.pose_timeout)
+        sink = CrazyflieSwarm(args.uris, clock, hover_thrust, calibration=calibration, pose_timeout=args.pose_timeout,
+                              thrust_law=args.thrust_law, link_timeout=args.link_timeout,
+                              gyro_timeout=args.gyro_timeout, check_gyro=args.rates == "gyro")
     act = task.obstacle_active[0]
     obstacles = [[float(x), float(y), float(h), float(r)] for (x, y), h, r in
                  zip(task.obstacle_xy[0][act].tolist(), task.obstacle_height[0][act].tolist(),
@@ -235,17 +260,23 @@ def build_flight(args, clock=None, printer=print, policy=None):
                      "evader_pos": task.evader_pos[0].tolist(), "obstacles": obstacles},
             "arena": {"radius": fworld.arena.radius, "height": fworld.arena.height},
             "collision_radius": config.collision_radius, "sink": sink.describe(),
-            "safety": {"fence_margin": args.fence_margin, "pose_timeout": args.pose_timeout,
-                       "min_vbat": args.min_vbat},
+            "safety": {"fence_margin": args.fence_margin, "kill_margin": args.kill_margin,
+                       "pose_timeout": args.pose_timeout, "tumble_angle_deg": args.tumble_angle,
+                       "min_vbat": args.min_vbat, "link_timeout": args.link_timeout,
+                       "gyro_timeout": args.gyro_timeout, "kept_window_s": runner.KEPT_WINDOW_S,
+                       "min_kept_ticks": runner.MIN_KEPT_TICKS},
+            "thrust_law": args.thrust_law,
             "estimation": {"velocity": f"alpha-beta, alpha {args.alpha}", "rates": args.rates},
             "observation": layout_dict(), "uris": args.uris, "bodies": args.bodies,
             "units": "SI, world frame z up (arena axis on z), quaternions (w, x, y, z) body -> world, "
                      "setpoint = body rates rad/s + collective thrust N, command = cflib send_setpoint args"}
     log = flightlog.FlightLog(args.log, meta)
     run = runner.Runner(fworld, policy, source, sink, clock, rate=args.rate, duration=duration, log=log,
-                        geofence=safety.Geofence(fworld.arena.radius, fworld.arena.height, args.fence_margin),
+                        geofence=safety.Geofence(fworld.arena.radius, fworld.arena.height, args.fence_margin,
+                                                 args.kill_margin),
                         watchdog=safety.Watchdog(args.pose_timeout), battery=safety.BatteryMonitor(args.min_vbat),
-                        alpha=args.alpha, rates=args.rates, stop_on_capture=args.stop_on_capture)
+                        alpha=args.alpha, rates=args.rates, stop_on_capture=args.stop_on_capture,
+                        tumble=safety.TumbleGuard(args.tumble_angle), kept_window=runner.KEPT_WINDOW_S)
     return run, log
 
 
@@ -257,8 +288,17 @@ EXIT_INVALID = 3
 
 def cmd_fly(args) -> int:
     import sys
+    if args.kill:
+        return cmd_kill(args)
     run, _ = build_flight(args)
-    res = run.run()
+    try:
+        res = run.run()
+    except Exception as e:  # noqa: BLE001 -- in flight: every drone was landed; one line, the safety code
+        # (not 2: a bad option is refused by build_flight before anything starts)
+        res = run.result
+        print(f"flight ended: {res.ended}; {res.cycles} cycles; log: {args.log}")
+        print(f"dualcl fly: safety landing: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
     outcome = (f"captured after {res.capture_time:.2f} s (cycle {res.capture_cycle})" if res.captured
                else f"not captured (closest {res.min_distance:.3f} m)")
     print(f"flight ended: {res.ended}; {outcome}; {res.cycles} cycles at {args.rate:g} Hz, "
@@ -266,10 +306,26 @@ def cmd_fly(args) -> int:
     invalid = res.invalid_reason()  # a real-time loop that kept < runner.MIN_KEPT_TICKS of its ticks
     if invalid is not None:
         print(f"dualcl fly: {invalid}", file=sys.stderr)
+    for drones, why in res.emergency:
+        print(f"dualcl fly: EMERGENCY STOP of drone(s) {', '.join(map(str, drones))}: {why}", file=sys.stderr)
     if res.safety is not None:
         print(f"dualcl fly: safety landing: {res.safety}", file=sys.stderr)
         return 1
     return EXIT_INVALID if invalid is not None else 0
+
+
+def cmd_kill(args, api=None, printer=print) -> int:
+    """``dualcl fly --kill --uris ...``: the emergency stop of every listed drone (motors off at once)."""
+    import sys
+
+    from dualcl.deploy.crazyflie import kill_swarm
+    if args.backend != "crazyflie" or not args.uris:
+        raise ValueError("--kill needs --backend crazyflie and --uris (the drones whose motors to stop)")
+    missed = kill_swarm(args.uris, api=api, printer=printer)
+    if missed:
+        print(f"dualcl fly: --kill: {missed} of {len(args.uris)} drone(s) could not be reached", file=sys.stderr)
+        return 1
+    return 0
 
 
 def register_fly(subparsers) -> None:
@@ -279,18 +335,24 @@ def register_fly(subparsers) -> None:
     f = subparsers.add_parser("fly", help="fly a policy: simulated plant or real Crazyflies, 50 Hz, virtual evader",
                               epilog=FLY_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     f.add_argument("--backend", choices=["sim", "crazyflie"], default="sim")
-    f.add_argument("--policy", required=True, metavar="POLICY",
+    f.add_argument("--policy", metavar="POLICY",
                    help="a shipped policy's name (dualcl, dualcl-lid, ...), a kept baseline's name, an exported "
                         "policy.onnx (dualcl export) or a training run folder / checkpoint")
     f.add_argument("--scenario", default="empty", help="scenario name or YAML file (default empty)")
     f.add_argument("--catch-radius", type=float, help="d_c [m] (default: the policy's training task, else 0.12)")
     f.add_argument("--evader-speed", type=float, help="v_e [m/s] (default: the policy's training task, else 2.4)")
     f.add_argument("--seed", type=int, default=0, help="draws the task (spawns) and the policy's action noise")
-    f.add_argument("--deterministic", action="store_true", help="fly the policy's mean action (default: sampled)")
+    f.add_argument("--sample", action="store_true", help="sample the policy's actions (mean + its action noise, "
+                   "as in training); default: the mean action")
+    f.add_argument("--deterministic", action="store_true", help="the mean action: the default now, accepted for "
+                   "older command lines (no effect)")
     f.add_argument("--profile", choices=PROFILE_NAMES, help="world profile (default: the one the policy was trained in)")
     f.add_argument("--allow-profile-mismatch", action="store_true")
-    f.add_argument("--log", required=True, metavar="FILE", help="flight log (JSON lines, one per cycle)")
-    f.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (default 50)")
+    f.add_argument("--log", metavar="FILE", help="flight log (JSON lines, one per cycle); required")
+    f.add_argument("--force", action="store_true", help="overwrite an existing --log file")
+    f.add_argument("--kill", action="store_true", help="send the emergency stop (motors off at once) to every "
+                   "--uris drone and exit; nothing else (no --policy, no --log)")
+    f.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (default 50; 10-100)")
     f.add_argument("--duration", type=float, metavar="S", help="flight time (default one training episode, T dt)")
     f.add_argument("--stop-on-capture", action="store_true", help="end the flight at the first capture")
     f.add_argument("--dry-run", action="store_true", help="print the first setpoints, send nothing (poses from the simulator)")
@@ -301,7 +363,16 @@ def register_fly(subparsers) -> None:
     cf.add_argument("--mocap-host", metavar="HOST", help="the motion-capture server")
     cf.add_argument("--bodies", nargs="+", metavar="NAME", help="rigid-body names per drone (default cf1 cf2 ...)")
     cf.add_argument("--calibration", metavar="FILE", help="JSON {uri: hover command}: skip the hover calibration")
-    cf.add_argument("--min-vbat", type=float, default=3.3, help="land a drone below this pm.vbat for 1 s [V]")
+    cf.add_argument("--min-vbat", type=float, default=3.3, help="land a drone below this pm.vbat for 1 s [V] "
+                    "(3.0-4.0)")
+    cf.add_argument("--thrust-law", choices=["linear", "quadratic"], default="linear",
+                    help="command -> thrust of the firmware: linear (battery-compensated thrust, "
+                         "CONFIG_ENABLE_THRUST_BAT_COMPENSATED, the default build) or quadratic (Foerster's PWM "
+                         "law, firmware built without it)")
+    cf.add_argument("--link-timeout", type=float, default=0.25, help="a drone with no packet for this long has "
+                    "lost its link: the others land [s] (0.05-2)")
+    cf.add_argument("--gyro-timeout", type=float, default=0.1, help="oldest allowed gyro reading (--rates gyro): "
+                    "older lands every drone [s] (0.02-0.5)")
     s = f.add_argument_group("sim backend (radio and motion capture)")
     s.add_argument("--latency", type=float, default=0.0, help="radio latency [s]")
     s.add_argument("--jitter", type=float, default=0.0, help="extra radio delay, uniform in [0, jitter] [s]")
@@ -317,6 +388,10 @@ def register_fly(subparsers) -> None:
     g.add_argument("--alpha", type=float, default=0.7, help="alpha-beta velocity filter gain (beta: Benedict-Bordner)")
     g.add_argument("--rates", choices=["gyro", "poses"], default="gyro",
                    help="body rates from the gyro (log / simulated) or differentiated poses")
-    g.add_argument("--fence-margin", type=float, default=0.2, help="geofence beyond the arena [m]")
-    g.add_argument("--pose-timeout", type=float, default=0.1, help="watchdog: oldest allowed pose [s]")
+    g.add_argument("--fence-margin", type=float, default=0.2, help="geofence beyond the arena [m] (0-1)")
+    g.add_argument("--kill-margin", type=float, default=0.5, help="a drone this far past the geofence gets the "
+                   "emergency stop, the others land [m] (0.05-2)")
+    g.add_argument("--tumble-angle", type=float, default=60.0, help="a drone tilted beyond this gets the emergency "
+                   "stop, the others land [deg] (30-90)")
+    g.add_argument("--pose-timeout", type=float, default=0.1, help="watchdog: oldest allowed pose [s] (0.005-0.5)")
     f.set_defaults(fn=cmd_fly)

@@ -1,18 +1,22 @@
 """The ``crazyflie`` backend: a swarm of real Crazyflies through cflib, in rate mode.
 
-Units and signs (cflib 0.1.34, firmware with CRTP protocol >= 12). ``commander.send_setpoint(roll,
-pitch, yawrate, thrust)`` packs ``(roll, -pitch, yawrate, thrust)``; in rate mode
-(``flightmode.stabModeRoll/Pitch = 0``) the firmware's RPYT decoder puts those values into the
-rate setpoint unchanged, and its PID rate loop tracks roll against ``gyro.x``, pitch against
-``-gyro.y`` and yaw (integrated into the yaw setpoint, counter-clockwise positive) against
-``gyro.z``. Net effect: the three arguments are the body rates about the Crazyflie's x (front),
-y (left), z (up) axes in deg/s, the same right-handed body frame as dualcl's simulator, so
+Units and signs (cflib 0.1.34, firmware with CRTP protocol >= 12; the firmware lines are quoted in
+docs/deploy.md). ``commander.send_setpoint(roll, pitch, yawrate, thrust)`` packs ``(roll, -pitch,
+yawrate, thrust)``; in rate mode (``flightmode.stabModeRoll/Pitch/Yaw = 0``) the firmware's RPYT
+decoder (``crtp_commander_rpyt.c``) puts roll and pitch into the rate setpoint unchanged and
+**negates yaw** (``setpoint->attitudeRate.yaw = -values->yaw; // legacy rate input is inverted``,
+since firmware 2018.10), and its PID rate loop tracks roll against ``gyro.x``, pitch against
+``-gyro.y`` and yaw against ``gyro.z``. In the Crazyflie's body frame, x (front), y (left), z (up),
+the same right-handed frame as dualcl's simulator:
 
     roll = degrees(w_x),  pitch = degrees(w_y)  (cflib negates it, the firmware's -gyro.y undoes it),
-    yawrate = degrees(w_z)
+    yawrate = -degrees(w_z)  (the decoder negates it back)
 
-(positive pitch = nose down, as a cflib user's "pitch forward"). Thrust: an integer 10001-60000
-from the policy's collective thrust through :class:`ThrustMap`.
+(positive pitch = nose down, as a cflib user's "pitch forward"; positive yawrate = clockwise seen
+from above). Thrust: an integer 10001-60000 from the policy's collective thrust through
+:class:`ThrustMap`: linear through the calibrated hover command (firmware built with
+``CONFIG_ENABLE_THRUST_BAT_COMPENSATED``, the default: the command is a force), or Foerster's PWM
+quadratic (``--thrust-law quadratic``, firmware built without it).
 
 Sequence per drone, before anything is streamed: connect, check the protocol version, set and
 confirm (the firmware's echo of each write) ``stabilizer.estimator = 2`` (Kalman),
@@ -24,7 +28,17 @@ and wait for ``supervisor.is_armed``; unlock the RPYT thrust lock with one zero 
 still on the floor and hand priority back (``send_notify_setpoint_stop``); take off with the
 high-level commander and ``go_to`` the spawn; hover and calibrate (below); only then stream.
 Landing: ``send_notify_setpoint_stop`` (the high-level commander takes over again), ``land``, then
-``stop`` and disarm.
+``stop`` and disarm; a drone still above ``landed_height`` when its landing should be over gets
+the emergency stop (``supervisor.send_emergency_stop``, which :meth:`CrazyflieSwarm.emergency_stop`
+and :func:`kill_swarm`, ``dualcl fly --kill``, also send). Last, the ``flightmode`` parameters
+(rate mode) are set back to the values each drone had before the flight.
+
+Links: every packet a drone sends stamps its link (``cf.packet_received``), the gyro log stamps
+its readings, and cflib's ``cf.connection_lost`` callback marks the link lost; :meth:`check`
+reports a lost link (callback, or no packet for ``link_timeout`` s) or a gyro reading older than
+``gyro_timeout`` s, and the runner lands every drone it can still reach (a lost drone is reported:
+nothing reaches it; the firmware's own watchdog levels it 0.5 s after its last setpoint and stops
+its motors after 2 s, per the firmware's supervisor, not verified here on hardware).
 """
 from __future__ import annotations
 
@@ -36,32 +50,49 @@ import numpy as np
 THRUST_MIN, THRUST_MAX = 10001, 60000
 # Per-rotor thrust [N] against the command (PWM 0-65535) of a Crazyflie 2.0, Foerster (2015), "System
 # identification of the Crazyflie 2.0 nano quadrocopter", ETH Zurich: only its shape is used, the
-# scale comes from each drone's hover calibration.
+# scale comes from each drone's hover calibration. Right for firmware built WITHOUT battery
+# compensation only (the command is then the motors' PWM duty cycle).
 FOERSTER = (2.130295e-11, 1.032633e-6, 5.484560e-4)
+#: "linear": firmware with CONFIG_ENABLE_THRUST_BAT_COMPENSATED (motors.c: the command is a force,
+#: ``thrust = cmd / 65535 * THRUST_MAX``, the PWM follows the battery voltage); "quadratic": without it.
+THRUST_LAWS = ("linear", "quadratic")
 
 REQUIRED_PARAMS = (("stabilizer.estimator", 2), ("stabilizer.controller", 1), ("commander.enHighLevel", 1),
                    ("flightmode.althold", 0), ("flightmode.poshold", 0), ("flightmode.posSet", 0),
                    ("flightmode.stabModeRoll", 0), ("flightmode.stabModePitch", 0), ("flightmode.stabModeYaw", 0))
-MIN_PROTOCOL = 12  # the supervisor (arming) port
+MIN_PROTOCOL = 12  # the supervisor (arming, emergency stop) port
+#: the parameters set back after the flight to what the drone had before (rate mode off again for a
+#: later manual flight); the firmware's defaults when a value could not be read
+RESTORE_PARAMS = {"flightmode.althold": 0, "flightmode.poshold": 0, "flightmode.posSet": 0,
+                  "flightmode.stabModeRoll": 1, "flightmode.stabModePitch": 1, "flightmode.stabModeYaw": 0}
 
 
 class ThrustMap:
     """Collective thrust [N] <-> Crazyflie thrust command, per drone.
 
-    The command sets the motors' PWM and a rotor's thrust grows with it as Foerster's quadratic
-    F(c) = a c^2 + b c + c0. Calibration gives the command ``hover_cmd`` that holds the real drone
-    in hover; the policy's thrust T is taken relative to the hover thrust of the body it was
-    trained on (``hover_thrust`` = m_sim g), so the real drone gets the same acceleration:
-    F(command) = (T / hover_thrust) F(hover_cmd). The inverse is the quadratic's positive root,
-    clipped to 10001-60000 and rounded."""
+    Calibration gives the command ``hover_cmd`` that holds the real drone in hover; the policy's
+    thrust T is taken relative to the hover thrust of the body it was trained on (``hover_thrust``
+    = m_sim g), so the real drone gets the same acceleration: F(command) = (T / hover_thrust)
+    F(hover_cmd), with F the firmware's command -> thrust law:
 
-    def __init__(self, hover_cmd: float, hover_thrust: float, shape=FOERSTER):
-        if not THRUST_MIN < hover_cmd < THRUST_MAX:
+    * ``law="linear"`` (default): F(c) = c / 65535 THRUST_MAX, what firmware with battery-compensated
+      thrust does (``CONFIG_ENABLE_THRUST_BAT_COMPENSATED``, on by default for the Crazyflie 2.x
+      in the releases this project accepts), so command = hover_cmd T / hover_thrust;
+    * ``law="quadratic"``: Foerster's PWM quadratic F(c) = a c^2 + b c + c0, for firmware built
+      without that compensation (the command is then the PWM duty cycle).
+
+    The inverse is rounded and clipped to 10001-60000."""
+
+    def __init__(self, hover_cmd: float, hover_thrust: float, law: str = "linear", shape=FOERSTER):
+        if law not in THRUST_LAWS:
+            raise ValueError(f"thrust law must be one of {', '.join(THRUST_LAWS)}, got {law!r}")
+        if not (math.isfinite(hover_cmd) and THRUST_MIN < hover_cmd < THRUST_MAX):
             raise ValueError(f"hover command {hover_cmd} is outside {THRUST_MIN}-{THRUST_MAX}")
-        if not hover_thrust > 0:
+        if not (math.isfinite(hover_thrust) and hover_thrust > 0):
             raise ValueError(f"hover thrust must be > 0 N, got {hover_thrust}")
+        self.law = law
         self.hover_cmd, self.hover_thrust = float(hover_cmd), float(hover_thrust)
-        self.a, self.b, self.c = shape
+        self.a, self.b, self.c = (0.0, 1.0, 0.0) if law == "linear" else shape
         self.f_hover = self._f(self.hover_cmd)
 
     def _f(self, cmd):
@@ -73,15 +104,21 @@ class ThrustMap:
 
     def to_command(self, thrust) -> np.ndarray:
         target = np.asarray(thrust, dtype=np.float64) / self.hover_thrust * self.f_hover
-        disc = np.maximum(self.b * self.b - 4 * self.a * (self.c - target), 0.0)
-        cmd = (-self.b + np.sqrt(disc)) / (2 * self.a)
+        if self.a == 0.0:  # linear
+            cmd = (target - self.c) / self.b
+        else:
+            disc = np.maximum(self.b * self.b - 4 * self.a * (self.c - target), 0.0)
+            cmd = (-self.b + np.sqrt(disc)) / (2 * self.a)
+        cmd = np.nan_to_num(cmd, nan=THRUST_MIN, posinf=THRUST_MAX, neginf=THRUST_MIN)
         return np.clip(np.rint(cmd), THRUST_MIN, THRUST_MAX).astype(np.int64)
 
 
 def to_cflib(setpoint, thrust_map: ThrustMap) -> tuple[float, float, float, int]:
-    """One drone's setpoint (w_x, w_y, w_z rad/s, thrust N) -> send_setpoint's arguments."""
+    """One drone's setpoint (w_x, w_y, w_z rad/s, thrust N) -> send_setpoint's arguments: roll and
+    pitch as they are (cflib negates pitch, the firmware's pitch rate loop on -gyro.y undoes it),
+    yaw **negated** (the firmware's RPYT decoder negates it back: "legacy rate input is inverted")."""
     wx, wy, wz, thrust = (float(v) for v in setpoint)
-    return math.degrees(wx), math.degrees(wy), math.degrees(wz), int(thrust_map.to_command(thrust))
+    return math.degrees(wx), math.degrees(wy), -math.degrees(wz), int(thrust_map.to_command(thrust))
 
 
 class CflibApi:
@@ -99,10 +136,13 @@ class CflibApi:
         self._Crazyflie, self._Sync, self.LogConfig = Crazyflie, SyncCrazyflie, LogConfig
         self.cache, self.links = cache, []
 
-    def connect(self, uri: str):
+    def connect(self, uri: str, params: bool = True):
+        """The ``Crazyflie`` of an opened link; ``params=False`` does not wait for the parameter
+        values (the kill needs only the link)."""
         scf = self._Sync(uri, cf=self._Crazyflie(rw_cache=self.cache))
         scf.open_link()
-        scf.wait_for_params()
+        if params:
+            scf.wait_for_params()
         self.links.append(scf)
         return scf.cf
 
@@ -122,13 +162,23 @@ class CrazyflieSwarm:
     def __init__(self, uris, clock, hover_thrust: float, api=None, calibration: dict | None = None,
                  confirm_timeout: float = 5.0, takeoff_duration: float = 2.5, goto_duration: float = 3.0,
                  calibrate_s: float = 2.0, land_speed: float = 0.25, min_height: float = 0.3,
-                 pose_timeout: float = 0.1, estimator_settle: float = 2.0, extpose_period: float = 0.02):
+                 pose_timeout: float = 0.1, estimator_settle: float = 2.0, extpose_period: float = 0.02,
+                 thrust_law: str = "linear", link_timeout: float = 0.25, gyro_timeout: float = 0.1,
+                 landed_height: float = 0.15, check_gyro: bool = True):
+        from dualcl.deploy.safety import check_bound
         if not uris:
             raise ValueError("--backend crazyflie needs --uris (one radio URI per drone)")
+        if thrust_law not in THRUST_LAWS:
+            raise ValueError(f"--thrust-law {thrust_law}: one of {', '.join(THRUST_LAWS)}")
         self.uris, self.clock = list(uris), clock
         self.num_drones = len(self.uris)
         self.api = api
         self.hover_thrust = hover_thrust
+        self.thrust_law = thrust_law
+        self.link_timeout = check_bound("link_timeout", link_timeout)
+        self.gyro_timeout = check_bound("gyro_timeout", gyro_timeout)
+        self.check_gyro = check_gyro  # the loop uses the gyro (--rates gyro): its age matters
+        self.landed_height = landed_height
         self.calibration = dict(calibration or {})
         self.confirm_timeout, self.takeoff_duration, self.goto_duration = confirm_timeout, takeoff_duration, goto_duration
         self.calibrate_s, self.land_speed, self.min_height = calibrate_s, land_speed, min_height
@@ -147,6 +197,13 @@ class CrazyflieSwarm:
         self.maps: list[ThrustMap | None] = [None] * n
         self.vbat = [None] * n
         self.gyro_deg = [None] * n
+        self.gyro_stamp = np.full(n, -np.inf)  # clock time of each drone's newest gyro reading
+        self.packet_stamp = np.full(n, -np.inf)  # ... of its newest packet of any kind
+        self.lost = np.zeros(n, bool)  # link lost (cflib's connection_lost, or no packet for link_timeout)
+        self.lost_reason = [""] * n
+        self.killed = np.zeros(n, bool)  # emergency stop sent
+        self.saved_params: list[dict] = [{} for _ in range(n)]  # RESTORE_PARAMS as read before the flight
+        self.abort_check = None  # callable, raises to abort a wait (the runner's signal check)
         self._thrust_samples: list[list] = [[] for _ in range(n)]
         self._sampling = False
         self._lock = threading.Lock()
@@ -158,20 +215,77 @@ class CrazyflieSwarm:
     def _event(self, text: str) -> None:
         self.events.append((self.clock.now(), text))
 
-    def _wait(self, seconds: float, check=None) -> None:
+    def _abort(self) -> None:
+        if self.abort_check is not None:
+            self.abort_check()
+
+    def _wait(self, seconds: float, check=None, until=None) -> None:
         end = self.clock.now() + seconds
         while self.clock.now() < end:
+            self._abort()
             if check is not None:
                 check()
+            if until is not None and until():
+                return
             self.clock.sleep_until(min(end, self.clock.now() + 0.02))
 
     def _check_poses(self) -> None:
-        from dualcl.deploy.safety import LandAll
-        frame = self.source.read(self.clock.now())
-        age = self.clock.now() - frame.stamp
-        if np.max(age) > self.pose_timeout:
-            raise LandAll(f"watchdog: drone {int(np.argmax(age))}: pose is {np.max(age) * 1e3:.0f} ms old "
-                          f"during take-off (limit {self.pose_timeout * 1e3:.0f} ms)")
+        from dualcl.deploy.safety import LandAll, Watchdog
+        now = self.clock.now()
+        bad = Watchdog(self.pose_timeout).violation(now, self.source.read(now).stamp)
+        if bad:
+            raise LandAll(f"{bad} during take-off")
+        bad = self.check(now, gyro=False)  # the gyro log may not have started everywhere yet
+        if bad:
+            raise LandAll(f"{bad} during take-off")
+
+    # ------------------------------------------------------------------ links
+    def _on_packet(self, i: int) -> None:
+        self.packet_stamp[i] = self.clock.now()
+
+    def _on_link_lost(self, i: int, uri, message) -> None:
+        self.lost[i] = True
+        self.lost_reason[i] = f"radio link lost (cflib: {message})"
+
+    def check(self, now: float, gyro: bool | None = None) -> str | None:
+        """The first link failure, None if none: a lost link (cflib's ``connection_lost``, or no
+        packet from a connected drone for ``link_timeout`` s) or, once streaming, a gyro reading
+        older than ``gyro_timeout`` s (or NaN). A lost link marks the drone lost: :meth:`land`
+        then reports it instead of commanding it."""
+        self._mark_lost(now)
+        for i, cf in enumerate(self.cfs):
+            if cf is not None and not self.killed[i] and self.lost[i]:
+                return f"link: drone {i} ({self.uris[i]}): {self.lost_reason[i]}"
+        if gyro is False or not (self.check_gyro if gyro is None else gyro):
+            return None
+        for i, cf in enumerate(self.cfs):
+            if cf is None or not self.ready[i] or self.landing[i] or self.killed[i]:
+                continue
+            age = now - self.gyro_stamp[i]
+            g = self.gyro_deg[i]
+            if g is not None and not all(math.isfinite(v) for v in g):
+                return f"gyro: drone {i} ({self.uris[i]}): its gyro reading is not finite ({list(g)})"
+            if not age <= self.gyro_timeout:
+                what = "no gyro reading yet" if g is None else f"gyro reading is {age * 1e3:.0f} ms old"
+                silent = now - self.packet_stamp[i]
+                link = (f"; no packet of any kind for {silent * 1e3:.0f} ms either (the link?)"
+                        if silent > self.gyro_timeout else "")
+                return f"gyro: drone {i} ({self.uris[i]}): {what} (limit {self.gyro_timeout * 1e3:.0f} ms){link}"
+        return None
+
+    def _mark_lost(self, now: float) -> list[int]:
+        """Mark every connected drone silent for ``link_timeout`` s lost; the newly lost ones."""
+        new = []
+        for i, cf in enumerate(self.cfs):
+            if cf is None or self.killed[i] or self.lost[i] or not self.confirmed[i]:
+                continue
+            age = now - self.packet_stamp[i]
+            if age > self.link_timeout:  # also true when nothing ever came (-inf stamp)
+                self.lost[i] = True
+                self.lost_reason[i] = (f"no packet from it for {age * 1e3:.0f} ms (limit "
+                                       f"{self.link_timeout * 1e3:.0f} ms): radio link lost")
+                new.append(i)
+        return new
 
     def _confirm_param(self, i: int, name: str, value: int) -> None:
         cf = self.cfs[i]
@@ -188,9 +302,12 @@ class CrazyflieSwarm:
         cf.param.add_update_callback(group=group, name=short, cb=echo)
         cf.param.set_value(name, value)
         end = self.clock.now() + self.confirm_timeout
-        while not got.is_set() and self.clock.now() < end:
-            self.clock.sleep_until(self.clock.now() + 0.01)
-        cf.param.remove_update_callback(group=group, name=short, cb=echo)
+        try:
+            while not got.is_set() and self.clock.now() < end:
+                self._abort()
+                self.clock.sleep_until(self.clock.now() + 0.01)
+        finally:
+            cf.param.remove_update_callback(group=group, name=short, cb=echo)
         if not got.is_set():
             raise RuntimeError(f"drone {i} ({self.uris[i]}): parameter {name} = {value} was not confirmed "
                                f"within {self.confirm_timeout} s")
@@ -215,6 +332,7 @@ class CrazyflieSwarm:
 
     def _on_gyro(self, i, data) -> None:
         self.gyro_deg[i] = (float(data["gyro.x"]), float(data["gyro.y"]), float(data["gyro.z"]))
+        self.gyro_stamp[i] = self.clock.now()
         if self._sampling and not self.ready[i]:
             self._thrust_samples[i].append(float(data["controller.actuatorThrust"]))
 
@@ -239,12 +357,23 @@ class CrazyflieSwarm:
             raise ValueError(f"{self.num_drones} URIs for a task of {spawn.shape[0]} drones")
         self.source = source
         for i, uri in enumerate(self.uris):
+            self._abort()
             cf = self.cfs[i] = self.api.connect(uri)
+            # every packet from the drone stamps its link; cflib calls connection_lost(uri, message)
+            # on an unintended disconnect (cflib.crazyflie.Crazyflie, 0.1.x)
+            cf.packet_received.add_callback(lambda pk, i=i: self._on_packet(i))
+            cf.connection_lost.add_callback(lambda uri, msg, i=i: self._on_link_lost(i, uri, msg))
+            self.packet_stamp[i] = self.clock.now()  # the link was just opened
             version = cf.platform.get_protocol_version()
             if version < MIN_PROTOCOL:
                 raise RuntimeError(f"drone {i} ({uri}): CRTP protocol {version} < {MIN_PROTOCOL}: update the "
                                    "firmware (arming through the supervisor and the rate-mode conventions "
                                    "here need it)")
+            for name in RESTORE_PARAMS:  # what to set back after the flight (cflib's cached value)
+                try:
+                    self.saved_params[i][name] = int(float(cf.param.get_value(name)))
+                except Exception:  # noqa: BLE001 -- unknown: the firmware's default is restored
+                    self.saved_params[i][name] = RESTORE_PARAMS[name]
             for name, value in REQUIRED_PARAMS:
                 self._confirm_param(i, name, value)
             self.confirmed[i] = True
@@ -259,6 +388,7 @@ class CrazyflieSwarm:
             cf.supervisor.send_arming_request(True)
         end = self.clock.now() + self.confirm_timeout
         while not self.armed.all() and self.clock.now() < end:
+            self._abort()
             for i, cf in enumerate(self.cfs):
                 self.armed[i] = self.armed[i] or bool(cf.supervisor.is_armed)
             if not self.armed.all():
@@ -301,14 +431,14 @@ class CrazyflieSwarm:
             if not 15000 <= cmd <= 58000:
                 raise RuntimeError(f"drone {i} ({uri}): hover command {cmd:.0f} is implausible (expected "
                                    "15000-58000): check the propellers, battery and mass")
-            self.maps[i] = ThrustMap(cmd, self.hover_thrust)
-            self._event(f"drone {i} ({uri}): hover command {cmd:.0f}")
+            self.maps[i] = ThrustMap(cmd, self.hover_thrust, law=self.thrust_law)
+            self._event(f"drone {i} ({uri}): hover command {cmd:.0f} ({self.thrust_law} thrust law)")
 
     def send(self, setpoints, active, now):
         """Stream one setpoint to every active, ready, not-landing drone; returns the commands."""
         out = [None] * self.num_drones
         for i in np.flatnonzero(active):
-            if self.landing[i]:
+            if self.landing[i] or self.killed[i] or self.lost[i]:
                 continue
             if not (self.ready[i] and self.confirmed[i] and self.armed[i]):
                 raise RuntimeError(f"drone {i}: refusing to stream before its parameters and arming are confirmed")
@@ -325,8 +455,12 @@ class CrazyflieSwarm:
             if cf is None or self.landing[i]:
                 continue
             self.landing[i] = True
-            if not self.armed[i]:
-                continue  # never took off
+            if not self.armed[i] or self.killed[i]:
+                continue  # never took off, or its motors are off already
+            if self.lost[i]:  # nothing reaches it: say so (the firmware's watchdog is all it has)
+                self._event(f"drone {i} ({self.uris[i]}): NOT landed, {self.lost_reason[i]}; without setpoints "
+                            "its firmware levels it after 0.5 s and stops its motors after 2 s")
+                continue
             z = float(frame.pos[i, 2]) if frame is not None and np.isfinite(frame.pos[i, 2]) else 1.0
             duration = max(1.5, z / self.land_speed)
             cf.commander.send_notify_setpoint_stop()
@@ -334,14 +468,52 @@ class CrazyflieSwarm:
             self.land_until[i] = now + duration
             self._event(f"drone {i}: landing ({reason})")
 
+    def emergency_stop(self, which, reason: str = "") -> None:
+        """Motors off at once (``supervisor.send_emergency_stop``: "the Crazyflie will immediately stop
+        all motors", cflib; whether the supervisor then locks until a reboot is not verified here),
+        then a stop setpoint as a second way (protocol-independent); for
+        every drone in ``which`` with a link. Idempotent; safe from another thread (cflib sends
+        under its own lock)."""
+        for i in which:
+            cf = self.cfs[i]
+            if cf is None or self.lost[i]:
+                continue
+            try:
+                cf.supervisor.send_emergency_stop()
+                cf.commander.send_stop_setpoint()
+            except Exception as e:  # noqa: BLE001 -- the others must still get theirs
+                self._event(f"drone {i}: emergency stop failed to send: {type(e).__name__}: {e}")
+                continue
+            if not self.killed[i]:
+                self.killed[i] = True
+                self._event(f"drone {i}: EMERGENCY STOP ({reason})")
+
     def wait_landed(self, timeout: float = 10.0) -> bool:
+        """Wait out the landings (returns early when every drone is down or stopped), then stop and
+        disarm. False when a landing failed: a drone the runner could reach that is still higher
+        than ``landed_height`` (motion capture) at the end, or a pose that cannot tell."""
         now = self.clock.now()
-        self._wait(min(timeout, max(0.0, float(self.land_until.max()) - now) + 0.5))
+        busy = lambda: self.landing & ~self.killed & ~self.lost & self.armed  # noqa: E731
+        self._wait(min(timeout, max(0.0, float(self.land_until.max()) - now) + 0.5),
+                   until=lambda: not busy().any())
+        for i in self._mark_lost(self.clock.now()):  # lost while landing: say so, it is no failed landing
+            if self.landing[i] and self.armed[i]:
+                self._event(f"drone {i} ({self.uris[i]}): {self.lost_reason[i]}; its landing cannot be confirmed "
+                            "(the firmware's watchdog stops its motors 2 s after its last setpoint)")
+        frame = self.source.read(self.clock.now()) if self.source is not None else None
+        self.failed_landings = []
+        for i in np.flatnonzero(busy()):
+            z = float(frame.pos[i, 2]) if frame is not None else math.nan
+            if not z <= self.landed_height:
+                self.failed_landings.append(int(i))
+                self._event(f"drone {i}: landing failed: z = {z:.2f} m > {self.landed_height} m after "
+                            f"{self.clock.now() - now:.1f} s")
         for i, cf in enumerate(self.cfs):
-            if cf is not None and self.armed[i] and self.landing[i]:
-                cf.high_level_commander.stop()
+            if cf is not None and self.armed[i] and self.landing[i] and not self.lost[i]:
+                if i not in self.failed_landings:
+                    cf.high_level_commander.stop()
                 cf.supervisor.send_arming_request(False)
-        return True
+        return not self.failed_landings
 
     def landed(self) -> np.ndarray:
         return self.landing & (self.land_until <= self.clock.now())
@@ -355,15 +527,67 @@ class CrazyflieSwarm:
             return None
         return np.radians(np.array(self.gyro_deg, dtype=np.float64))
 
+    def restore_params(self) -> None:
+        """Set ``RESTORE_PARAMS`` back to what each reachable drone had before the flight (rate
+        mode off); a write that is not echoed is reported, the others go on."""
+        for i, cf in enumerate(self.cfs):
+            if cf is None or not self.confirmed[i] or self.lost[i]:
+                continue
+            failed = []
+            for name, value in self.saved_params[i].items():
+                try:
+                    self._confirm_param(i, name, value)
+                except Exception:  # noqa: BLE001 -- a later flight's client shows what it has
+                    failed.append(name)
+            self._event(f"drone {i}: flight-mode parameters restored" + (f" except {', '.join(failed)}"
+                                                                          if failed else ""))
+
     def close(self) -> None:
         for lc in self.log_configs:
             try:
                 lc.stop()
             except Exception:  # noqa: BLE001
                 pass
-        if self.api is not None:
-            self.api.close()
+        saved, self.abort_check = self.abort_check, None  # nothing aborts the restore
+        try:
+            self.restore_params()
+        finally:
+            self.abort_check = saved
+            if self.api is not None:
+                self.api.close()
 
     def describe(self) -> dict:
-        return {"backend": "crazyflie", "uris": self.uris, "hover_commands": [None if m is None else m.hover_cmd
-                                                                               for m in self.maps]}
+        return {"backend": "crazyflie", "uris": self.uris, "thrust_law": self.thrust_law,
+                "link_timeout": self.link_timeout, "gyro_timeout": self.gyro_timeout,
+                "hover_commands": [None if m is None else m.hover_cmd for m in self.maps]}
+
+
+def kill_swarm(uris, api=None, printer=print, repeats: int = 3) -> int:
+    """``dualcl fly --kill``: open a link to every drone in ``uris`` (no parameter download: only the
+    link) and send each ``supervisor.send_emergency_stop()`` and a stop setpoint, ``repeats`` times
+    round the swarm; a drone that cannot be reached is reported and the others still get theirs.
+    Returns the number of drones that could not be reached. The radio is one process's at a time:
+    while a ``dualcl fly`` runs, its second Ctrl-C (or any second signal) is the kill."""
+    if not uris:
+        raise ValueError("--kill needs --uris (the drones to stop)")
+    if api is None:
+        api = CflibApi()
+    cfs = {}
+    for uri in uris:
+        try:
+            cfs[uri] = api.connect(uri, params=False)
+        except Exception as e:  # noqa: BLE001 -- stop the others
+            printer(f"kill: {uri}: cannot connect: {type(e).__name__}: {e}")
+    try:
+        for _ in range(repeats):
+            for uri, cf in cfs.items():
+                try:
+                    cf.supervisor.send_emergency_stop()
+                    cf.commander.send_stop_setpoint()
+                except Exception as e:  # noqa: BLE001
+                    printer(f"kill: {uri}: send failed: {type(e).__name__}: {e}")
+    finally:
+        api.close()
+    for uri in cfs:
+        printer(f"kill: {uri}: emergency stop sent")
+    return len(uris) - len(cfs)

@@ -12,7 +12,12 @@
   actor.safetensors   the actor's tensors only (MLP weights, log_std, action_bias, the observation
                       normaliser's mean / var / count in float64): ``Actor.state_dict()``.
   policy.json         the metadata below; the same JSON is in the ONNX file's metadata_props
-                      (key ``dualcl.policy``; a few fields also as flat keys).
+                      (key ``dualcl.policy``; a few fields also as flat keys). ``onnx.sha256``
+                      is the digest of policy.onnx as ``weights.sha256`` is actor.safetensors':
+                      the SHA-256 of the model serialized without its metadata_props (a file
+                      cannot hold its own digest; :func:`graph_sha256`), and the metadata_props
+                      must equal policy.json, so together they cover every byte. ``dualcl fly``
+                      checks both before take-off (:func:`check_onnx_export`).
 
 Metadata: the observation layout (``OBS_LAYOUT`` slices) and its SHA-256 (:func:`layout_sha256`),
 dt, the world profile the run was trained in, the action mapping (rates a * pi rad/s, thrust
@@ -134,7 +139,10 @@ def build_metadata(actor, meta: dict, run_dir, checkpoint_sha256: str) -> dict:
                  "exporter": "torch.onnx.export(dynamo=False) (TorchScript-based)",
                  "torch": torch.__version__},
         "weights": {"file": WEIGHTS_NAME, "keys": sorted(actor.state_dict())},
-        "network": {"hidden": list(ppo.actor_hidden), "layernorm": bool(ppo.layernorm), "activation": "elu",
+        "network": {"model": ppo.model, **({"hidden": list(ppo.actor_hidden), "layernorm": bool(ppo.layernorm),
+                                            "activation": "elu"} if ppo.model == "mlp" else
+                                           {"hidden": [], "layernorm": True, "activation": "gelu",
+                                            "encoder": "EntityAttentionEncoder (dualcl.policies.networks)"}),
                     "obs_norm": actor.obs_norm is not None,
                     "obs_norm_clip": None if actor.obs_norm is None else float(actor.obs_norm.clip),
                     "obs_norm_eps": None if actor.obs_norm is None else float(actor.obs_norm.eps)},
@@ -235,13 +243,15 @@ def export_run(run, out, force: bool = False) -> dict:
     obs_dim = md["observation"]["obs_dim"]
 
     model = onnx.load_from_string(_onnx_bytes(graph, obs_dim))
+    model.producer_name, model.doc_string = "dualcl", "dualcl actor: obs [batch, 70] -> action mean [batch, 4]"
+    # the digest of everything but the metadata (which then carries it; see graph_sha256)
+    md["onnx"]["sha256"], md["onnx"]["sha256_of"] = graph_sha256(model), GRAPH_DIGEST_OF
     md_text = json.dumps(md, sort_keys=False)
     props = {META_KEY: md_text, "dualcl.layout_sha256": md["observation"]["sha256"],
              "dualcl.profile": md["world"]["profile"], "dualcl.dt": repr(md["dt"]),
              "dualcl.clip_actions": str(md["action"]["clip"]).lower(),
              "dualcl.log_std": json.dumps(md["noise"]["log_std"])}
     onnx.helper.set_model_props(model, props)
-    model.producer_name, model.doc_string = "dualcl", "dualcl actor: obs [batch, 70] -> action mean [batch, 4]"
     onnx.checker.check_model(model)
     for t in model.graph.initializer:
         if t.data_location == onnx.TensorProto.EXTERNAL:
@@ -264,6 +274,102 @@ def export_run(run, out, force: bool = False) -> dict:
     return {**md, "export_check_max_abs_diff": diff}
 
 
+#: what policy.json's ``onnx.sha256`` is the SHA-256 of
+GRAPH_DIGEST_OF = ("the ONNX model serialized without its metadata_props (graph, weights, opsets, producer); "
+                   "the metadata_props must equal policy.json")
+
+
+def graph_sha256(model) -> str:
+    """SHA-256 of an ONNX ``ModelProto`` serialized without its ``metadata_props``. A file cannot
+    hold its own digest, and the metadata (the same JSON as policy.json) carries this one; so the
+    digest covers every other byte (graph, weights, opsets, producer) and the metadata is checked
+    by equality with policy.json (:func:`check_onnx_export`): together every byte of the file."""
+    import onnx
+    bare = onnx.ModelProto()
+    bare.CopyFrom(model)
+    del bare.metadata_props[:]
+    return hashlib.sha256(bare.SerializeToString()).hexdigest()
+
+
+def check_onnx_export(onnx_path, deterministic: bool = True, seed: int = 0, flag: str = "--policy") -> "OnnxPolicy":
+    """The :class:`OnnxPolicy` of an exported ``policy.onnx`` once it is known to be the file that
+    was exported and to map [batch, 70] to [batch, 4]; ValueError, one line naming the file, for
+    an empty file, a missing or digest-less policy.json beside it, a file that is no ONNX model, a
+    :func:`graph_sha256` that differs from policy.json's ``onnx.sha256`` or embedded metadata that
+    differs from policy.json (bytes changed after export), a file onnxruntime cannot load, or an
+    input / output width other than the observation's / 4."""
+    import onnx
+
+    from dualcl.env.pursuit import OBS_DIM
+    p = Path(onnx_path)
+    head = f"{flag} {onnx_path}"
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise ValueError(f"{head}: cannot read it: {e.strerror or e}") from None
+    if not data:
+        raise ValueError(f"{head}: the file is empty (0 bytes): re-export it (dualcl export RUN --out DIR)")
+    meta_file = p.parent / META_NAME
+    try:
+        md = json.loads(meta_file.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{head}: no {META_NAME} beside it, so its SHA-256 cannot be checked (dualcl export writes "
+                         "both; keep them together)") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{head}: {meta_file} is not readable JSON ({e})") from None
+    want = (md.get("onnx") or {}).get("sha256") if isinstance(md, dict) else None
+    if not want:
+        raise ValueError(f"{head}: {meta_file} records no onnx.sha256 (an export of an older version): re-export it")
+    try:
+        model = onnx.load_from_string(data)
+    except Exception as e:  # noqa: BLE001 -- protobuf's DecodeError and the like, as one line
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise ValueError(f"{head}: not a loadable ONNX model ({type(e).__name__}: {first})") from None
+    got = graph_sha256(model)
+    if got != want:
+        raise ValueError(f"{head}: SHA-256 {got[:16]}... is not the {want[:16]}... that {META_NAME} records "
+                         f"({len(data)} bytes): the file changed after export (corrupt or replaced); re-export it")
+    props = {p.key: p.value for p in model.metadata_props}
+    try:
+        inside = json.loads(props[META_KEY])
+    except (KeyError, json.JSONDecodeError):
+        inside = None
+    if inside != md:
+        raise ValueError(f"{head}: its embedded {META_KEY} metadata is not the {META_NAME} beside it (changed after "
+                         "export, or files of two exports mixed); re-export it")
+    try:
+        pol = OnnxPolicy(p, deterministic=deterministic, seed=seed)
+    except ImportError:
+        raise
+    except ValueError as e:  # no dualcl metadata
+        raise ValueError(f"{head}: {e}") from None
+    except Exception as e:  # noqa: BLE001 -- onnxruntime's and onnx's own errors, as one line
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise ValueError(f"{head}: not a loadable ONNX model ({type(e).__name__}: {first})") from None
+    inputs, outputs = pol.session.get_inputs(), pol.session.get_outputs()
+    names_in, names_out = [i.name for i in inputs], [o.name for o in outputs]
+    if INPUT_NAME not in names_in or OUTPUT_NAME not in names_out:
+        raise ValueError(f"{head}: inputs {names_in} / outputs {names_out}, expected {INPUT_NAME!r} / {OUTPUT_NAME!r}")
+    shape_in = next(i.shape for i in inputs if i.name == INPUT_NAME)
+    shape_out = next(o.shape for o in outputs if o.name == OUTPUT_NAME)
+    if len(shape_in) != 2 or shape_in[-1] != OBS_DIM:
+        raise ValueError(f"{head}: input {INPUT_NAME!r} has shape {shape_in}, expected [batch, {OBS_DIM}] (the "
+                         "observation of this version)")
+    if len(shape_out) != 2 or shape_out[-1] != 4:
+        raise ValueError(f"{head}: output {OUTPUT_NAME!r} has shape {shape_out}, expected [batch, 4] (roll, pitch, "
+                         "yaw rate, thrust)")
+    try:
+        probe = pol.mean(torch.zeros(1, 4, OBS_DIM))
+    except Exception as e:  # noqa: BLE001
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise ValueError(f"{head}: the graph fails on a zero observation ({type(e).__name__}: {first})") from None
+    if tuple(probe.shape) != (1, 4, 4) or not bool(torch.isfinite(probe).all()):
+        raise ValueError(f"{head}: on a zero observation of 4 drones it returns shape {tuple(probe.shape)}"
+                         f"{'' if bool(torch.isfinite(probe).all()) else ', not finite'}; expected (1, 4, 4), finite")
+    pol.sha256 = got
+    return pol
+
+
 # ---------------------------------------------------------------------- reading an export back
 
 def read_onnx_metadata(onnx_path) -> dict:
@@ -280,11 +386,12 @@ def load_exported_actor(folder):
     """The PyTorch ``Actor`` rebuilt from an export folder's actor.safetensors + policy.json."""
     from safetensors.torch import load_file
 
-    from dualcl.policies.networks import Actor
+    from dualcl.policies.networks import make_actor
     folder = Path(folder)
     md = json.loads((folder / META_NAME).read_text())
-    net = md["network"]
-    actor = Actor(md["observation"]["obs_dim"], 4, net["hidden"], net["layernorm"], 0.0, None, net["obs_norm"])
+    net = md["network"]  # "model": "mlp" (Actor; exports from before the key) or "release" (ReleaseActor)
+    actor = make_actor(net.get("model", "mlp"), md["observation"]["obs_dim"], 4, net["hidden"], net["layernorm"],
+                       0.0, None, net["obs_norm"])
     actor.load_state_dict(load_file(str(folder / WEIGHTS_NAME)))
     return actor.eval()
 

@@ -6,7 +6,9 @@ one ``{"cycle": {...}}`` line: time, pose (position, quaternion, stamps), estima
 body rates, rotor throttles), evader, observation [N][70], action [N][4], setpoint [N][4] (body
 rates rad/s, thrust N), the command the backend sent (Crazyflie: roll, pitch, yaw rate deg/s,
 thrust 10001-60000), which drones were streaming, the closest drone-evader distance. Events
-(``{"event": {...}}``: take-off, calibration, landing and why) go in between. Each line is
+(``{"event": {...}}``: take-off, calibration, landing and why, emergency stops, lost links,
+signals) go in between; the last is ``end`` (why the flight ended, the signals received, the
+drones whose motors were cut, the kept share of the ticks), also after a signal. Each line is
 written and flushed at once, so a killed process leaves every completed line; the reader skips
 a torn last line.
 """

@@ -1,5 +1,9 @@
 """The policy a flight runs: an exported ONNX file (onnxruntime) or a run folder / checkpoint
-(PyTorch), the mean or sampled actions from a seeded generator, with what it was trained in."""
+(PyTorch), the mean action by default (sampled from a seeded generator only when asked: the
+shipped policies' action noise, e.g. their large yaw-rate std, is exploration, not control), with
+what it was trained in. An ONNX file is checked before anything flies: its SHA-256 against the
+``onnx.sha256`` of the policy.json beside it, that onnxruntime loads it, and its input and output
+widths (:func:`dualcl.deploy.export.check_onnx_export`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -26,6 +30,27 @@ class FlightPolicy:
         with torch.no_grad():
             return self.act(obs)
 
+    def check_widths(self, num_drones: int) -> None:
+        """ValueError (one line naming the policy) unless its mean action of a zero observation of
+        ``num_drones`` drones is [1, N, 4] and finite: a policy of another observation or action
+        width is refused before take-off, not found after it. Uses the mean (no draw from the
+        sampling generator); a policy without one is left to the loop's own check."""
+        from dualcl.env.pursuit import OBS_DIM
+        mean = getattr(self.act, "mean", None) or getattr(getattr(self.act, "actor", None), "mean", None)
+        if mean is None:
+            return
+        try:
+            with torch.no_grad():
+                out = mean(torch.zeros(1, num_drones, OBS_DIM))
+        except Exception as e:  # noqa: BLE001 -- a width mismatch shows as a shape error
+            first = (str(e).strip().splitlines() or [""])[0][:200]
+            raise ValueError(f"--policy {self.source}: fails on a [1, {num_drones}, {OBS_DIM}] observation "
+                             f"({type(e).__name__}: {first})") from None
+        if tuple(out.shape) != (1, num_drones, 4) or not bool(torch.isfinite(out).all()):
+            raise ValueError(f"--policy {self.source}: maps a [1, {num_drones}, {OBS_DIM}] observation to "
+                             f"{list(out.shape)}{'' if bool(torch.isfinite(out).all()) else ' (not finite)'}, "
+                             f"expected [1, {num_drones}, 4]")
+
     def world(self):
         """The WorldConfig the policy was trained in (profile + recorded overrides)."""
         from dualcl.env.profiles import PROFILES, WorldConfig
@@ -38,7 +63,7 @@ class FlightPolicy:
                 "actions": "mean" if self.deterministic else "sampled", "seed": self.seed, **self.extra}
 
 
-def load_flight_policy(spec, deterministic: bool = False, seed: int = 0) -> FlightPolicy:
+def load_flight_policy(spec, deterministic: bool = True, seed: int = 0) -> FlightPolicy:
     """``spec``: a shipped policy's name (package data), a kept baseline's name, a ``.onnx`` file
     written by ``dualcl export`` or a training run folder / checkpoint. ValueError naming the spec when it is neither, or when an ONNX file's
     observation layout is not this version's."""
@@ -56,12 +81,12 @@ def load_flight_policy(spec, deterministic: bool = False, seed: int = 0) -> Flig
         raise ValueError(f"--policy {spec}: no such file or folder (nor a shipped name: {', '.join(SHIPPED_POLICIES)})")
     if p.suffix == ".onnx":
         try:
-            from dualcl.deploy.export import OnnxPolicy, layout_sha256
+            from dualcl.deploy.export import check_onnx_export, layout_sha256
         except ImportError as e:
             raise ValueError(f"--policy {spec}: an ONNX policy needs the deploy extra (pip install -e '.[deploy]'): "
                              f"{e}") from None
         try:
-            pol = OnnxPolicy(p, deterministic=deterministic, seed=seed)
+            pol = check_onnx_export(p, deterministic=deterministic, seed=seed)
         except ImportError as e:
             raise ValueError(f"--policy {spec}: onnxruntime is missing (pip install -e '.[deploy]'): {e}") from None
         md = pol.meta
@@ -71,7 +96,7 @@ def load_flight_policy(spec, deterministic: bool = False, seed: int = 0) -> Flig
         task = (md.get("source") or {}).get("task")
         return FlightPolicy(pol, "onnx", str(p), md["world"]["profile"], dict(md["world"].get("overrides") or {}),
                             float(md["dt"]), int(md.get("episode_length") or 800), task, deterministic, seed,
-                            {"layout_sha256": md["observation"]["sha256"]})
+                            {"layout_sha256": md["observation"]["sha256"], "onnx_sha256": pol.sha256})
     from dualcl.env.profiles import profile_of_meta
     from dualcl.train.checkpoint import load_policy
     try:

@@ -17,21 +17,35 @@ than :data:`MIN_KEPT_TICKS` of its ticks is invalid (:attr:`FlightResult.valid`;
 event records it): the policy then acted at a fraction of its rate, which is not the policy that
 was trained and evaluated. A virtual-time flight computes every tick, so it is always valid.
 
-Safety (dualcl.deploy.safety): a stale pose, a geofence violation, the policy raising (or
-returning non-finite actions) and Ctrl-C land every drone; a low battery lands that drone. The
-loop ends at ``duration`` s (default one training episode, T x dt_train), at capture with
-``stop_on_capture``, or when no drone is left flying; every drone still flying then lands.
+With ``kept_window`` (``dualcl fly`` sets :data:`KEPT_WINDOW_S`) a real-time loop that kept fewer
+than :data:`MIN_KEPT_TICKS` of the ticks of the last ``kept_window`` s lands every drone at once
+(a safety landing) instead of flying on at a fraction of its rate.
+
+Safety (dualcl.deploy.safety): a stale or NaN-stamped pose, a geofence violation, a lost radio
+link or stale gyro (the sink's ``check``), a non-finite observation, the policy raising (or
+returning non-finite actions) and SIGINT (Ctrl-C), SIGTERM, SIGHUP or SIGQUIT land every drone,
+with an ``end`` event in the log; a low battery lands that drone. The emergency stop (the sink's
+``emergency_stop``: motors off at once) goes to a drone more than the kill margin past the fence
+or tumbling (tilted beyond the tumble angle; the others land), to every drone on a second signal
+(from a thread, so a blocked main thread cannot hold it up), and to a drone whose landing failed
+(the sink's ``wait_landed`` returns False). The loop ends at ``duration`` s (default one training
+episode, T x dt_train), at capture with ``stop_on_capture``, or when no drone is left flying;
+every drone still flying then lands.
 """
 from __future__ import annotations
 
+import bisect
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from dualcl.deploy.estimate import AlphaBetaFilter, BodyRateFromPoses
-from dualcl.deploy.safety import BatteryMonitor, Geofence, LandAll, Watchdog
+from dualcl.deploy.safety import BatteryMonitor, EmergencyStop, Geofence, LandAll, TumbleGuard, Watchdog
 
 #: The share of its ticks a real-time flight must run to count as a flight of the policy (below
 #: it ``dualcl fly`` exits non-zero, "invalid"). Why 95 %: the policy was trained and evaluated
@@ -41,6 +55,24 @@ from dualcl.deploy.safety import BatteryMonitor, Geofence, LandAll, Watchdog
 #: rate with longer, irregular latencies -- the flight then says nothing about the policy (a busy
 #: machine once ran 5 control cycles and missed 1,470 ticks, 0.3 %, and the flight exited 0).
 MIN_KEPT_TICKS = 0.95
+#: The window [s] over which ``dualcl fly`` also asks a real-time loop for MIN_KEPT_TICKS of its
+#: ticks while it flies (at 50 Hz: at most 5 of the last 100 ticks missed): a loop that falls
+#: below lands at once (a 120 ms stall misses 6 ticks and lands the flight; 100 ms does not).
+KEPT_WINDOW_S = 2.0
+#: The signals that land a flight (those this platform has); a second one stops the motors.
+FLIGHT_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT") if hasattr(signal, n))
+
+
+class FlightSignal(BaseException):
+    """A landing signal seen by the loop (a BaseException, like KeyboardInterrupt: no ``except
+    Exception`` in the policy or the backends swallows it)."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.name = name
+
+    def reason(self) -> str:
+        return "Ctrl-C (SIGINT)" if self.name == "SIGINT" else f"signal {self.name}"
 
 
 class RealClock:
@@ -93,6 +125,8 @@ class FlightResult:
     cycle_ticks: list = field(default_factory=list)  # the tick it was scheduled for (t0 + k T)
     first_setpoints: list = field(default_factory=list)
     realtime: bool = False  # flown on the wall clock (only then can ticks be missed)
+    emergency: list = field(default_factory=list)  # (drones, reason) of every emergency stop sent
+    signals: list = field(default_factory=list)  # names of the signals received, in order
 
     @property
     def ok(self) -> bool:
@@ -129,7 +163,8 @@ class Runner:
                  log=None, geofence: Geofence | None = None, watchdog: Watchdog | None = None,
                  battery: BatteryMonitor | None = None, alpha: float = 0.7, rates: str = "gyro",
                  rate_smoothing: float = 0.5, stop_on_capture: bool = False, keep_setpoints: int = 5,
-                 velocity: str = "filter"):
+                 velocity: str = "filter", tumble: TumbleGuard | None = None, kept_window: float | None = None,
+                 signals: bool = True):
         if not (math.isfinite(rate) and rate > 0):
             raise ValueError(f"--rate {rate}: must be a positive number of Hz")
         if velocity not in ("filter", "source"):  # "source": the simulator's true velocity (tests)
@@ -147,6 +182,17 @@ class Runner:
         self.geofence = geofence or Geofence(arena.radius, arena.height)
         self.watchdog = watchdog or Watchdog()
         self.battery = battery or BatteryMonitor()
+        self.tumble = tumble or TumbleGuard()
+        if kept_window is not None:
+            from dualcl.deploy.safety import check_bound
+            kept_window = check_bound("kept_window", kept_window, "kept-ticks window")
+        self.kept_window = kept_window
+        self.handle_signals = signals
+        self._signals: list[str] = []
+        self._kill_thread: threading.Thread | None = None
+        self._kill_reason: str | None = None
+        self._phase = "flight"  # "flight" -> "landing" -> "closing"
+        self._tick_k: list[int] = []  # the tick index of each cycle (the kept-window check)
         self.velocity = AlphaBetaFilter(alpha)
         self.body_rates = BodyRateFromPoses(rate_smoothing)
         self.rates = rates
@@ -167,51 +213,131 @@ class Runner:
                 self.log.event("backend", t, text=text)
         self._sink_events = len(getattr(self.sink, "events", []))
 
+    # ------------------------------------------------------------------ signals, emergency stop
+    def _on_signal(self, signum, frame) -> None:
+        """The handler of FLIGHT_SIGNALS. It only records (the loop and the sink's waits raise
+        FlightSignal at their next check, within 20 ms: never from inside a radio send, whose lock
+        an exception could leave held); a second signal starts the emergency stop of every drone
+        on a thread of its own, so it goes out even when the main thread is blocked."""
+        try:
+            name = signal.Signals(signum).name
+        except ValueError:
+            name = f"signal {signum}"
+        self._signals.append(name)
+        if len(self._signals) >= 2 and self._kill_thread is None:
+            self._kill_reason = f"second signal ({name}, after {self._signals[0]})"
+            self._kill_thread = threading.Thread(target=self._stop_motors, args=(self._kill_reason,),
+                                                 name="emergency-stop", daemon=True)
+            self._kill_thread.start()
+
+    def _check_signals(self) -> None:
+        """Raise FlightSignal for a signal received while flying (also the sink's abort check
+        while it takes off); during the landing a first signal only lets the landing go on."""
+        if self._signals and self._phase == "flight":
+            raise FlightSignal(self._signals[0])
+
+    def _stop_motors(self, reason: str, drones=None) -> None:
+        """The emergency stop of ``drones`` (default all): the sink's ``emergency_stop``; no log
+        write here (it may run on the signal's thread), the main thread logs result.emergency."""
+        drones = list(range(len(self.active))) if drones is None else [int(i) for i in drones]
+        self.active[drones] = False
+        self.result.emergency.append((drones, reason))
+        stop = getattr(self.sink, "emergency_stop", None)
+        if stop is not None:
+            stop(drones, reason)
+
+    def _install_signals(self) -> dict:
+        if not self.handle_signals or threading.current_thread() is not threading.main_thread():
+            return {}
+        old = {}
+        for sig in FLIGHT_SIGNALS:
+            try:
+                old[sig] = signal.signal(sig, self._on_signal)
+            except (ValueError, OSError):  # not settable here
+                pass
+        return old
+
     # ------------------------------------------------------------------ the flight
     def run(self) -> FlightResult:
         res = self.result
         self._sink_events = 0
+        old_handlers = self._install_signals()
+        if hasattr(self.sink, "abort_check"):
+            self.sink.abort_check = self._check_signals
         try:
-            self.source.start()
-            spawn = self.world.task.drone_pos[0].numpy().astype(np.float64)
-            self._event("prepare", spawn=spawn)
-            self.sink.prepare(spawn, self.source)
-            self._flush_sink_events()
-            self._event("start", rate_hz=self.rate, duration_s=self.duration)
-            self._loop()
-        except KeyboardInterrupt:
-            res.ended = res.safety = "Ctrl-C"
-        except LandAll as e:
-            res.ended = res.safety = str(e)
-        except PolicyError as e:
-            res.ended = res.safety = f"policy raised: {e}"
-        except Exception as e:  # noqa: BLE001 -- anything else also lands every drone, then re-raises
-            res.ended = res.safety = f"error: {type(e).__name__}: {e}"
-            self._land_everyone(res.ended)
-            raise
+            try:
+                self.source.start()
+                spawn = self.world.task.drone_pos[0].numpy().astype(np.float64)
+                self._event("prepare", spawn=spawn)
+                self.sink.prepare(spawn, self.source)
+                self._flush_sink_events()
+                self._check_signals()
+                self._event("start", rate_hz=self.rate, duration_s=self.duration)
+                self._loop()
+            except FlightSignal as e:
+                res.ended = res.safety = e.reason()
+            except KeyboardInterrupt:  # no handler installed (not the main thread, or signals=False)
+                res.ended = res.safety = "Ctrl-C"
+            except EmergencyStop as e:
+                res.ended = res.safety = str(e)
+                self._stop_motors(str(e), e.drones)
+            except LandAll as e:
+                res.ended = res.safety = str(e)
+            except PolicyError as e:
+                res.ended = res.safety = f"policy raised: {e}"
+            except Exception as e:  # noqa: BLE001 -- anything else also lands every drone, then re-raises
+                res.ended = res.safety = f"error: {type(e).__name__}: {e}"
+                self._land_everyone(res.ended)
+                raise
+            finally:
+                self._land_everyone(res.ended or "end of flight")
         finally:
-            self._land_everyone(res.ended or "end of flight")
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
         return res
 
     def _land_everyone(self, reason: str) -> None:
         if getattr(self, "_landed_all", False):
             return
         self._landed_all = True
+        self._phase = "landing"
+        n = len(self.active)
         try:
-            self.sink.land(range(len(self.active)), reason)
+            self.sink.land(range(n), reason)
             self._event("land_all", reason=reason)
-            self.sink.wait_landed()
-        except KeyboardInterrupt:  # a second Ctrl-C while landing: the land commands are out already
+            if self.sink.wait_landed() is False:  # still in the air when it should be down: motors off
+                failed = getattr(self.sink, "failed_landings", None) or list(range(n))
+                self._stop_motors("landing failed", failed)
+                if self.result.safety is None:
+                    self.result.safety = f"landing failed: drone(s) {', '.join(map(str, failed))}: emergency stop"
+        except KeyboardInterrupt:  # a second Ctrl-C while landing (no handler installed): motors off
             self._event("land_interrupted", reason=reason)
+            self._stop_motors("Ctrl-C while landing")
+        except Exception as e:  # noqa: BLE001 -- a landing that raises: motors off, then say why
+            self._stop_motors(f"landing raised {type(e).__name__}: {e}")
+            if self.result.safety is None:
+                self.result.safety = f"landing failed: {type(e).__name__}: {e}: emergency stop"
         finally:
+            self._phase = "closing"
+            if self._kill_thread is not None:
+                self._kill_thread.join(5.0)
+            r = self.result
+            r.signals = list(self._signals)
+            for drones, why in list(r.emergency):
+                self._event("emergency_stop", drones=drones, reason=why)
+            if len(self._signals) > 1 or (self._signals and not (r.safety or "").startswith(("Ctrl-C", "signal"))):
+                self._event("signals", names=list(self._signals))
             self._flush_sink_events()
-            self.source.stop()
-            self.sink.close()
-            if self.log is not None:
-                r = self.result
-                self._event("end", ended=r.ended, safety=r.safety, realtime=r.realtime, ticks=r.ticks,
-                            cycles=r.cycles, missed_ticks=r.overruns, kept=round(r.kept, 6), valid=r.valid)
-                self.log.close()
+            try:
+                self.source.stop()
+                self.sink.close()
+            finally:
+                self._flush_sink_events()
+                if self.log is not None:
+                    self._event("end", ended=r.ended, safety=r.safety, realtime=r.realtime, ticks=r.ticks,
+                                cycles=r.cycles, missed_ticks=r.overruns, kept=round(r.kept, 6), valid=r.valid,
+                                signals=r.signals, emergency_stops=[d for d, _ in r.emergency])
+                    self.log.close()
 
     def _loop(self) -> None:
         res, world, clock = self.result, self.world, self.clock
@@ -219,7 +345,9 @@ class Runner:
         last_stamp = None
         prev_pos, prev_now = None, None
         sees_before = world.world.evader_sees_drones == "before"
+        check_link = getattr(self.sink, "check", None)
         while True:
+            self._check_signals()
             now = clock.now()
             elapsed = now - t0
             if elapsed >= self.duration - 1e-9:
@@ -230,8 +358,12 @@ class Runner:
                 return
             res.cycle_starts.append(now)
             res.cycle_ticks.append(next_t)
+            self._check_kept(round((next_t - t0) / self.period))
             frame = self.source.read(now)
             bad = self.watchdog.violation(now, frame.stamp)
+            if bad:
+                raise LandAll(bad)
+            bad = check_link(now) if check_link is not None else None
             if bad:
                 raise LandAll(bad)
             dt = np.zeros(len(frame.stamp)) if last_stamp is None else frame.stamp - last_stamp
@@ -245,9 +377,15 @@ class Runner:
             if gyro is None and self.rates == "gyro" and hasattr(self.sink, "gyro"):
                 gyro = self.sink.gyro()
             ang_vel = gyro if (self.rates == "gyro" and gyro is not None) else rates_pose
+            gross = self.geofence.gross(pos)
+            if gross:
+                raise EmergencyStop(*gross)
             bad = self.geofence.violation(pos)
             if bad:
                 raise LandAll(bad)
+            tumbled = self.tumble.violation(quat)
+            if tumbled:
+                raise EmergencyStop(*tumbled)
             for i in self.battery.low(now, self.sink.battery()):
                 if self.active[i]:
                     self.active[i] = False
@@ -261,6 +399,9 @@ class Runner:
             prev_pos, prev_now = pos.copy(), now
             throttle = world.throttle.copy()
             obs = world.observe(pos, quat, vel, ang_vel, elapsed)
+            bad = _non_finite(obs)
+            if bad:
+                raise LandAll(bad)
             try:
                 action = self.policy(obs)
             except Exception as e:  # noqa: BLE001 -- the policy's failure lands everyone
@@ -297,3 +438,31 @@ class Runner:
                 res.overruns += skipped
                 next_t += skipped * self.period
             clock.sleep_until(next_t)
+
+    def _check_kept(self, k: int) -> None:
+        """With ``kept_window`` on the wall clock: LandAll when the cycles that ran on the ticks of
+        the last ``kept_window`` s (the current one included) are fewer than MIN_KEPT_TICKS of them."""
+        self._tick_k.append(k)
+        if self.kept_window is None or not self.result.realtime:
+            return
+        n = round(self.kept_window / self.period)
+        if k < n:  # the window is not full yet
+            return
+        ran = len(self._tick_k) - bisect.bisect_right(self._tick_k, k - n)
+        if ran < MIN_KEPT_TICKS * n:
+            pct = math.floor(1000 * ran / n) / 10
+            raise LandAll(f"the loop kept {pct:.1f} % of its ticks over the last {self.kept_window:g} s "
+                          f"({ran} of {n}), below the {100 * MIN_KEPT_TICKS:.0f} % a real-time flight needs: the policy is not acting "
+                          "at its rate (a loaded machine?)")
+
+
+def _non_finite(obs) -> str | None:
+    """The line naming the first drone and observation features that are not finite, None if all are."""
+    bad = ~torch.isfinite(obs)
+    if not bool(bad.any()):
+        return None
+    from dualcl.env.pursuit import OBS_LAYOUT
+    b = bad.reshape(-1, obs.shape[-1])
+    i = int(torch.nonzero(b.any(-1))[0, 0])
+    names = [k for k, s in OBS_LAYOUT.items() if bool(b[i, s].any())] or ["?"]
+    return f"observation: drone {i}: {', '.join(names)} not finite (a NaN or inf estimate or pose): every drone lands"

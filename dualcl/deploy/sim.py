@@ -14,7 +14,9 @@ each physics step, delivered ``mocap_latency`` s later, with Gaussian position n
 [m] and a random rotation of std ``rot_noise`` [rad]; gyro readings (the Crazyflie's gyro log)
 are the true body rates plus ``gyro_noise`` [rad/s]. Landing: the drone descends at 0.4 m/s
 under the project's velocity controller and stops its motors at the floor (the high-level
-commander's land). The plant's own evader is not used (the flight's virtual evader is).
+commander's land); a drone whose state or landing command is not finite (an extreme command blew
+the integration up) has its motors stopped instead, as :meth:`SimPlant.emergency_stop` does, and
+its landing counts as failed. The plant's own evader is not used (the flight's virtual evader is).
 """
 from __future__ import annotations
 
@@ -71,6 +73,8 @@ class SimPlant:
         self.last_sent = np.full(self.num_drones, -np.inf)  # send time of the packet in force
         self.landing = np.zeros(self.num_drones, bool)
         self.motors_off = np.zeros(self.num_drones, bool)
+        self.broken = np.zeros(self.num_drones, bool)  # non-finite state or landing command: motors cut
+        self.killed = np.zeros(self.num_drones, bool)  # emergency stop received
         self.controller = VelocityController(gains=PROFILE_GAINS.get(w.profile, PROFILE_GAINS["paper"]),
                                              mass=w.body_mass)
         self.floor = w.drone_half_height
@@ -99,14 +103,21 @@ class SimPlant:
                         self.action[i], self.last_sent[i] = newest[2], newest[1]
                     self.inbox[i] = [m for m in box if m[0] > t]
             action = self.action.copy()
+            d = self.env.drones
+            state_ok = np.asarray(torch.isfinite(torch.cat([d.pos[0], d.quat[0], d.vel[0], d.ang_vel[0]], -1))
+                                  .all(-1))
+            self.broken |= ~state_ok
             if self.landing.any():
                 v_des = torch.zeros(1, self.num_drones, 3)
                 v_des[..., 2] = -self.land_speed
                 ctrl = self.controller(self.obs, v_des)[0].numpy()
                 z = self.env.drones.pos[0, :, 2].numpy()
                 self.motors_off |= self.landing & (z <= self.floor + 0.03)
+                self.broken |= self.landing & ~np.isfinite(ctrl).all(-1)
                 action[self.landing] = ctrl[self.landing]
+            self.motors_off |= self.broken
             action[self.motors_off] = [0.0, 0.0, 0.0, -1.0]
+            action[~np.isfinite(action).all(-1)] = [0.0, 0.0, 0.0, -1.0]  # never a NaN into the physics
             self.obs = self.env.step(torch.as_tensor(action, dtype=torch.float32)[None]).obs
             self.time = t + self.h
             self._record()
@@ -163,15 +174,26 @@ class SimPlant:
     def land(self, which, reason: str = "") -> None:
         self.landing[list(which)] = True
 
+    def emergency_stop(self, which, reason: str = "") -> None:
+        """Motors off at once (the supervisor's emergency stop): the drone falls."""
+        which = list(which)
+        self.killed[which] = True
+        self.motors_off[which] = True
+
     def landed(self) -> np.ndarray:
         return self.motors_off.copy()
 
     def wait_landed(self, timeout: float = 10.0) -> bool:
-        """Fly the landing to the floor in plant time (nothing watches it in real time any more)."""
+        """Fly the landing to the floor in plant time (nothing watches it in real time any more).
+        False (a failed landing) when a landing drone is not down within ``timeout`` s or its
+        motors had to be cut for a non-finite state (``failed_landings`` lists them)."""
         end = self.time + timeout
+        step = max(self.h, 0.02)  # at least one physics step per pass: a plant_dt > 20 ms must advance too
         while not self.motors_off[self.landing].all() and self.time < end:
-            self.advance_to(self.time + 0.02)
-        return bool(self.motors_off[self.landing].all())
+            self.advance_to(self.time + step)
+        failed = self.landing & (~self.motors_off | (self.broken & ~self.killed))
+        self.failed_landings = [int(i) for i in np.flatnonzero(failed)]
+        return not self.failed_landings
 
     def battery(self):
         return None
