@@ -45,7 +45,6 @@ def _check_video(video: str) -> None:
 
 def cmd_render(args) -> int:
     from dualcl.env.pursuit import EnvConfig
-    from dualcl.env.scenarios import get_scenario
     from dualcl.eval.experiments import load_policy_spec
     from dualcl.eval.render import render_episode
     from dualcl.eval.rollout import record_episode
@@ -72,15 +71,15 @@ def cmd_render(args) -> int:
     _check_video(args.video)
     check_out_dir(args.out, "--out")
     config = EnvConfig(episode_length=args.steps, world=world_config(args))
-    sampler = get_scenario(args.scenario, catch_radius=args.catch_radius, evader_speed=args.evader_speed,
-                           device=device)
+    from dualcl.eval.experiments import make_sampler  # a name, a file, or training / train / training:K as in eval
+    sampler = make_sampler(args.scenario, args.catch_radius, args.evader_speed, device, config)
     from dualcl.env.scenarios import check_plausible
     check_plausible(args.catch_radius, args.evader_speed, sampler)  # before the episode is played
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
     policy, _ = load_policy_spec(args.policy, device, config=config, allow_profile_mismatch=args.allow_profile_mismatch)
     meta = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed, "profile": args.profile}
     ep = record_episode(policy, tasks, config, meta=meta)
-    paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem}-{_policy_label(args.policy)}",
+    paths = render_episode(ep, args.out, name=f"{Path(args.scenario).stem.replace(':', '-')}-{_policy_label(args.policy)}",
                            video=None if args.video == "none" else args.video)
     metrics = {"scenario": args.scenario, "policy": args.policy, "seed": args.seed, "profile": args.profile,
                "catch_radius": round(ep.catch_radius, 6), "evader_speed": round(ep.evader_speed, 6), "captured": ep.captured,
@@ -149,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                            "distribution), or a test scenario name / YAML file")
 
     r = sub.add_parser("render", help="play one episode and write a PNG (top + side view) and a GIF")
-    r.add_argument("--scenario", default="3-central-tower", help="scenario name or YAML file")
+    r.add_argument("--scenario", default="3-central-tower", help="scenario name or YAML file, or training (alias "
+                   "train; training:K: its layouts with K obstacles) for the training distribution, as in eval")
     r.add_argument("--policy", default="chase", help="built-in policy name, dualcl (the shipped DualCL policy), dualcl-posts (DualCL with a demonstration) or a trained run folder / checkpoint")
     r.add_argument("--out", default="runs/render", help="output folder")
     r.add_argument("--seed", type=int, default=0)

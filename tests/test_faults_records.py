@@ -173,7 +173,8 @@ def test_implausible_evader_speed_is_refused_before_any_episode(tmp_path, monkey
     check_plausible(0.12, 18.7, get_scenario("1-central-tower", evader_speed=18.7))
     with pytest.raises(ValueError, match="18.8"):
         check_plausible(0.12, 18.8, get_scenario("1-central-tower", evader_speed=18.8))
-    check_plausible(0.12, 1e30, get_scenario("empty", evader_speed=1e30))  # nothing to cross
+    with pytest.raises(ValueError, match="arena's radius"):  # no obstacle, but the arena's radius (issue 39)
+        check_plausible(0.12, 1e30, get_scenario("empty", evader_speed=1e30))
     # render refuses before it writes anything
     out = tmp_path / "r"
     assert main(["render", "--policy", "hover", "--scenario", "1-central-tower", "--evader-speed", "1e30",

@@ -153,7 +153,7 @@ def build_flight(args, clock=None, printer=print, policy=None):
     from dualcl.deploy import flightlog, observe, runner, safety, sim
     from dualcl.deploy.policy import load_flight_policy
     from dualcl.env.profiles import WorldConfig, check_profile_match
-    from dualcl.env.scenarios import check_plausible, get_scenario
+    from dualcl.env.scenarios import check_plausible
     from dualcl.eval.commands import check_out_file, check_seeds, check_task_values
     from dualcl.sim.crazyflie import GRAVITY
 
@@ -201,7 +201,9 @@ def build_flight(args, clock=None, printer=print, policy=None):
                                                      f"the world {args.policy} was trained in") + ")")
     dc, ve = _task_defaults(policy, args)
     check_task_values(dc, ve)
-    sampler = get_scenario(args.scenario, catch_radius=dc, evader_speed=ve)
+    from dualcl.env.pursuit import EnvConfig
+    from dualcl.eval.experiments import make_sampler  # a name, a file, or training / train (the training distribution)
+    sampler = make_sampler(args.scenario, dc, ve, "cpu", EnvConfig(world=world))
     check_plausible(dc, ve, sampler)
     task = sampler.sample(1, torch.Generator().manual_seed(args.seed))
     n = task.num_drones
@@ -338,7 +340,8 @@ def register_fly(subparsers) -> None:
     f.add_argument("--policy", metavar="POLICY",
                    help="a shipped policy's name (dualcl, dualcl-lid, ...), a kept baseline's name, an exported "
                         "policy.onnx (dualcl export) or a training run folder / checkpoint")
-    f.add_argument("--scenario", default="empty", help="scenario name or YAML file (default empty)")
+    f.add_argument("--scenario", default="empty", help="scenario name or YAML file, or training (alias train; "
+                   "training:K: its layouts with K obstacles) for the training distribution (default empty)")
     f.add_argument("--catch-radius", type=float, help="d_c [m] (default: the policy's training task, else 0.12)")
     f.add_argument("--evader-speed", type=float, help="v_e [m/s] (default: the policy's training task, else 2.4)")
     f.add_argument("--seed", type=int, default=0, help="draws the task (spawns) and the policy's action noise")

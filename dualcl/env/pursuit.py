@@ -369,13 +369,14 @@ class PursuitEvasionEnv:
                                        for s in per_env])
         if not isinstance(tasks, TaskBatch):
             raise TypeError(f"reset() takes a TaskBatch, got {type(tasks).__name__}")
+        tasks._require_tensors()  # a float catch_radius / evader_speed set on the batch: [E]; TypeError otherwise
         if tasks.num_envs != self.num_envs:
             raise ValueError(f"TaskBatch has {tasks.num_envs} tasks for {self.num_envs} envs")
         if tasks.num_drones != self.num_drones:
             raise ValueError(f"TaskBatch has {tasks.num_drones} drones per task, the env flies {self.num_drones}")
         if tasks.max_obstacles != MAX_OBSTACLES:
             raise ValueError(f"TaskBatch has {tasks.max_obstacles} obstacle slots, the observation has {MAX_OBSTACLES}")
-        tasks = tasks.to(self.device).validate(self.arena, clearance=0.0)
+        tasks = tasks.to(self.device).validate(self.arena, clearance=0.0).ignoring_inactive()
         self.tasks = tasks
         self._slots_drones = obstacle_slots(tasks.obstacle_xy, tasks.obstacle_radius, tasks.obstacle_height,
                                             tasks.obstacle_active, self.num_drones)

@@ -559,26 +559,41 @@ def _min_active_radius(sampler) -> float | None:
     return float(radius.min()) if radius.numel() else None
 
 
+#: The longest evader step (v_e * dt) any scenario plays, obstacles or none: the arena's radius R_a.
+#: A longer step takes the evader from the axis past the wall in one control step, so the wall's
+#: clamp, not its law, places it (at --evader-speed 1e30 every evader ended on the arena's axis); at
+#: the 16 ms control period that is v_e <= 56.25 m/s, ~23x the target's 2.4 m/s and far beyond any
+#: evader the drones (v_p = 1 m/s) could be asked to chase.
+MAX_EVADER_STEP = ARENA_RADIUS
+
+
 def check_evader_step(evader_speed: float, min_radius: float | None, dt: float | None = None,
                       where: str = "", flag: str = "--evader-speed") -> None:
     """Refuse an evader speed at which one policy step (dt) is longer than the thinnest obstacle's
-    radius: the evader would jump through obstacles. ValueError naming the value."""
+    radius (the evader would jump through obstacles) or, in every scenario, obstacles or none, longer
+    than the arena's radius R_a (see MAX_EVADER_STEP). ValueError naming the value."""
     from dualcl.sim.dynamics import DT
     dt = DT if dt is None else dt
-    if min_radius is None or evader_speed is None:
+    if evader_speed is None:
         return
-    if evader_speed * dt > min_radius:
+    if min_radius is not None and evader_speed * dt > min_radius and min_radius <= MAX_EVADER_STEP:
         raise ValueError(f"{flag} {evader_speed:g}: implausible{' in ' + where if where else ''}: one step "
                          f"(v_e * dt = {evader_speed:g} * {dt:g} s = {evader_speed * dt:.3g} m) crosses the "
                          f"smallest obstacle (radius {min_radius:g} m); v_e must be <= "
                          f"{min_radius / dt:g} m/s here")
+    if evader_speed * dt > MAX_EVADER_STEP:  # the bound of every scenario, the empty one too
+        raise ValueError(f"{flag} {evader_speed:g}: implausible{' in ' + where if where else ''}: one step "
+                         f"(v_e * dt = {evader_speed:g} * {dt:g} s = {evader_speed * dt:.3g} m) is longer than the "
+                         f"arena's radius ({MAX_EVADER_STEP:g} m), so the wall, not the evader's law, decides "
+                         f"where it lands; v_e must be <= {MAX_EVADER_STEP / dt:g} m/s")
 
 
 def check_plausible(catch_radius, evader_speed, sampler, where: str | None = None,
                     flag: str = "--evader-speed", dt: float | None = None) -> None:
     """Refuse an evader speed (the one the sampler plays when it has one: a scenario file's wins)
     at which one step (``dt``, default the 16 ms control period) crosses an obstacle of the
-    sampler's scenario (see check_evader_step)."""
+    sampler's scenario or, in any scenario (the empty one too), the arena's radius (see
+    check_evader_step)."""
     v_e = getattr(sampler, "evader_speed", None)
     v_e = evader_speed if v_e is None else v_e
     try:

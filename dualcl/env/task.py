@@ -6,6 +6,7 @@ scenarios, scenario files, curricula) produce TaskBatches.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, fields
 
 import torch
@@ -32,6 +33,27 @@ class TaskBatch:
     obstacle_height: torch.Tensor
     obstacle_radius: torch.Tensor
     obstacle_active: torch.Tensor
+
+    def __post_init__(self) -> None:
+        # catch_radius / evader_speed may be plain numbers (TaskBatch(catch_radius=0.12, ...)): the same
+        # value for every env, as TaskBatch.single takes them; E and the device are drone_pos's
+        for name in ("catch_radius", "evader_speed"):
+            v = getattr(self, name)
+            if isinstance(v, numbers.Real) and not isinstance(v, (bool, torch.Tensor)) and \
+                    isinstance(self.drone_pos, torch.Tensor) and self.drone_pos.dim() >= 1:
+                setattr(self, name, torch.full((self.drone_pos.shape[0],), float(v), device=self.drone_pos.device))
+
+    def _require_tensors(self) -> "TaskBatch":
+        """Self, with plain-number catch_radius / evader_speed (also when set after construction) made
+        [E] tensors; TypeError naming a field that is still not a tensor."""
+        self.__post_init__()
+        for f in fields(self):
+            t = getattr(self, f.name)
+            if not isinstance(t, torch.Tensor):
+                raise TypeError(f"TaskBatch.{f.name} must be a torch.Tensor"
+                                + (" or a number" if f.name in ("catch_radius", "evader_speed") else "")
+                                + f", got {type(t).__name__}")
+        return self
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -117,13 +139,27 @@ class TaskBatch:
         return TaskBatch(**{f.name: torch.cat([getattr(b, f.name) for b in batches])
                             for f in fields(TaskBatch)})
 
+    def ignoring_inactive(self) -> "TaskBatch":
+        """This batch with 0 in place of any non-finite number of an inactive obstacle slot (the env
+        resets from it: physics, evader and observations weight such slots by 0, and NaN * 0 is NaN),
+        so that inactive slots are ignored whatever they hold. Finite numbers are kept as they are."""
+        act = self.obstacle_active
+
+        def keep(t, a):
+            return torch.where(a | torch.isfinite(t), t, torch.zeros_like(t))
+        return TaskBatch(self.catch_radius, self.evader_speed, self.drone_pos, self.evader_pos,
+                         keep(self.obstacle_xy, act[..., None]), keep(self.obstacle_height, act),
+                         keep(self.obstacle_radius, act), act)
+
     # ------------------------------------------------------------------ validation
     def validate(self, arena: Arena = Arena(), clearance: float = DRONE_COLLISION_RADIUS) -> "TaskBatch":
         """Raise ValueError naming the first bad value; return self when the batch is sound.
 
         Checks shapes, finiteness, positive radii, non-negative speeds, obstacles inside the arena,
-        spawns inside the arena and not inside (or within ``clearance`` of) an active obstacle.
+        spawns inside the arena and not inside (or within ``clearance`` of) an active obstacle. An
+        inactive obstacle slot's numbers are not checked (NaN included): they are ignored.
         """
+        self._require_tensors()
         E, N, M = self.num_envs, self.num_drones, self.max_obstacles
         expected = {"catch_radius": (E,), "evader_speed": (E,), "drone_pos": (E, N, 3),
                     "evader_pos": (E, 3), "obstacle_xy": (E, M, 2), "obstacle_height": (E, M),
@@ -140,6 +176,10 @@ class TaskBatch:
                 if not t.is_floating_point():
                     raise TypeError(f"TaskBatch.{name} must be floating point, got {t.dtype}")
                 bad = ~torch.isfinite(t)
+                act = self.obstacle_active  # inactive slots' numbers are ignored (the docstring): NaN too
+                if name.startswith("obstacle_") and act.shape == (E, M) and act.dtype == torch.bool and \
+                        act.device == t.device:
+                    bad = bad & (act[..., None] if t.dim() == 3 else act)
                 if bad.any():
                     raise ValueError(f"TaskBatch.{name} holds a non-finite value at "
                                      f"{_first(bad)}: {t[bad][0].item()}")

@@ -221,6 +221,17 @@ def _weights_file(text: str):
     return text
 
 
+def check_weights_apply(weights: str, specs, flag: str = "--policy") -> None:
+    """Refuse --weights other than the default when no policy of ``specs`` is a heuristic (angelani,
+    janosov, apf): only those read a weights file, so it would be ignored."""
+    from dualcl.policies.heuristics import HEURISTIC_CLASSES
+    if weights == "default" or any(str(s) in HEURISTIC_CLASSES for s in specs):
+        return
+    names = ", ".join(str(s) for s in specs)
+    raise ValueError(f"--weights {weights}: applies to the heuristics ({', '.join(HEURISTIC_CLASSES)}) only; "
+                     f"{flag} {names} {'is not one' if len(specs) == 1 else 'holds none'}, so it would be ignored")
+
+
 def _parse_params(items) -> dict:
     out = {}
     for item in items or []:
@@ -266,6 +277,7 @@ def cmd_eval(args) -> int:
 
     device, config = _setup(args)
     check_task_values(args.catch_radius, args.evader_speed)
+    check_weights_apply(args.weights, [args.policy])
     if args.all_scenarios and args.scenario:
         raise ValueError("give either --scenario or --all-scenarios, not both")
     scenarios = list(SCENARIO_NAMES) if args.all_scenarios else (args.scenario or [])
@@ -397,6 +409,9 @@ def cmd_tune(args) -> int:
     device, config = _setup(args)
     if args.out is None:  # the very file `dualcl eval` reads by default (absolute, whatever the cwd)
         args.out = str(Path(default_weights_file(config.world.profile)).resolve())
+    if args.record is None:  # the repository's runs/results, whatever the cwd (as --out): the weights file
+        from dualcl.eval.experiments import REPO_ROOT  # records it repository-relative
+        args.record = str(REPO_ROOT / DEFAULT_RESULTS)
     from dualcl.eval.experiments import DEFAULT_GRIDS, HEURISTIC_CLASSES
     grid = _parse_grid(args.grid)
     valid = HEURISTIC_CLASSES[args.policy].weight_names()
@@ -415,7 +430,7 @@ def cmd_tune(args) -> int:
                   progress=not args.no_progress, compile_env=args.compile)
     from dualcl.eval.experiments import _display_path
     command = _command("tune", args, f"--policy {args.policy}", *(f"--grid {g}" for g in (args.grid or [])),
-                       f"--out {_display_path(args.out)}", f"--record {args.record}")
+                       f"--out {_display_path(args.out)}", f"--record {_display_path(args.record)}")
     result["command"] = command
     record_dir = Path(args.record)
     json_path = _write_json(result, record_dir / f"tuning-{args.policy}.json")
@@ -438,7 +453,12 @@ def cmd_tune(args) -> int:
     md_path = record_dir / f"tuning-{args.policy}.md"
     from dualcl.eval.experiments import atomic_write_text
     atomic_write_text(md_path, "\n".join(md))
-    out = write_tuned_weights(result, args.out, record=_display_path(json_path))
+    out = write_tuned_weights(result, args.out, record=json_path)
+    from dualcl.eval.experiments import record_reference
+    if record_reference(json_path, out) is None:
+        import sys
+        print(f"note: the record {json_path} lies outside the repository and {out.parent}, so {out.name} does "
+              "not name it (it never holds this machine's absolute paths)", file=sys.stderr)
     print(f"best {args.policy}: " + ", ".join(f"{k}={v:g}" for k, v in best["params"].items())
           + f" (capture rate {best['capture_rate']:.3f}, timestep {best['capture_timestep']:.1f}); "
           f"{len(result['points'])} points in {result['wall_s']:.0f} s")
@@ -524,6 +544,7 @@ def cmd_experiment(args) -> int:
         if not runs:
             raise ValueError(f"--runs-from {args.runs_from}: no run of the sweep has a checkpoint yet")
         args.methods = [m for m in args.methods if m not in runs] + runs
+    check_weights_apply(args.weights, args.methods, "--methods")
     _check_experiment(args, device, config, weights)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -646,7 +667,9 @@ def register(sub) -> None:
     t.add_argument("--grid", action="append", metavar="NAME=V1,V2,...", help="replace the default grid (repeatable)")
     t.add_argument("--out", help="weights file to update (default: the profile's, configs/heuristics.yaml "
                                  "for release, configs/heuristics-paper.yaml for paper)")
-    t.add_argument("--record", default=DEFAULT_RESULTS, help="folder for tuning-<policy>.json/.md")
+    t.add_argument("--record", help=f"folder for tuning-<policy>.json/.md (default: the repository's "
+                   f"{DEFAULT_RESULTS}, whatever the current folder; the weights file names the record by its "
+                   "path relative to the repository, or to the weights file's folder, else not at all)")
     _common(t, episodes=500, seeds=(100,))
     t.set_defaults(fn=cmd_tune)
 

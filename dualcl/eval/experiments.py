@@ -76,6 +76,8 @@ def make_sampler(name: str, catch_radius: float = TARGET_CATCH_RADIUS, evader_sp
     """A sampler for a named test scenario, ``training`` (the training distribution, weighted as
     the world profile of ``config`` says) or a YAML file."""
     text = str(name)
+    if text == "train" or text.startswith("train:"):  # the alias `dualcl train --task` takes (TRAINING_ALIASES)
+        text = TRAINING + text[len("train"):]
     if text == TRAINING or text.startswith(TRAINING + ":"):
         count = None
         if text != TRAINING:  # training:K, the training distribution's layouts with K obstacles only
@@ -614,9 +616,27 @@ def tuning_markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def record_reference(record, weights_path) -> str | None:
+    """How a weights file names its tuning record: relative to the repository when the record lies in
+    it, else relative to the weights file's folder when it lies there (a weights file of one's own with
+    its record beside it), else None. Never this machine's absolute path: configs/heuristics*.yaml are
+    committed (a relative ``record`` string is taken as already relative and kept)."""
+    if record is None:
+        return None
+    if not Path(record).is_absolute() and not Path(record).exists():
+        return str(record)
+    p = Path(record).resolve()
+    if p.is_relative_to(REPO_ROOT):
+        return str(p.relative_to(REPO_ROOT))
+    folder = Path(weights_path).resolve().parent
+    return str(p.relative_to(folder)) if p.is_relative_to(folder) else None
+
+
 def write_tuned_weights(result: dict, path: str | Path = DEFAULT_WEIGHTS_FILE, record: str | None = None) -> Path:
-    """Put the best weights of a tuning run into the weights file, keeping the other heuristics."""
+    """Put the best weights of a tuning run into the weights file, keeping the other heuristics;
+    ``record`` (the tuning JSON) is named as record_reference gives it."""
     path = Path(path)
+    record = record_reference(record, path)
     data = {}
     if path.exists():
         read_weights_file(path)  # validate before rewriting
@@ -636,7 +656,8 @@ def write_tuned_weights(result: dict, path: str | Path = DEFAULT_WEIGHTS_FILE, r
               "# d_c = 0.12, v_e = 2.4) in the world profile named under each `tuning`. `dualcl eval`\n"
               "# and the experiments use configs/heuristics.yaml for the release profile and\n"
               "# configs/heuristics-paper.yaml for the paper profile by default;\n"
-              "# --weights none gives the dataclass defaults of dualcl/policies/heuristics.py.\n")
+              "# --weights none gives the dataclass defaults of dualcl/policies/heuristics.py.\n"
+              "# Each `record` is relative to the repository (or to this file's folder).\n")
     return atomic_write_text(path, header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 

@@ -72,6 +72,9 @@ def run_robustness(methods, scenario: str | None = None, catch_radius: float | N
         catch_radius = trained[1] if catch_radius is None else catch_radius
         evader_speed = trained[2] if evader_speed is None else evader_speed
     sampler = make_sampler(scenario, catch_radius, evader_speed, device, config)
+    from dualcl.env.scenarios import check_plausible
+    for _, overrides in perturbations:  # before the first episode, at each perturbation's dt
+        check_plausible(catch_radius, evader_speed, sampler, dt=perturbed_config(config, overrides).dt)
     rows = []
     for label, overrides in perturbations:
         cfg = perturbed_config(config, overrides)
@@ -132,6 +135,9 @@ def cmd_robustness(args) -> int:
     device, config = _setup(args)
     if args.values:
         raise ValueError("--values applies to `experiment sweep-radius` / `sweep-speed` only")
+    if getattr(args, "weights", "default") != "default":
+        raise ValueError(f"--weights {args.weights}: does not apply to `experiment robustness` (a heuristic there "
+                         "plays the profile's tuned weights file, the default)")
     if args.scenarios and len(args.scenarios) != 1:
         raise ValueError(f"--scenarios: robustness plays one scenario, got {len(args.scenarios)}")
     check_task_values(args.catch_radius, args.evader_speed)

@@ -120,6 +120,9 @@ class DistillConfig:
             raise ValueError(f"distill: catch_radius must be a positive number of metres, got {self.catch_radius}")
         if not (self.evader_speed >= 0 and math.isfinite(self.evader_speed)):
             raise ValueError(f"distill: evader_speed must be >= 0, got {self.evader_speed}")
+        from dualcl.env.scenarios import check_plausible  # one step crossing an obstacle or the arena's radius
+        check_plausible(self.catch_radius, self.evader_speed, TrainingTaskSampler(self.catch_radius, self.evader_speed),
+                        where="the training distribution", flag="distill: evader_speed")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"distill: lr must be > 0, got {self.lr}")
         for name in ("central_share", "low_central_share"):
@@ -301,6 +304,8 @@ def low_central_sampler(catch_radius: float, evader_speed: float) -> ScenarioSam
 def distill(cfg: DistillConfig, out: Path, threads: int | None = None, progress: bool = True) -> list[dict]:
     """Run the DAgger rounds; returns the rows of OUT/distill.csv."""
     cfg.check()
+    if threads is not None and int(threads) < 1:  # torch.set_num_threads(-2) is a RuntimeError traceback
+        raise ValueError(f"distill: threads must be >= 1, got {threads}")
     from dualcl.policies.registry import BUILTIN_POLICIES, resolve_policy, shipped_path
     for name in ("teacher", "central_teacher", "low_central_teacher"):
         if getattr(cfg, name) is not None and getattr(cfg, name) not in BUILTIN_POLICIES:
@@ -374,6 +379,15 @@ def cmd_distill(args) -> int:
               if getattr(args, k) is not None}
     if args.anchor_scenarios:
         fields["anchor_scenarios"] = tuple(args.anchor_scenarios)
+    # a share without what it is the share of would be ignored (a whole run played without it): refused
+    for share, needs in (("extra_radius_share", "extra_catch_radius"), ("central_share", "central_teacher"),
+                         ("low_central_share", "low_central_teacher"), ("anchor_share", "anchor_scenarios")):
+        if getattr(args, share) is not None and not getattr(args, needs):
+            flag, need_flag = "--" + share.replace("_", "-"), "--" + needs.replace("_", "-")
+            raise ValueError(f"distill: {flag} {getattr(args, share):g} applies with {need_flag} only (the share "
+                             f"of each round's episodes played that way); give {need_flag} or drop {flag}")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"distill: --threads {args.threads}: must be >= 1 (torch threads)")
     cfg = DistillConfig(source=args.source, **fields)
     rows = distill(cfg, Path(args.out), threads=args.threads, progress=not args.no_progress)
     print(json.dumps({"out": args.out, "last_round": rows[-1]}))
