@@ -180,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--iters", type=int, default=4, help="train: timed iterations (rollout + update) per mode")
     b.add_argument("--modes", nargs="+", default=None,
                    help="train: eager, bf16, bf16-all, compile, compile-bf16, heads, heads-bf16-all, "
-                   "heads-compile-bf16 (default: all)")
+                   "heads-compile-bf16, release, release-bf16-all, release-compile (ppo.model: release; default: all)")
     b.add_argument("--threads", type=int, help="train: torch CPU threads per process (default: torch's choice; "
                    "1 with --workers > 1)")
     b.add_argument("--workers", type=int, default=1, help="train: data-parallel processes (one per core)")

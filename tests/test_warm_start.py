@@ -49,6 +49,10 @@ def test_init_from_refuses_other_networks_and_missing_runs(source, tmp_path, cap
     assert main(["train", "--config", str(cfg), "--run-dir", str(tmp_path / "x"), "--set",
                  "ppo.actor_hidden=[16, 16]", "--set", f"init_from={run}", "--no-progress"]) == 2
     assert "init_from" in capsys.readouterr().err and not (tmp_path / "x" / "checkpoint.pt").exists()
+    # an MLP run (its checkpoint may predate ppo.model) cannot start the release's attention networks
+    assert main(["train", "--config", str(cfg), "--run-dir", str(tmp_path / "r"), "--set", "ppo.model=release",
+                 "--set", f"init_from={run}", "--no-progress"]) == 2
+    assert "other networks: ppo.model" in capsys.readouterr().err
     assert main(["train", "--config", str(cfg), "--run-dir", str(tmp_path / "y"), "--set",
                  f"init_from={tmp_path / 'nope'}", "--no-progress"]) == 2
     assert "no such run folder or checkpoint" in capsys.readouterr().err
@@ -75,6 +79,7 @@ def test_a_warm_started_runs_curve_continues_its_source(source, tmp_path):
     assert [r["frames"] for r in rows] == [k * PER_ITER for k in (1, 2, 3, 4)]
     assert [r["run"] for r in rows] == [0, 0, 1, 1]
     own = [float(r["wall_s"]) for r in __import__("csv").DictReader(open(b / "metrics.csv"))]
+    # the same float64 sums on both sides (the CSV's text + the JSON's float): the default rel 1e-6
     assert [r["wall_s"] for r in rows[2:]] == pytest.approx([w + ws["wall_s"] for w in own])
     (b / "warm_start.json").unlink()  # a run from before the record: the source's checkpoint.json
     assert lineage(b) == chain

@@ -11,12 +11,15 @@ inference), ``compile`` (torch.compile of the env step and both MLPs, fp32), ``c
 (compile + bf16 everywhere); ``heads`` and ``heads-bf16-all``: the same with the "heads" critic
 (one MLP on the state with 4 value outputs instead of state + one-hot id per drone);
 ``heads-compile`` / ``heads-compile-bf16``: heads critic + compile (of the env step, the MLPs and
-the whole PPO loss), fp32 / bf16 everywhere. ``--workers N`` runs N data-parallel processes
-(dualcl.train.parallel), ``--micro-batch`` sets ppo.micro_batch. A warm-up iteration (compilation
-included) is not timed; its seconds are reported. ``--hidden 256,128,128 128,64,64`` times each
-actor/critic width side by side (issue 9: does the network's width limit the wall-clock?). The
-median iteration is reported next to the total, because on a shared machine single iterations can
-stall when another process takes a core.
+the whole PPO loss), fp32 / bf16 everywhere. ``release`` / ``release-bf16-all`` / ``release-compile``:
+``ppo.model = release`` (the entity-attention actor and the per-agent critic on each drone's own
+observation, dualcl.policies.networks.ReleaseActor / ReleaseCritic; ``--hidden`` does not apply to
+them), eager fp32 / bf16 everywhere / compiled fp32: its speed beside the MLP's rows (issue 37
+item 4). ``--workers N`` runs N data-parallel processes (dualcl.train.parallel), ``--micro-batch``
+sets ppo.micro_batch. A warm-up iteration (compilation included) is not timed; its seconds are
+reported. ``--hidden 256,128,128 128,64,64`` times each actor/critic width side by side (issue 9:
+does the network's width limit the wall-clock?). The median iteration is reported next to the
+total, because on a shared machine single iterations can stall when another process takes a core.
 
 Against the machine's limit: before the rows, bf16 and fp32 matmuls of the actor's layer shapes are
 timed (dualcl.train.precision, what ``auto_precision`` measures) and the precision it would pick is
@@ -45,7 +48,9 @@ MODES = {"eager": {}, "bf16": {"bf16": True}, "bf16-all": {"bf16": True, "bf16_r
          "heads": {"critic_input": "heads"}, "heads-bf16-all": {"critic_input": "heads", "bf16": True,
                                                                "bf16_rollout": True},
          "heads-compile": {"critic_input": "heads", "compile": True},
-         "heads-compile-bf16": {"critic_input": "heads", "compile": True, "bf16": True, "bf16_rollout": True}}
+         "heads-compile-bf16": {"critic_input": "heads", "compile": True, "bf16": True, "bf16_rollout": True},
+         "release": {"model": "release"}, "release-bf16-all": {"model": "release", "bf16": True, "bf16_rollout": True},
+         "release-compile": {"model": "release", "compile": True}}
 
 
 def _log(msg: str) -> None:
@@ -70,7 +75,9 @@ def bench_mode(mode: str, num_envs: int, iters: int, device, workers: int = 1, t
     capacity = MAPPO(mode_config(mode, hidden), OBS_DIM, STATE_DIM, 4).num_parameters() + 64
     row = launch(_bench_worker, workers, (mode, num_envs, iters, str(device), threads, micro_batch, hidden),
                  capacity=capacity)
-    return {**row, "workers": workers, "micro_batch": micro_batch, "hidden": list(hidden or PAPER_HIDDEN)}
+    model = MODES[mode].get("model", "mlp")
+    return {**row, "workers": workers, "micro_batch": micro_batch, "model": model,
+            "hidden": list(hidden or PAPER_HIDDEN) if model == "mlp" else []}
 
 
 def _bench_worker(world, mode: str, num_envs: int, iters: int, device: str, threads: int, micro_batch: int,
@@ -119,10 +126,20 @@ def _mlp_flops(dims: list[int]) -> int:
     return sum(2 * a * b for a, b in zip(dims[:-1], dims[1:]))
 
 
+def release_encoder_flops(obs_dim: int = OBS_DIM, embed: int = 128, ff: int = 128, tokens: int = 10) -> int:
+    """Multiply-add FLOPs of one EntityAttentionEncoder forward (one drone): the entity embeddings
+    (every observation column into ``embed``), W_q, W_k^T q, the scores and the weighted sum over
+    ``tokens``, W_v, W_o and the feed-forward (LayerNorms, softmax and GELU not counted)."""
+    return 2 * (obs_dim * embed + 4 * embed * embed + 2 * tokens * embed + 2 * embed * ff)
+
+
 def update_flops_per_env_step(cfg: MAPPOConfig, obs_dim: int = OBS_DIM, state_dim: int = STATE_DIM,
                               agents: int = 4) -> float:
     """Matmul FLOPs of the PPO update per env-step: every epoch runs forward + backward (~3x the
     forward) of the actor on each drone's observation and of the critic on its inputs."""
+    if cfg.model == "release":  # actor and critic each: the attention encoder on each drone's obs + a head
+        return 3.0 * cfg.epochs * agents * (2 * release_encoder_flops(obs_dim) + _mlp_flops([128, 4])
+                                            + _mlp_flops([128, 1]))
     actor = agents * _mlp_flops([obs_dim, *cfg.actor_hidden, 4])
     if cfg.critic_input == "heads":
         critic = _mlp_flops([state_dim, *cfg.critic_hidden, agents])
@@ -143,7 +160,8 @@ def main(args) -> int:
     info = {"torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
             "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(), "amx_bf16": amx,
             "load_avg_before": os.getloadavg() if hasattr(os, "getloadavg") else None,
-            "network": "actor/critic MLP + LayerNorm, widths per row", "rollout_steps": 64,
+            "network": "actor/critic MLP + LayerNorm, widths per row; release rows: entity attention "
+                       "(ppo.model release)", "rollout_steps": 64,
             "epochs": 4, "minibatches": 16}
     from dualcl.train.precision import choose, layer_shapes
     prec = choose(layer_shapes(OBS_DIM, PAPER_HIDDEN), device)
@@ -158,6 +176,8 @@ def main(args) -> int:
     for E in args.train_envs:
         for w in widths:
             for m in modes:
+                if MODES[m].get("model") == "release" and list(w) != list(widths[0]):
+                    continue  # --hidden does not apply to the release model: one row per envs setting
                 _log(f"bench train: {m}, {E} envs, widths {list(w)} ...")
                 r = bench_mode(m, E, args.iters, device, args.workers, getattr(args, "threads", 0) or 0,
                                args.micro_batch, list(w))
@@ -180,7 +200,7 @@ def main(args) -> int:
           "| rollout env-steps/s | update env-steps/s | update GFLOP/s | of the matmul rate | time in rollout | warm-up s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['mode']} | {','.join(map(str, r['hidden']))} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['micro_batch'] or 'whole'} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
+        print(f"| {r['mode']} | {','.join(map(str, r['hidden'])) or 'attention 128'} | {r['num_envs']} | {r['workers']} x {r['threads']} | {r['micro_batch'] or 'whole'} | {r['env_steps_per_s']:,.0f} | {r['env_steps_per_s_median']:,.0f} | "
               f"{r['rollout_env_steps_per_s']:,.0f} | {r['update_env_steps_per_s']:,.0f} | {r['update_gflops']:.0f} | "
               f"{100 * r['share_of_matmul_rate']:.0f}% | {100 * r['rollout_share']:.0f}% | {r['warmup_s']} |")
     print(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs, AMX bf16: {amx}, "

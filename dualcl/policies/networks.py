@@ -25,6 +25,13 @@ Values are in normalised units when value normalisation is on (``ValueNorm.denor
 
 Initialisation: orthogonal, gain sqrt(2) for hidden layers, 0.01 for the actor's mean head,
 1 for the value head, zero biases.
+
+The release's networks (``MAPPOConfig.model = "release"``; issue 37 item 4): :class:`ReleaseActor`
+and :class:`ReleaseCritic`, both an :class:`EntityAttentionEncoder` over the drone's own
+observation (10 entity tokens: self, 3 teammates, frame, 5 obstacle slots; inactive slots masked)
+then a linear head; the critic is per agent on that agent's observation (no centralised state),
+log_std starts at 0 and there is no hover bias. See :class:`EntityAttentionEncoder` for the exact
+layers and where they differ from the authors' release. :func:`make_actor` builds either actor.
 """
 from __future__ import annotations
 
@@ -176,6 +183,8 @@ class CategoricalActor(nn.Module):
 
 
 class Critic(nn.Module):
+    on_obs = False  # its input is the global state (ReleaseCritic: the agent's own observation)
+
     def __init__(self, state_dim: int, num_agents: int, hidden=(256, 128, 128), layernorm: bool = True,
                  obs_norm: bool = False, input_mode: str = "state+id"):
         super().__init__()
@@ -208,6 +217,219 @@ class Critic(nn.Module):
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """Normalised values [..., N] of every drone from the global state [..., STATE_DIM]."""
         return self.value_of_inputs(self.inputs(state))
+
+
+# ---------------------------------------------------------------------- the release's networks
+MODELS = ("mlp", "release")  # MAPPOConfig.model
+
+
+def release_entities(obs_dim: int) -> dict:
+    """How the release model splits observation columns into entity tokens (from ``OBS_LAYOUT``):
+    ``self`` [29] = own state (23) + evader_rel_pos (3) + evader_rel_vel (3); ``team`` 3 tokens x 3
+    (others_rel_pos, one per teammate); ``frame`` [7] = evader_pos, evader_vel, time_fraction;
+    ``obstacles`` 5 tokens x 5 (dx, dy, height, radius, active). Each entry is (start, stop) of a
+    contiguous column range, plus the token counts / widths and the active flag's index in a slot."""
+    from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT, OBSTACLE_FEATURES, OWN_STATE
+
+    if obs_dim != OBS_DIM:
+        raise ValueError(f"the release model splits the {OBS_DIM}-column observation (OBS_LAYOUT) into "
+                         f"entities; got obs_dim {obs_dim}")
+
+    def span(names):
+        start = OBS_LAYOUT[names[0]].start
+        stop = start
+        for n in names:
+            if OBS_LAYOUT[n].start != stop:
+                raise ValueError(f"OBS_LAYOUT: {names} are not contiguous (at {n!r})")
+            stop = OBS_LAYOUT[n].stop
+        return start, stop
+
+    team, obst = span(["others_rel_pos"]), span(["obstacles"])
+    n_obst = (obst[1] - obst[0]) // OBSTACLE_FEATURES
+    return {"self": span([n for n, _ in OWN_STATE] + ["evader_rel_pos", "evader_rel_vel"]),
+            "team": team, "team_tokens": (team[1] - team[0]) // 3, "team_dim": 3,
+            "frame": span(["evader_pos", "evader_vel", "time_fraction"]),
+            "obstacles": obst, "obstacle_tokens": n_obst, "obstacle_dim": OBSTACLE_FEATURES,
+            "active_index": OBSTACLE_FEATURES - 1,  # per slot: dx, dy, height, radius, active
+            "active_columns": [obst[0] + k * OBSTACLE_FEATURES + OBSTACLE_FEATURES - 1 for k in range(n_obst)]}
+
+
+class PinnedRunningMeanStd(RunningMeanStd):
+    """:class:`RunningMeanStd` whose ``pinned`` columns keep mean 0 and var + eps = 1, so
+    ``normalize`` passes them through unchanged: the obstacle slots' active flags (0 / 1), which the
+    release model's attention mask reads after normalisation. The same buffers (mean, var, count)
+    as RunningMeanStd, so the export's normaliser formula (dualcl.deploy.export.MeanGraph) holds."""
+
+    def __init__(self, dim: int, pinned, eps: float = 1e-5, clip: float = 10.0):
+        super().__init__(dim, eps, clip)
+        self.pinned = list(pinned)
+        self._pin()
+
+    @torch.no_grad()
+    def _pin(self) -> None:
+        self.mean[self.pinned] = 0.0
+        self.var[self.pinned] = 1.0 - self.eps
+
+    @torch.no_grad()
+    def update_moments(self, m: torch.Tensor, v: torch.Tensor, n) -> None:
+        super().update_moments(m, v, n)
+        self._pin()
+
+
+class EntityAttentionEncoder(nn.Module):
+    """The release's PartialAttentionEncoder as this project builds it: obs [..., 70] -> [..., 128].
+
+    Exactly (D = ``embed_dim`` = 128, F = ``ff_dim`` = 128; tokens from :func:`release_entities`):
+      1. entity embeddings, one Linear -> LayerNorm(D) per entity type (weights shared within a type):
+         self  Linear(29, D) on [own state 23, evader_rel_pos 3, evader_rel_vel 3]  -> e_0
+         team  Linear(3, D) on each teammate's relative position                   -> e_1..e_3
+         frame Linear(7, D) on [evader_pos 3, evader_vel 3, time_fraction 1]         -> e_4
+         obstacle Linear(5, D) on each slot's (dx, dy, height, radius, active)      -> e_5..e_9
+      2. one-head scaled dot-product attention, the self token as the only query, all 10 tokens as
+         keys / values: q = W_q e_0 + b_q, k_j = W_k e_j, v_j = W_v e_j + b_v,
+         w = softmax_j(q . k_j / sqrt(D)) over the valid tokens, a = W_o (sum_j w_j v_j) + b_o.
+         An obstacle slot whose active flag is <= 0.5 is masked out of the keys (weight exactly 0,
+         and its embedding is replaced by zeros before the sum, so whatever numbers an inactive slot
+         holds, the output is bit-identical). The self token is always a key, so the softmax is
+         never over an empty set (no obstacle at all: the weights spread over self, teammates and
+         frame). Computed as w = softmax((E (W_k^T q)) / sqrt(D)), a = W_o (W_v (w^T E) + b_v) + b_o:
+         the same numbers as the textbook form (the key bias only adds q . b_k to every score, which
+         the softmax cancels, so it is left out; sum_j w_j = 1 carries b_v through), with the
+         projections applied to one 128-vector per sample instead of 10.
+      3. post-norm transformer block: h = LayerNorm(e_0 + a); out = LayerNorm(h + W_2 GELU(W_1 h + b_1) + b_2),
+         W_1: D -> F, W_2: F -> D.
+    Initialisation: PyTorch's default for the embeddings, the feed-forward and W_o; Xavier-uniform
+    W_q, W_k, W_v and zero attention biases (what ``nn.MultiheadAttention`` does).
+
+    Differences from the release, as far as ../shared/reference-notes.md and release-training.md say:
+    its tokens are self [1, 32], others [3, 3], frame [1, 13], cylinders [5, 5]; ours are self [1, 29]
+    (this env's own state has 23 numbers), others [3, 3], frame [1, 7] (evader position, velocity, time
+    fraction) and obstacles [5, 5] (with an explicit active flag; the release masks inactive slots with
+    a fixed value in the observation, and the notes do not say whether its attention masks them as
+    ours does). The notes give "feed-forward 128" without its activation or norm placement; GELU and
+    post-norm here (the usual transformer layer). The release has no observation normaliser that the
+    notes name; ``obs_norm`` here is optional (off by default), with the active flags passed through.
+    """
+
+    def __init__(self, obs_dim: int, embed_dim: int = 128, ff_dim: int = 128):
+        super().__init__()
+        sp = release_entities(obs_dim)
+        self.sp, D = sp, embed_dim
+        ln = lambda i: nn.Sequential(nn.Linear(i, D), nn.LayerNorm(D))  # noqa: E731
+        self.embed_self = ln(sp["self"][1] - sp["self"][0])
+        self.embed_team = ln(sp["team_dim"])
+        self.embed_frame = ln(sp["frame"][1] - sp["frame"][0])
+        self.embed_obstacle = ln(sp["obstacle_dim"])
+        self.q_proj, self.k_proj = nn.Linear(D, D), nn.Linear(D, D, bias=False)
+        self.v_proj, self.out_proj = nn.Linear(D, D), nn.Linear(D, D)
+        for lin in (self.q_proj, self.k_proj, self.v_proj):
+            nn.init.xavier_uniform_(lin.weight)
+        for lin in (self.q_proj, self.v_proj, self.out_proj):
+            nn.init.zeros_(lin.bias)
+        self.norm1, self.norm2 = nn.LayerNorm(D), nn.LayerNorm(D)
+        self.ff = nn.Sequential(nn.Linear(D, ff_dim), nn.GELU(), nn.Linear(ff_dim, D))
+        self.scale = 1.0 / math.sqrt(D)
+        self.num_tokens = 1 + sp["team_tokens"] + 1 + sp["obstacle_tokens"]
+
+    def tokens(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(tokens [..., 10, D] in the order self, teammates, frame, obstacles; valid [..., 10] bool)."""
+        tokens, active = self._embed(obs)
+        always = torch.ones_like(active[..., :1]).expand(*active.shape[:-1], self.num_tokens - active.shape[-1])
+        return tokens, torch.cat([always, active], -1)
+
+    def _embed(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(tokens [..., 10, D]; active [..., 5]: the obstacle slots that are keys)."""
+        sp = self.sp
+        e_self = self.embed_self(obs[..., sp["self"][0]:sp["self"][1]])
+        team = obs[..., sp["team"][0]:sp["team"][1]].unflatten(-1, (sp["team_tokens"], sp["team_dim"]))
+        e_frame = self.embed_frame(obs[..., sp["frame"][0]:sp["frame"][1]])
+        slots = obs[..., sp["obstacles"][0]:sp["obstacles"][1]].unflatten(
+            -1, (sp["obstacle_tokens"], sp["obstacle_dim"]))
+        active = slots[..., sp["active_index"]] > 0.5
+        e_obst = torch.where(active.unsqueeze(-1), self.embed_obstacle(slots), 0.0)
+        tokens = torch.cat([e_self.unsqueeze(-2), self.embed_team(team), e_frame.unsqueeze(-2), e_obst], -2)
+        return tokens, active
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        tokens, active = self._embed(obs)
+        e_self, fixed = tokens[..., 0, :], self.num_tokens - self.sp["obstacle_tokens"]
+        qk = self.q_proj(e_self) @ self.k_proj.weight  # [..., D]: q . (W_k e_j) = (W_k^T q) . e_j
+        # products and sums, not batched matmuls: a [10, 128] x [128] bmm per sample is ~3.5x slower on a CPU
+        scores = (tokens * qk.unsqueeze(-2)).sum(-1) * self.scale  # [..., 10]
+        # self, teammates and frame always; obstacle slots where active (no shape-built mask: ONNX batch)
+        scores = torch.cat([scores[..., :fixed], scores[..., fixed:].masked_fill(~active, float("-inf"))], -1)
+        w = torch.softmax(scores, -1)
+        ctx = (w.unsqueeze(-1).to(tokens.dtype) * tokens).sum(-2)  # sum_j w_j e_j
+        h = self.norm1(e_self + self.out_proj(self.v_proj(ctx)))
+        return self.norm2(h + self.ff(h))
+
+
+class ReleaseActor(Actor):
+    """The release's actor (``MAPPOConfig.model = "release"``): obs [.., 70] ->
+    :class:`EntityAttentionEncoder` -> Linear(128, 4) (orthogonal, gain 0.01, zero bias) = the
+    Gaussian mean; ``log_std`` a state-independent parameter starting at 0 (std 1); ``action_bias``
+    a zero buffer (no hover bias). ``mean`` / ``dist`` / ``log_prob`` / ``forward`` are
+    :class:`Actor`'s, so the learner, TrainedPolicy and the export use it as they use Actor
+    (``net`` maps normalised obs to the mean before the bias)."""
+
+    def __init__(self, obs_dim: int, act_dim: int = 4, obs_norm: bool = False, embed_dim: int = 128,
+                 ff_dim: int = 128):
+        nn.Module.__init__(self)
+        head = nn.Linear(embed_dim, act_dim)
+        nn.init.orthogonal_(head.weight, 0.01)
+        nn.init.zeros_(head.bias)
+        self.net = nn.Sequential(EntityAttentionEncoder(obs_dim, embed_dim, ff_dim), head)
+        self.log_std = nn.Parameter(torch.zeros(act_dim))
+        self.register_buffer("action_bias", torch.zeros(act_dim))
+        self.obs_norm = (PinnedRunningMeanStd(obs_dim, release_entities(obs_dim)["active_columns"])
+                         if obs_norm else None)
+
+
+class ReleaseCritic(nn.Module):
+    """The release's critic (``critic_input: obs``): per agent, on that agent's own observation.
+    obs [..., N, 70] -> :class:`EntityAttentionEncoder` (its own weights) -> Linear(128, 1)
+    (orthogonal, gain 1, zero bias) -> value [..., N]: agent i's value is a function of obs_i only.
+    Same interface as :class:`Critic` (``inputs`` / ``value_of_inputs`` / ``forward``), fed the
+    observations instead of the state (``on_obs``)."""
+
+    on_obs, heads = True, False
+
+    def __init__(self, obs_dim: int, obs_norm: bool = False, embed_dim: int = 128, ff_dim: int = 128):
+        super().__init__()
+        head = nn.Linear(embed_dim, 1)
+        nn.init.orthogonal_(head.weight, 1.0)
+        nn.init.zeros_(head.bias)
+        self.net = nn.Sequential(EntityAttentionEncoder(obs_dim, embed_dim, ff_dim), head)
+        self.obs_norm = (PinnedRunningMeanStd(obs_dim, release_entities(obs_dim)["active_columns"])
+                         if obs_norm else None)
+
+    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs [..., N, OBS_DIM] -> critic inputs (the normalised obs, same shape)."""
+        return obs if self.obs_norm is None else self.obs_norm.normalize(obs)
+
+    def value_of_inputs(self, x: torch.Tensor) -> torch.Tensor:
+        """Values [..., N] from ``inputs(obs)``."""
+        return self.net(x).squeeze(-1).float()
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Normalised values [..., N] of every drone from their observations [..., N, OBS_DIM]."""
+        return self.value_of_inputs(self.inputs(obs))
+
+
+def check_model(model: str) -> str:
+    if model not in MODELS:
+        raise ValueError(f"model {model!r}: expected one of {', '.join(map(repr, MODELS))}")
+    return model
+
+
+def make_actor(model: str, obs_dim: int, act_dim: int = 4, hidden=(256, 128, 128), layernorm: bool = True,
+               init_log_std: float = -0.5, action_bias=None, obs_norm: bool = False) -> Actor:
+    """The Gaussian actor of ``model``: "mlp" -> :class:`Actor` (all arguments used); "release" ->
+    :class:`ReleaseActor` (``hidden``, ``layernorm``, ``init_log_std`` and ``action_bias`` do not
+    apply: log_std starts at 0 and the bias is zero, as in the release)."""
+    if check_model(model) == "release":
+        return ReleaseActor(obs_dim, act_dim, obs_norm)
+    return Actor(obs_dim, act_dim, hidden, layernorm, init_log_std, action_bias, obs_norm)
 
 
 class TrainedPolicy:

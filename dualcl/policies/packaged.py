@@ -55,7 +55,7 @@ def load_shipped_policy(name: str, device: torch.device | str = "cpu", determini
     from safetensors.torch import load
 
     from dualcl.env.pursuit import OBS_DIM, OBS_LAYOUT
-    from dualcl.policies.networks import Actor, TrainedPolicy
+    from dualcl.policies.networks import TrainedPolicy, make_actor
 
     folder = shipped_dir(name)
     md = json.loads((folder / META_NAME).read_text())
@@ -71,7 +71,8 @@ def load_shipped_policy(name: str, device: torch.device | str = "cpu", determini
         raise ValueError(f"shipped policy {name!r} was trained with another observation layout than this "
                          "version's: it cannot drive this environment")
     net = md["network"]
-    actor = Actor(OBS_DIM, 4, net["hidden"], net["layernorm"], 0.0, None, net["obs_norm"])
+    # network "model": "mlp" or "release" (policy.json written before the key: "mlp")
+    actor = make_actor(net.get("model", "mlp"), OBS_DIM, 4, net["hidden"], net["layernorm"], 0.0, None, net["obs_norm"])
     actor.load_state_dict(load(data))
     src = md.get("source") or {}
     meta = {"config": md.get("config") or {}, "counters": src.get("counters") or {},

@@ -79,6 +79,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        # the mode the file would have had when written directly, as every other output (mkstemp gives
+        # 0600): an existing file's, else 0666 less the umask (0644 under the usual 022)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -213,8 +218,13 @@ def load_checkpoint(path: Path, device="cpu") -> tuple[dict, dict]:
     try:
         blob = torch.load(io.BytesIO(data), map_location=device, weights_only=True)
     except Exception as e:  # truncated, not a torch file, or holding code objects
-        raise ValueError(f"checkpoint {p} is corrupt or not a dualcl checkpoint: {type(e).__name__}: "
-                         f"{str(e).splitlines()[0] if str(e) else ''}") from None
+        # torch's own text for a file the safe unpickler refuses advises weights_only=False, i.e. running
+        # the file's pickled code: never passed on (a dualcl checkpoint holds tensors and plain containers)
+        why = str(e).splitlines()[0] if str(e) else ""
+        why = "" if "weights" in why.lower() or "pickl" in why.lower() else f"; {type(e).__name__}: {why}"
+        raise ValueError(f"{p} is not a dualcl checkpoint, or a corrupt one: not a torch file, truncated, or "
+                         f"holding objects other than tensors{why} (a dualcl checkpoint is a run folder's "
+                         "checkpoint.pt, written by dualcl train or distill); it is not loaded") from None
     if not isinstance(blob, dict) or "meta" not in blob or "state" not in blob:
         raise ValueError(f"checkpoint {p} is not a dualcl checkpoint (no meta/state entries)")
     try:
@@ -236,7 +246,7 @@ def load_checkpoint(path: Path, device="cpu") -> tuple[dict, dict]:
 def load_policy(path, device="cpu", deterministic: bool = False, seed: int = 0):
     """The trained policy of a run folder or checkpoint file: sampled actions from a generator
     seeded with ``seed`` (default), or the mean with ``deterministic=True``."""
-    from dualcl.policies.networks import Actor, TrainedPolicy
+    from dualcl.policies.networks import TrainedPolicy, make_actor
     from dualcl.train.mappo import MAPPOConfig, from_dict
 
     tensors, meta = load_checkpoint(Path(path), device)
@@ -245,8 +255,8 @@ def load_policy(path, device="cpu", deterministic: bool = False, seed: int = 0):
         from dualcl.env.profiles import WorldConfig
         world = WorldConfig(**(meta["config"].get("world") or {"profile": "paper"}))
         return policy_from_checkpoint(tensors, meta, device, world, deterministic=deterministic, seed=seed)
-    ppo = from_dict(MAPPOConfig, meta["config"]["ppo"], "ppo.")
-    actor = Actor(OBS_DIM, 4, ppo.actor_hidden, ppo.layernorm, ppo.init_log_std, None, ppo.obs_norm)
+    ppo = from_dict(MAPPOConfig, meta["config"]["ppo"], "ppo.")  # a run from before ppo.model: "mlp"
+    actor = make_actor(ppo.model, OBS_DIM, 4, ppo.actor_hidden, ppo.layernorm, ppo.init_log_std, None, ppo.obs_norm)
     try:
         actor.load_state_dict(tensors["learner"]["actor"])
     except (KeyError, RuntimeError) as e:

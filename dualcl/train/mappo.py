@@ -6,6 +6,14 @@ Every agent-step is one PPO sample: a rollout of ``rollout_steps`` x ``num_envs`
 rollout_steps x num_envs x 4 samples; each of ``epochs`` passes splits the env-steps (with all
 their drones) into ``minibatches`` random minibatches.
 
+``model: release`` (issue 37 item 4): the authors' release's networks instead, the entity-attention
+actor and a per-agent critic on each drone's own observation (``ReleaseActor`` / ``ReleaseCritic``);
+the critic then reads ``obs`` [E, N, O] where the MLP critic reads ``state`` [E, S] (``act``,
+``value(state, obs)``, ``prepare``), giving the same [E, N] values, so storage and GAE are unchanged;
+log_std starts at 0, no hover bias, and the policy loss is multiplied by the action dimension
+(``policy_loss_scale``). Not taken over from the release: its clipped value loss and its treating
+the time-out as terminal (this learner bootstraps the truncated episode).
+
 Episodes end only by the time limit T (no termination): on the last step of an episode the
 advantage recursion is cut, and the value of the final state is bootstrapped,
     delta_t = r_t + gamma * V(s_final) - V(s_t)   when done_t (truncation),
@@ -34,7 +42,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from dualcl.policies.networks import Actor, CategoricalActor, Critic, ValueNorm
+from dualcl.policies.networks import MODELS, Actor, CategoricalActor, Critic, ReleaseActor, ReleaseCritic, ValueNorm
 from dualcl.train.parallel import SOLO, World
 
 
@@ -76,6 +84,16 @@ class MAPPOConfig:
     micro_batch: int = 0  # env-steps per forward/backward pass, gradients accumulated; 0 = whole minibatch
     action_type: str = "gaussian"  # "gaussian" (CTBR) or "categorical" (e.g. DACOOP's weight grid)
     num_actions: int = 12  # categorical only: number of discrete actions
+    # the networks: "mlp" (Actor + centralised Critic, the fields above) or "release" (the authors'
+    # release: entity-attention ReleaseActor + per-agent ReleaseCritic on each drone's own obs;
+    # dualcl.policies.networks). "release" takes precedence over actor_hidden, critic_hidden,
+    # layernorm, critic_input, init_log_std (log_std starts at 0) and hover_bias (no bias): they
+    # do not apply to it; obs_norm does (the obstacle active flags pass through unnormalised).
+    model: str = "mlp"
+    # the PPO policy loss times this; None = from the model: 1 for "mlp", the action dimension (4)
+    # for "release" (the release multiplies its policy loss by the action dimension). The reported
+    # policy_loss stays the unscaled surrogate.
+    policy_loss_scale: float | None = None
 
     def __post_init__(self):
         for k in ("num_envs", "rollout_steps", "epochs", "minibatches"):
@@ -98,6 +116,15 @@ class MAPPOConfig:
             raise ValueError(f"ppo.action_type must be 'gaussian' or 'categorical', got {self.action_type!r}")
         if self.num_actions < 2:
             raise ValueError(f"ppo.num_actions must be >= 2, got {self.num_actions}")
+        if self.model not in MODELS:
+            raise ValueError(f"ppo.model must be one of {', '.join(map(repr, MODELS))}, got {self.model!r}")
+        if self.model == "release" and self.action_type != "gaussian":
+            raise ValueError(f"ppo.model 'release' is a Gaussian (CTBR) actor; ppo.action_type "
+                             f"{self.action_type!r} needs model 'mlp'")
+        if self.policy_loss_scale is not None and not (self.policy_loss_scale > 0
+                                                       and math.isfinite(self.policy_loss_scale)):
+            raise ValueError(f"ppo.policy_loss_scale must be a number > 0 (or null: from the model), "
+                             f"got {self.policy_loss_scale}")
 
 
 def _check_type(value, tp, key: str):
@@ -239,12 +266,20 @@ class MAPPO:
             self.act_dim = 1
             self.actor = CategoricalActor(obs_dim, cfg.num_actions, cfg.actor_hidden, cfg.layernorm,
                                           cfg.obs_norm).to(self.device)
+        elif cfg.model == "release":  # log_std 0, zero bias: init_log_std / hover_bias do not apply
+            self.actor = ReleaseActor(obs_dim, act_dim, cfg.obs_norm).to(self.device)
         else:
             bias = [0.0, 0.0, 0.0, hover_thrust if cfg.hover_bias else 0.0][:act_dim]
             self.actor = Actor(obs_dim, act_dim, cfg.actor_hidden, cfg.layernorm, cfg.init_log_std, bias,
                                cfg.obs_norm).to(self.device)
-        self.critic = Critic(state_dim, num_agents, cfg.critic_hidden, cfg.layernorm, cfg.obs_norm,
-                             cfg.critic_input).to(self.device)
+        if cfg.model == "release":  # per agent, on its own observation
+            self.critic = ReleaseCritic(obs_dim, cfg.obs_norm).to(self.device)
+        else:
+            self.critic = Critic(state_dim, num_agents, cfg.critic_hidden, cfg.layernorm, cfg.obs_norm,
+                                 cfg.critic_input).to(self.device)
+        self.critic_on_obs = self.critic.on_obs
+        self.policy_loss_scale = (cfg.policy_loss_scale if cfg.policy_loss_scale is not None
+                                  else float(act_dim) if cfg.model == "release" else 1.0)
         self.value_norm = ValueNorm(cfg.value_norm_beta).to(self.device) if cfg.value_norm else None
         self._actor_params, self._critic_params = list(self.actor.parameters()), list(self.critic.parameters())
         # fused Adam: one kernel for all parameters instead of ~10 small ops per tensor
@@ -279,6 +314,14 @@ class MAPPO:
     def denorm(self, v):
         return self.value_norm.denormalize(v) if self.value_norm is not None else v
 
+    def _critic_source(self, obs, state):
+        """What the critic reads: the global state, or (ReleaseCritic) the drones' observations."""
+        if not self.critic_on_obs:
+            return state
+        if obs is None:
+            raise ValueError("this learner's critic reads the observations (model 'release'): pass obs")
+        return obs
+
     # -- rollout
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state: torch.Tensor):
@@ -289,7 +332,7 @@ class MAPPO:
             return self._act_categorical(obs, state)
         with self._autocast(self.cfg.bf16_rollout):
             mean = self._mean(obs)
-            value = self._values_of_inputs(self.critic.inputs(state))
+            value = self._values_of_inputs(self.critic.inputs(self._critic_source(obs, state)))
         log_std = self.actor.log_std
         noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
         action = mean + log_std.exp() * noise
@@ -305,9 +348,11 @@ class MAPPO:
         return action, categorical_log_prob(action, logits), self.denorm(value)
 
     @torch.no_grad()
-    def value(self, state: torch.Tensor) -> torch.Tensor:
+    def value(self, state: torch.Tensor, obs: torch.Tensor | None = None) -> torch.Tensor:
+        """Denormalised values [E, N] of state [E, S] (or, for a critic on observations, of obs
+        [E, N, O], which it then needs)."""
         with self._autocast(self.cfg.bf16_rollout):
-            v = self._values_of_inputs(self.critic.inputs(state))
+            v = self._values_of_inputs(self.critic.inputs(self._critic_source(obs, state)))
         return self.denorm(v)
 
     # -- update
@@ -348,7 +393,8 @@ class MAPPO:
         R, N = st.S * st.E, st.N
         with torch.no_grad():
             obs = st.obs if self.actor.obs_norm is None else self.actor.obs_norm.normalize(st.obs)
-            cin = self.critic.inputs(st.state)  # [S, E, N, state + N], or [S, E, state] with heads
+            # [S, E, N, state + N], or [S, E, state] with heads, or [S, E, N, obs] (critic on obs)
+            cin = self.critic.inputs(st.obs if self.critic_on_obs else st.state)
             if cfg.bf16:
                 obs, cin = obs.to(torch.bfloat16), cin.to(torch.bfloat16)
         return {"actor_in": obs.reshape(R, N, -1), "critic_in": cin.reshape(R, *cin.shape[2:]),
@@ -370,7 +416,8 @@ class MAPPO:
         pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
         vloss = F.huber_loss(v, target, delta=cfg.huber_delta)
         entropy = gaussian_entropy(log_std)  # state-independent std: the same for every sample
-        loss = pg + cfg.value_coef * vloss - cfg.entropy_coef * entropy
+        scaled = pg if self.policy_loss_scale == 1.0 else pg * self.policy_loss_scale
+        loss = scaled + cfg.value_coef * vloss - cfg.entropy_coef * entropy
         with torch.no_grad():
             kl = ((ratio - 1) - log_ratio).mean()
             clipfrac = ((ratio - 1).abs() > cfg.clip).float().mean()
@@ -387,7 +434,8 @@ class MAPPO:
         pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
         vloss = F.huber_loss(v, target, delta=cfg.huber_delta)
         entropy = categorical_entropy(logits).mean()
-        loss = pg + cfg.value_coef * vloss - cfg.entropy_coef * entropy
+        scaled = pg if self.policy_loss_scale == 1.0 else pg * self.policy_loss_scale
+        loss = scaled + cfg.value_coef * vloss - cfg.entropy_coef * entropy
         with torch.no_grad():
             kl = ((ratio - 1) - log_ratio).mean()
             clipfrac = ((ratio - 1).abs() > cfg.clip).float().mean()
@@ -451,7 +499,8 @@ class MAPPO:
 
     def update_obs_norm(self, st: RolloutStorage) -> None:
         if self.actor.obs_norm is not None:
-            for rms, x in ((self.actor.obs_norm, st.obs), (self.critic.obs_norm, st.state)):
+            for rms, x in ((self.actor.obs_norm, st.obs),
+                           (self.critic.obs_norm, st.obs if self.critic_on_obs else st.state)):
                 if self.world.size == 1:
                     rms.update(x)
                 else:
@@ -490,14 +539,14 @@ def collect_rollout(env, learner: MAPPO, st: RolloutStorage, obs, state, on_epis
         out = env.step(action)  # unclipped: the env's world profile says what it does with |a| > 1
         st.rewards[t], st.dones[t] = out.reward, out.done
         if "final_state" in out.info:
-            fv = learner.value(out.info["final_state"])
+            fv = learner.value(out.info["final_state"], out.info.get("final_obs"))
             st.final_values[t] = torch.where(out.done[:, None], fv, torch.zeros_like(fv))
             if on_episode is not None:
                 on_episode(out.info["episode"])
         else:
             st.final_values[t].zero_()
         obs, state = out.obs, out.state
-    st.last_values.copy_(learner.value(state))
+    st.last_values.copy_(learner.value(state, obs))
     return obs, state
 
 

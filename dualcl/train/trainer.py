@@ -527,10 +527,11 @@ class Trainer:
         saved = dict(meta["config"])
         saved.setdefault("world", to_dict(WorldConfig("paper")))
         mine = to_dict(self.cfg)
-        keys = ("actor_hidden", "critic_hidden", "layernorm", "critic_input", "obs_norm", "value_norm",
+        keys = ("model", "actor_hidden", "critic_hidden", "layernorm", "critic_input", "obs_norm", "value_norm",
                 "action_type", "num_actions")
+        before = {"model": "mlp"}  # what a key meant in checkpoints from before it existed
         diff = config_diff({"world": saved["world"], "policy": saved.get("policy", "mappo"),
-                            "ppo": {k: saved["ppo"].get(k, mine["ppo"][k]) for k in keys}},
+                            "ppo": {k: saved["ppo"].get(k, before.get(k, mine["ppo"][k])) for k in keys}},
                            {"world": mine["world"], "policy": mine["policy"], "ppo": {k: mine["ppo"][k] for k in keys}})
         if diff:
             raise ValueError(f"init_from {source}: its run has another world or other networks: " + "; ".join(diff))
