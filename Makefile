@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # out: its tests run against a fake of cflib, and cflib pins an older `packaging`.
 EXTRAS ?= test,deploy,adapters,wandb,replay,sweep
 
-.PHONY: setup run test test-fast bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
+.PHONY: arm-a-closest setup run test test-fast bench results-dualcl results-comparison keep ship resume clean mappo-intrinsic-legs \
   dualcl-narrow dualcl-posts dualcl-posts-target dualcl-cage dualcl-assigned dualcl-lid
 
 $(STAMP): pyproject.toml Makefile
@@ -243,6 +243,20 @@ dualcl-lid: setup
 	  --central-teacher cage --low-central-teacher lid --extra-catch-radius 0.12 --out $(LID_START) \
 	  --envs 1024 --rounds 8 --epochs 3 --threads 2
 	$(call two_stage_train,$(LID_RUN),$(LID_START),19)
+
+# The arms of "DualCL learns by itself" (not the paper's method where they add to it; each one change
+# from the control, runs-kept/dualcl-paper-s0 in phase 19 at 617.5 M frames, a 50 M-frame budget):
+# arm (a), replays from the team's closest approach (curriculum.replay_from=closest, the release's).
+# Starts from the control or resumes runs-kept/arm-a-closest-s0 (its kept copy) in the background;
+# log runs/arm-a-closest-s0.log; `make keep RUN=runs/arm-a-closest-s0 TRAIN_CMD="..."` keeps it.
+ARM_A := runs/arm-a-closest-s0
+ARM_BUDGET ?= 667480192
+arm-a-closest: setup
+	test -e $(ARM_A) || { mkdir -p runs && cp -r $$(test -d runs-kept/arm-a-closest-s0 && echo runs-kept/arm-a-closest-s0 \
+	  || echo runs-kept/dualcl-paper-s0) $(ARM_A); }
+	nohup $(BIN)/dualcl train --resume $(ARM_A) --set curriculum.replay_from=closest --set max_minutes=0 \
+	  --frames $(ARM_BUDGET) >> $(ARM_A).log 2>&1 &
+	@echo "training $(ARM_A) in the background; log: $(ARM_A).log"
 
 # Issue 10's tables and figures once the baselines above are trained: Table I with every method,
 # Fig. 5 (capture by obstacle count, the four learners), the Fig. 4 sweeps with the learned lines,

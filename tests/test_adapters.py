@@ -82,6 +82,7 @@ def test_pettingzoo_rollout_is_the_native_rollout():
         if end:  # the last step's observation, not the restarted copy's; the team is done
             ref_obs, ref_state = out.info["final_obs"], out.info["final_state"]
             assert env.agents == []
+            # the same float32 return read through two paths; approx's default rel 1e-6 is ~8 float32 ulps
             assert infos["drone_0"]["episode_stats"]["return"] == pytest.approx(float(out.info["episode"]["return"][0]))
             for i, a in enumerate(agents):
                 assert np.array_equal(obs[a], ref_obs[0, i].numpy())
@@ -121,6 +122,8 @@ def test_gymnasium_single_env_passes_check_env():
         _, r, term, trunc, info = env.step(env.action_space.sample())
         total += r
         assert not term
+    # float32 rewards summed over 5 steps in float32 vs float64: 5 * 6e-8 relative, inside the default rel 1e-6;
+    # 4 x the per-drone mean vs the sum of 4 drones: ~10 float32 roundings (6e-7), bound 1e-5
     assert trunc and info["episode"]["l"] == 5 and info["episode"]["r"] == pytest.approx(total)
     assert info["episode"]["r"] == pytest.approx(4 * info["episode_stats"]["return"], rel=1e-5)
 
@@ -148,7 +151,8 @@ def test_gymnasium_vector_env_with_record_episode_statistics_is_the_native_rollo
         if "episode" in info:  # RecordEpisodeStatistics saw the episodes end
             finished += 1
             assert info["_episode"].all() and (info["episode"]["l"] == T).all()
-            # its return = the sum of the team rewards = N x the native per-drone-mean return
+            # its return = the sum of the team rewards = N x the native per-drone-mean return (float32 over
+            # T = 6 steps: 6 * 6e-8 < rtol 1e-6; 4 x the per-drone mean adds a rounding per drone and step: 1e-5)
             np.testing.assert_allclose(info["episode"]["r"], team_returns, rtol=1e-6)
             np.testing.assert_allclose(info["episode"]["r"], 4 * out.info["episode"]["return"].numpy(), rtol=1e-5)
             assert np.array_equal(np.stack(info["final_obs"]), out.info["final_obs"].reshape(E, -1).numpy())
@@ -232,13 +236,14 @@ def test_torchrl_partial_reset_restarts_only_the_asked_copy():
     mask = torch.tensor([[False], [True], [False]])
     td = env.reset(td.clone().set("_reset", mask))  # TorchRL's contract: the input holds what is not reset
     frac = td["agents", "observation"][:, 0, TIME]
-    assert frac.tolist() == pytest.approx([0.4, 0.0, 0.4])  # t/T = 2/5 for the others, 0 for the restarted copy
+    # t/T = 2/5 for the others, 0 for the restarted copy (float32 t/T: one rounding, 3e-8 of 0.4 < default rel 1e-6)
+    assert frac.tolist() == pytest.approx([0.4, 0.0, 0.4])
     assert torch.equal(td["agents", "observation"][[0, 2]], before[[0, 2]])
     dones = []
     for k in range(5):  # copies 0 and 2 end at their 5th step (k = 2), copy 1 two steps later
         full, td = env.step_and_maybe_reset(env.rand_action(td))
         dones.append(full["next", "done"].squeeze(-1).tolist())
-        if k == 2:
+        if k == 2:  # float32 t/T: one rounding, inside the default rel 1e-6
             assert td["agents", "observation"][:, 0, TIME].tolist() == pytest.approx([0.0, 0.6, 0.0])
     assert dones == [[False] * 3, [False] * 3, [True, False, True], [False] * 3, [False, True, False]]
 

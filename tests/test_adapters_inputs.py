@@ -49,7 +49,8 @@ def test_pettingzoo_refuses_an_unknown_agent_and_names_the_agent_of_a_misshaped_
     with pytest.raises(ValueError, match=r"action of drone_1 has shape \(1, 4\)"):
         env.step({**ok, "drone_1": np.zeros((1, 4), np.float32)})
     obs, *_ = env.step(ok)
-    assert obs["drone_0"][TIME] == pytest.approx(1 / 20)  # the refused calls stepped nothing
+    # the refused calls stepped nothing (float32 t/T = 1/20: one rounding, inside the default rel 1e-6)
+    assert obs["drone_0"][TIME] == pytest.approx(1 / 20)
 
 
 def test_pettingzoo_render_test_passes_and_human_shows_the_rgb_array_frames():

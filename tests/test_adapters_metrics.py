@@ -52,6 +52,7 @@ def check(stats: dict, case: str):
         assert float(stats["min_distance"]) < 0.3
     else:
         assert not bool(stats["captured"]) and int(stats["capture_step"]) == T
+        # the min over T = 12 steps of hover: the drones settle and sway by millimetres (physics, not arithmetic)
         assert float(stats["min_distance"]) == pytest.approx(SPAWN_GAP, abs=0.02)
         assert float(stats["return"]) == 0.0
     assert float(stats["collisions"]) == 0 and not bool(stats["out_of_arena"])
@@ -124,6 +125,7 @@ def test_torchrl_carries_the_task_metrics_as_stats_keys():
     assert stats["capture_step"].shape == (2, steps, 1) and stats["captured"].dtype == torch.float32
     # an episode's start: not captured, capture_step = T, the spawn's distance
     assert stats["captured"][:, 0].tolist() == [[0.0], [0.0]] and stats["capture_step"][:, 0].tolist() == [[T], [T]]
+    # the spawn's float32 distance to 0.57 m (an ulp is 6e-8) against the float64 hypot; 1e-4 is loose on it
     assert stats["min_distance"][1, 0].item() == pytest.approx(SPAWN_GAP, abs=1e-4)
     assert nxt["captured"][0, 0].item() == 1.0 and nxt["capture_step"][0, 0].item() == 1.0  # captured at step 1
     done = td["next", "done"].squeeze(-1)
@@ -152,5 +154,6 @@ def test_sb3_reports_the_task_metrics_in_monitor_style_episode_infos():
     for i, case in enumerate(("near", "far")):
         ep = infos[i]["episode"]
         check(ep, case)
-        assert ep["l"] == T and ep["r"] == pytest.approx(total[i]) and ep["t"] >= 0  # Monitor's keys
+        # Monitor's keys; r and total both sum the same float32 step rewards in float64: default rel 1e-6
+        assert ep["l"] == T and ep["r"] == pytest.approx(total[i]) and ep["t"] >= 0
         assert infos[i]["is_success"] is (case == "near")  # SB3's success_rate = the capture rate

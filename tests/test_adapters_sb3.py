@@ -77,6 +77,8 @@ def test_sb3_vecenv_is_dummyvecenv_over_single_copies_and_the_native_batch():
                 if k < T:
                     assert np.array_equal(term, ref_infos[i]["terminal_observation"])
             assert (obs.reshape(E, 4, -1)[:, :, TIME] == 0).all()  # auto-reset in the same step
+            # Monitor's float64 sum of team rewards vs 4 x the float32 per-drone-mean return: a float32 rounding
+            # per drone and step (~T * 4 * 6e-8), bound 1e-5
             np.testing.assert_allclose([i["episode"]["r"] for i in infos], 4 * out.info["episode"]["return"].numpy(),
                                        rtol=1e-5)
         else:

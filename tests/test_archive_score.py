@@ -79,7 +79,8 @@ def test_stats_follow_the_env_replays_in_order():
     assert run(5, [1, 1, 0, 1]).all()
     a = gen.archive
     assert (a.replays.tolist(), a.captures.tolist(), int(a.clock)) == ([3], [2], 4)
-    # p = (2 + 1) / (3 + 2) = 0.6, S = 0.6 * 0.4 = 0.24
+    # p = (2 + 1) / (3 + 2) = 0.6, S = 0.6 * 0.4 = 0.24 (float64 from exact integers, 6 / 25 rounded once:
+    # 1e-15 is ~40 ulps of 0.24, the tolerance only absorbs the decimal text)
     assert a.learnability().item() == pytest.approx(0.24, abs=1e-15)
     assert gen.running.tolist() == [0, 0, 0, -1]  # the new episodes: R again in envs 0-2
     # stagger: envs 0, 1 finish after 3 steps (env 0 missed, env 1 caught), envs 2, 3 after 5
@@ -111,6 +112,8 @@ def test_learnability_weights_and_draw_frequencies():
     assert (a.replays.tolist(), a.captures.tolist(), a.last_sampled.tolist()) == ([10, 2, 0], [10, 1, 0], [4, 8, 10])
     assert a.learnability().tolist() == [11 / 144, 0.25, 0.25]
     expected = hand_weights([(10, 10, 4), (2, 1, 8), (0, 0, 10)], 10)
+    # 1e-4: the hand values are given to 4 decimals; the code against the hand formula is float64 over 3 rows
+    # (a few roundings of ~0.3, ulps 5e-17), so 1e-12 is loose
     assert expected == pytest.approx([0.2339, 0.4206, 0.3456], abs=1e-4)
     assert gen.replay_weights().tolist() == pytest.approx(expected, abs=1e-12)
 
@@ -150,6 +153,7 @@ def test_staleness_alone_picks_the_least_recently_taken_row():
     assert counts[0] == 0 and abs(counts[1] - 2000) <= SIGMAS * math.sqrt(4000 * 0.25)
     # every row taken at the clock: no staleness anywhere, the term is uniform
     a.stamp(torch.tensor([1, 2]))
+    # float64, h and staleness uniform: h / sum(h) over 3 equal terms, a few roundings of 1/3 (ulp 5.6e-17)
     assert gen.replay_weights().tolist() == pytest.approx([1 / 3] * 3, abs=1e-15)
 
 
@@ -286,7 +290,8 @@ def test_state_dict_round_trip_and_an_old_one_loads():
     assert same(a.rows, TaskBatch(**old["archive"]))
     assert a.row_id.tolist() == list(range(12)) and a.next_id == 12 and int(a.clock) == 0
     assert not a.replays.any() and not a.captures.any() and not a.last_sampled.any()
-    assert target.replay_weights().tolist() == pytest.approx([1 / 12] * 12, abs=1e-15)  # all alike: uniform
+    # all alike: uniform; float64, 12 equal terms summed, a few roundings of 1/12 (ulp 1.4e-17)
+    assert target.replay_weights().tolist() == pytest.approx([1 / 12] * 12, abs=1e-15)
     drive(target, g, 2)  # runs on: the first finished episodes count nowhere, then the rows count
     assert int(a.clock) > 0 and a.row_id.tolist() == sorted(a.row_id.tolist())
     # ExternalGenerator's own part without the stats, inside a whole DualCL sampler's state

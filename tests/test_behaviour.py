@@ -29,12 +29,14 @@ def _ring(angles_deg, radius=0.5, centre=(0.2, -0.1, 0.6), z=None):
 ])
 def test_largest_gap_analytic(angles, gap):
     d, e = _ring(angles)
+    # _ring is float64: atan2 and a difference, a few ulps of ~6 rad (1e-15); 1e-9 only absorbs the degrees' text
     assert largest_azimuth_gap(d, e).item() == pytest.approx(gap, abs=1e-9)
 
 
 def test_gap_ignores_height_and_distance_and_marks_enclosure():
     # the same bearings at other heights and radii: the horizontal bearings alone count
     d, e = _ring([0, 90, 180, 270], z=[0.1, 1.1, 0.5, 0.9])
+    # default rel 1e-6: float64 here; the one-drone float32 case rounds 2 pi once (4e-8 relative)
     assert largest_azimuth_gap(d, e).item() == pytest.approx(math.pi / 2)
     # three drones in a half-plane: the evader is outside their hull, gap >= pi
     d, e = _ring([0, 60, 120])
@@ -73,6 +75,7 @@ def test_distances_and_directness():
                          [0.0, 0.0, 0.0],  # standing: 0
                          [0.0, 2.0, 0.0],  # sideways: 0
                          [-1.0, 0.0, 0.0]]])  # straight away: -1
+    # float32 with exact 3-4-5 and axis-aligned inputs: the cosines are +-1 to a rounding (rel 1e-6), the zeros exact
     assert directness(d, vel, e)[0].tolist() == pytest.approx([1.0, 0.0, 0.0, -1.0])
 
 
@@ -92,6 +95,7 @@ def test_summary_counts_pursuit_steps_and_the_final_approach():
     s = summarise(_record(), window_s=1.0, curve_every=1)  # window: 2 steps of 0.5 s
     p = s["pursuit"]
     assert p["steps"] == 4 + 10  # env 0 before its capture, env 1 all its steps
+    # shares and means of small integers and exact floats (1.0, 4.0): one rounding each, inside the default rel 1e-6
     assert p["split_share"] == pytest.approx(4 / 14)
     assert p["mean_intercepting"] == pytest.approx(2 * 4 / 14)
     assert p["intercepting_count_share"] == pytest.approx([10 / 14, 0, 4 / 14, 0, 0])
@@ -109,7 +113,9 @@ def test_summary_counts_pursuit_steps_and_the_final_approach():
     # d_min goes 1.05 -> 0.15 by 0.1 per step of 0.5 s: below 0.3 m first at step 8 (0.25) -> 4.0 s
     assert s["time_to_0.3m_median_s"] == pytest.approx(4.0) and s["reached_0.3m_share"] == 1.0
     assert s["d_min_at_s"]["0"] == pytest.approx(1.05) and s["d_min_at_s"]["1"] == pytest.approx(0.85)
-    assert s["d_min_closing_speed_first_1s"] == pytest.approx(0.2)
+    # d_min is a float32 linspace: 1.05 and 0.85 each within ~1 ulp (6e-8, 1.2e-7; the lane split and FMA pick
+    # which); their difference 0.2 can be 2e-7 off = 1e-6 relative, so rel 1e-5 (was the default 1e-6)
+    assert s["d_min_closing_speed_first_1s"] == pytest.approx(0.2, rel=1e-5)
     g = s["grounded"]
     assert g["mean_per_step"] == pytest.approx((10 * 1 + 5 * 3) / 20)
     assert g["mean_per_pursuit_step"] == pytest.approx((4 * 1 + 5 * 3) / 14)  # env 0 pursues 4 steps, env 1 all 10
@@ -133,6 +139,8 @@ def test_batched_play_measures_the_env_state():
     rec = play(resolve_policy("chase"), tasks, EnvConfig(episode_length=30))
     assert rec["gap"].shape == (30, 8) and rec["capture_step"].shape == (8,)
     # step 0 is the reset state: the spawn distances and bearings of the tasks themselves
+    # the env's float32 state vs the tasks' float32 positions (the env may re-derive them): a few ulps of ~1 m
+    # (1e-6); 1e-5 also covers the gap's float32 atan2 on ~6 rad
     assert torch.allclose(rec["d_min"][0], distances(tasks.drone_pos, tasks.evader_pos).min(-1).values, atol=1e-5)
     assert torch.allclose(rec["gap"][0], largest_azimuth_gap(tasks.drone_pos, tasks.evader_pos), atol=1e-5)
     assert not rec["valid"][0].any() and rec["valid"][5:].all()  # the evader starts at rest, then flees at v_e
@@ -160,12 +168,13 @@ def test_drones_without_thrust_fall_and_rest_grounded_hovering_ones_do_not():
     assert (rec["n_grounded"][0] == 0).all() and (rec["n_grounded"][80:] == 4).all()
     g = summarise(rec)["grounded"]
     assert g["at_half_T_share"] == [0, 0, 0, 0, 1.0]
-    # every drone-step, grounded or flying, asked for thrust -1
+    # every drone-step, grounded or flying, asked for thrust -1 (float32 means of equal values: default rel 1e-6)
     assert g["mean_thrust_action_grounded"] == pytest.approx(-1.0) and g["mean_thrust_action_flying"] == pytest.approx(-1.0)
     hover = play(resolve_policy("hover"), tasks, EnvConfig(episode_length=200, world=WorldConfig(downwash=0.0)))
     assert (hover["n_grounded"] == 0).all()
     from dualcl.sim.crazyflie import CrazyflieParams
     gh = summarise(hover)["grounded"]
+    # a float32 sum of 6400 equal actions (pairwise, ~log2(6400) ulps at worst; 6e-9 measured): default rel 1e-6
     assert gh["mean_thrust_action_flying"] == pytest.approx(CrazyflieParams().hover_thrust_action)
     assert math.isnan(gh["mean_thrust_action_grounded"])
     washed = play(resolve_policy("hover"), tasks, EnvConfig(episode_length=200))

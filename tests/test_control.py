@@ -104,4 +104,5 @@ def test_zero_command_holds_position_after_braking_from_a_step(profile):
     vel, pos = fly(STARTS, zero, 5.0, prelude=[(COMMANDS, 1.0), (zero, 0.5)], profile=profile)
     drift = torch.linalg.vector_norm(pos - pos[0], dim=-1).max().item()
     assert drift < 0.02, f"drifted {drift * 100:.2f} cm in 5 s after braking"
+    # the controller's settling 5 s after braking (1 mm/s left), not arithmetic: float32 rounding is ~1e-7 m/s
     assert vel[-1].abs().max().item() < 1e-3

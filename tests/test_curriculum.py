@@ -78,6 +78,7 @@ def test_schedules_exact_rows_and_steps():
     paper = paper_schedule()
     assert len(paper) == 21
     assert paper[0] == (0.9, 0.0) and paper[10] == (0.9, 2.4) and paper[20] == (0.12, 2.4)
+    # python floats (float64): a few roundings of values <= 2.4 (ulps 4e-16); 1e-12 only absorbs the decimal text
     for k in range(21):  # (0.9, 0.24 k) then (0.9 - 0.078 (k - 10), 2.4)
         want = (0.9, 0.24 * k) if k <= 10 else (0.9 - 0.078 * (k - 10), 2.4)
         assert paper[k] == pytest.approx(want, abs=1e-12)
@@ -89,6 +90,7 @@ def test_schedules_exact_rows_and_steps():
     assert len(release) == 20
     step_d, step_v = (0.5 - 0.12) / 9, (2.4 - 1.3) / 9
     assert round(step_d, 5) == 0.04222 and round(step_v, 5) == 0.12222
+    # float64 schedule, as above: 1e-12 absorbs the decimal text and a few roundings
     for i in range(20):  # d_c first at v_e = 1.3, (0.12, 1.3) twice, then v_e at d_c = 0.12
         want = (0.5 - step_d * i, 1.3) if i < 10 else (0.12, 1.3 + step_v * (i - 10))
         assert release[i] == pytest.approx(want, abs=1e-12)
@@ -321,6 +323,7 @@ def test_sampling_share_and_uniform_rows():
     for E, replays in ((10, 7), (100, 70), (257, 180)):
         replayed = split.sample(E, seeded(E)).catch_radius >= 7
         assert replayed[:replays].all() and not replayed[replays:].any()  # the leading envs replay
+        # a float32 mean of booleans: an exact count, one rounding (6e-8) inside the default rel 1e-6
         assert split.stats()["archive_share"] == pytest.approx(replays / E)
 
     bernoulli = ExternalGenerator(VALID, p=0.7, mixing="bernoulli")
@@ -328,7 +331,7 @@ def test_sampling_share_and_uniform_rows():
     E = 4000
     share = (bernoulli.sample(E, seeded(7)).catch_radius >= 7).float().mean().item()
     assert abs(share - 0.7) <= 4 * math.sqrt(0.7 * 0.3 / E)
-    assert bernoulli.stats()["archive_share"] == pytest.approx(share)
+    assert bernoulli.stats()["archive_share"] == pytest.approx(share)  # the same float32 mean: default rel 1e-6
 
     # rows uniform: with p = 1 every env replays, 4000 draws over 20 rows, 200 expected each
     everything = ExternalGenerator(VALID, p=1.0, mixing="bernoulli")

@@ -178,7 +178,8 @@ def test_a_share_of_the_fresh_tasks_comes_from_the_failing_counts():
     keep = torch.cat([torch.arange(64), torch.arange(96, 128)])
     assert _same(a[keep], b[keep])  # the replays and the other 32 fresh rows: as drawn without the share
     assert set(_counts(a)[96:]) - {0} and 0 < sum(k == 0 for k in _counts(a)[64:]) < 64  # (drawn as usual)
-    assert float(b.catch_radius.unique()) == pytest.approx(cur.intrinsic.params()[0])  # the phase's d_c on all rows
+    # the phase's d_c on all rows (float32 of a float64: 6e-8 relative, inside the default rel 1e-6)
+    assert float(b.catch_radius.unique()) == pytest.approx(cur.intrinsic.params()[0])
     # two failing counts share the rows in turn
     assert not cur.observe_eval(0.9, {0: 0.5, 1: 1.0, 2: 0.3, 3: 1.0}) and cur.failing_classes == (0, 2)
     assert _counts(cur.sample(128, torch.Generator().manual_seed(8)))[64:96] == [0, 2] * 16

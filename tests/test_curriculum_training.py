@@ -70,6 +70,7 @@ def test_a_run_judged_by_count_writes_each_counts_rate_and_waits_for_all(tmp_pat
         n = [int(r[f"episodes_{k}"]) for k in range(4)]
         assert sum(n) == 20 and r["capture_rate"] == m["capture_rate"]
         weighted = sum(float(r[f"rate_{k}"]) * n[k] for k in range(4) if n[k]) / 20
+        # the CSV rates are round(rate, 5): <= 5e-6 each, weights summing to 1, so <= 1e-5 in all; bound 1e-4
         assert abs(weighted - float(m["capture_rate"])) < 1e-4
     train(_cfg(frames=4 * PER_ITER, curriculum={"judge_by_count": True, "threshold": 0.9, "eval_episodes": 20}),
           tmp_path / "b", progress=False)
@@ -86,7 +87,7 @@ def test_progress_is_visible_and_the_archive_fills(tmp_path):
     train(_cfg(frames=3 * PER_ITER, curriculum={"threshold": 1.5}), tmp_path / "r", progress=False)
     rows = _rows(tmp_path / "r" / "metrics.csv")
     assert {"phase", "d_c", "v_e", "archive_size", "archive_share", "curriculum_rate"} <= set(rows[0])
-    d_c, v_e = paper_schedule()[0]
+    d_c, v_e = paper_schedule()[0]  # d_c read back from the CSV's decimal text: the default rel 1e-6 absorbs it
     assert all(int(r["phase"]) == 0 and float(r["d_c"]) == pytest.approx(d_c) and float(r["v_e"]) == v_e
                for r in rows)
     cur = _rows(tmp_path / "r" / "curriculum.csv")
@@ -122,6 +123,7 @@ def test_the_best_evaluation_of_a_phase_keeps_its_checkpoint_and_survives_resume
     folder = tmp_path / "a" / "phases" / "best-00"
     info = json.loads((folder / "phase.json").read_text())
     assert info["phase"] == 0 and info["frames"] == int(first_best["frames"])
+    # the same rate written to phase.json, the checkpoint and the CSV: the default rel 1e-6 absorbs the text
     assert info["capture_rate"] == pytest.approx(max(rates))
     tensors, meta = load_checkpoint(folder)
     assert meta["counters"]["frames"] == int(first_best["frames"])
@@ -149,6 +151,7 @@ def test_each_passed_phase_keeps_its_checkpoint(tmp_path, workers):
         folder = run / "phases" / f"passed-{k:02d}"
         info = json.loads((folder / "phase.json").read_text())
         assert info["phase"] == k and info["frames"] == int(cur[k]["frames"]) == (k + 1) * PER_ITER
+        # the same rate in phase.json and the CSV text: default rel 1e-6
         assert info["capture_rate"] == pytest.approx(float(cur[k]["capture_rate"]))
         assert info["wall_s"] == float(cur[k]["wall_s"])
         tensors, meta = load_checkpoint(folder)  # verified against its own checkpoint.json

@@ -142,6 +142,9 @@ def test_rollout_through_dacoop_env_gives_indices_and_their_log_probs():
     assert torch.equal(a, a.round()) and a.min() >= 0 and a.max() <= 11
     assert len(torch.unique(a)) > 1
     assert st.dones.any()  # episode_length 6 < 10 steps: the automatic reset ran
+    # the logits recomputed on the whole [S, E, N] batch (the rollout ran [E, N] per step: a matmul of another
+    # shape may round differently); torch's Categorical (logits - logsumexp) vs log_softmax: a few float32 ulps.
+    # atol=0 still leaves allclose's rtol 1e-5: logp ~ -2.5 near the uniform start, so ~2.5e-5
     dist = torch.distributions.Categorical(logits=learner._logits(st.obs))
     assert torch.allclose(dist.log_prob(a.squeeze(-1).long()), st.logp, atol=1e-6)
     assert torch.allclose(categorical_log_prob(a, learner._logits(st.obs)), st.logp, atol=0)
@@ -151,6 +154,7 @@ def test_categorical_entropy_is_the_analytic_entropy():
     logits = torch.randn(7, 4, 12) * 3
     p = torch.softmax(logits, -1)
     analytic = -(p * torch.log(p)).sum(-1)
+    # float32 sums of 12 terms p log p (entropy <= log 12 = 2.5): 12 * 6e-8 * 2.5 ~ 2e-6, plus allclose's rtol 1e-5
     assert torch.allclose(categorical_entropy(logits), analytic, atol=1e-5)
     assert torch.allclose(categorical_entropy(logits), torch.distributions.Categorical(logits=logits).entropy(),
                           atol=1e-6)
@@ -160,6 +164,7 @@ def test_categorical_entropy_is_the_analytic_entropy():
     batch = learner.prepare(st)
     ent = learner.losses(batch)["entropy"]
     expected = torch.distributions.Categorical(logits=learner.actor.net(batch["actor_in"])).entropy().mean()
+    # the mean over the batch of the same float32 entropies by two paths; allclose's rtol 1e-5 of ~2.5 dominates
     assert torch.allclose(ent, expected, atol=1e-6)
 
 

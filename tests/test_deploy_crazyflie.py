@@ -477,13 +477,15 @@ def test_a_hand_made_action_turns_the_drone_the_policys_way_in_all_four_commands
         sent = [c[2] for c in calls if c[0] == i and c[1] == "commander.send_setpoint"][1:]
         roll, pitch, yaw, thrust = sent[0]
         # send_setpoint's arguments: roll, pitch as the body rates; yaw negated (the decoder negates it back)
-        assert (roll, pitch, yaw) == pytest.approx((18.0, -9.0, -36.0))
+        assert (roll, pitch, yaw) == pytest.approx((18.0, -9.0, -36.0))  # degrees of float32 rates: rel 1e-6
         assert thrust == int(sink.maps[i].to_command(want_n))
     # what the firmware made of the last packet (the same action every cycle); the landing's
     # notify-stop does not change the rate setpoint the fake kept
     for i, cf in enumerate(api.cfs):
-        assert cf.rate_setpoint == pytest.approx((18.0, 9.0, 36.0), abs=1e-4)  # (roll, cflib's -pitch, -(-yaw))
-        assert cf.body_rates == pytest.approx(want_rates, abs=1e-6)  # the right-handed body rates
+        # (roll, cflib's -pitch, -(-yaw)); the packet carries float32 degrees up to 36 (ulp 4e-6), bound 1e-4;
+        # the right-handed body rates in rad/s up to 0.63 (float32 ulp 6e-8), bound 1e-6
+        assert cf.rate_setpoint == pytest.approx((18.0, 9.0, 36.0), abs=1e-4)
+        assert cf.body_rates == pytest.approx(want_rates, abs=1e-6)
         # battery-compensated thrust: force / weight = command / hover command = T / (m g)
         # (through the calibrated hover command, to the rounding of one command step; against the
         # fake's true hover command within the calibration's error, the median of +-300 samples)
@@ -495,6 +497,7 @@ def test_the_gyro_log_reads_back_the_commanded_body_rates():
     # closing the loop through the fake: the gyro the sink reads (rad/s) is the rate loop's output
     runner, sink, calls, api, _ = make_flight()
     runner.run()
+    # float32 rates up to 0.63 rad/s through the fake's packet (ulp 6e-8): bound 1e-6
     assert sink.gyro() == pytest.approx(np.tile(np.array([0.1, -0.05, 0.2]) * math.pi, (4, 1)), abs=1e-6)
 
 
@@ -515,7 +518,7 @@ def test_cflib_packing_and_the_firmware_rate_loop_give_the_body_rates():
     commander.Commander(link).send_setpoint(*cmd)
     roll, pitch, yaw, thrust = struct.unpack("<fffH", link.packets[0])
     gyro = (math.radians(roll), -math.radians(pitch), math.radians(yaw))  # what the rate loop makes the body do
-    assert gyro == pytest.approx(w, rel=1e-6)
+    assert gyro == pytest.approx(w, rel=1e-6)  # the packet's float32 degrees: one rounding, 6e-8 relative
     assert thrust == 41000
 
 
@@ -526,6 +529,7 @@ def test_thrust_map_is_linear_through_the_hover_command_by_default():
     assert m.law == "linear"
     for k in (0.25, 0.5, 1.0, 1.2, 1.4):
         assert int(m.to_command(k * HOVER_N)) == round(k * 41234)
+        # the command is an integer: half a step of round(0.25 * 41234) = 10308 is 5e-5 relative
         assert m.to_thrust(round(k * 41234)) == pytest.approx(k * HOVER_N, rel=1e-4)
     assert int(m.to_command(1.5 * HOVER_N)) == THRUST_MAX  # 61851: clipped to the decoder's 60000
     assert int(m.to_command(0.0)) == THRUST_MIN and int(m.to_command(float("nan"))) == THRUST_MIN
@@ -540,6 +544,7 @@ def test_quadratic_thrust_map_round_trip_and_hover():
     m = ThrustMap(41234, HOVER_N, law="quadratic")
     cmds = np.arange(THRUST_MIN, THRUST_MAX + 1)
     assert np.array_equal(m.to_command(m.to_thrust(cmds)), cmds)  # every command round-trips
+    # float64 square and square root of the calibrated point: a few ulps (1e-16); 1e-12 is loose
     assert int(m.to_command(HOVER_N)) == 41234 and m.to_thrust(41234) == pytest.approx(HOVER_N, rel=1e-12)
     thrusts = m.to_thrust(cmds)
     assert np.all(np.diff(thrusts) > 0)
@@ -616,7 +621,8 @@ def test_fly_command_builds_the_crazyflie_flight_without_connecting(tmp_path):
     log.close()
     assert isinstance(run.source, MocapSource) and run.source.bodies == ["a", "b", "c", "d"]
     assert isinstance(run.sink, CrazyflieSwarm) and run.sink.uris == URIS and run.sink.api is None  # not connected
-    assert run.sink.hover_thrust == pytest.approx(HOVER_N)  # the paper body the policy was trained on
+    # the paper body the policy was trained on (a float64 constant: default rel 1e-6 absorbs its decimal text)
+    assert run.sink.hover_thrust == pytest.approx(HOVER_N)
     with pytest.raises(ValueError, match="unknown motion-capture type"):
         commands.build_flight(p.parse_args(base + ["--mocap", "kinect"]))
     with pytest.raises(ValueError, match="--uris: 3 given"):

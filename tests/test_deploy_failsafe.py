@@ -78,7 +78,8 @@ def test_each_signal_lands_every_drone_through_the_fake_link(tmp_path, signame):
         mine, stream = streamed(calls, i)
         tail = [c[1] for c in mine[stream[-1] + 1:] if c[1] not in ("extpos.send_extpose", "param.set_value")]
         assert tail == ["commander.send_notify_setpoint_stop", "hl.land", "hl.stop", "supervisor.send_arming_request"]
-        assert cf.pos_now()[2] == pytest.approx(FLOOR_Z) and not cf.motors_on and not cf.killed  # landed, not cut
+        # landed, not cut (the fake's float64 interpolation ends on FLOOR_Z: default approx absorbs a rounding)
+        assert cf.pos_now()[2] == pytest.approx(FLOOR_Z) and not cf.motors_on and not cf.killed
     assert not res.emergency
     ev = events(tmp_path / "f.jsonl")
     assert [e["kind"] for e in ev][-1] == "end" and ev[-1]["safety"] == want and ev[-1]["signals"] == [signame]
@@ -104,7 +105,8 @@ def test_a_second_signal_stops_every_motor_at_once(tmp_path):
         mine = names(calls, i)
         assert "supervisor.send_emergency_stop" in mine and "commander.send_stop_setpoint" in mine
         assert mine.index("hl.land") < mine.index("supervisor.send_emergency_stop")
-        assert cf.killed and not cf.motors_on and cf.pos_now()[2] == pytest.approx(FLOOR_Z)  # cut: it fell
+        # cut: it fell (the fake's float64 position: default approx absorbs a rounding)
+        assert cf.killed and not cf.motors_on and cf.pos_now()[2] == pytest.approx(FLOOR_Z)
     # the landing wait ended at once (not its full 1.5 s): every drone's motors were off
     assert runner.clock.now() - sent[0] < 0.2
     ev = events(tmp_path / "f.jsonl")
@@ -121,7 +123,7 @@ def test_a_signal_during_take_off_lands_before_anything_streams(tmp_path):
     assert res.safety == "signal SIGTERM" and res.cycles == 0
     for i, cf in enumerate(api.cfs):
         assert names(calls, i).count("commander.send_setpoint") == 1  # the thrust-lock release only
-        assert "hl.land" in names(calls, i) and cf.pos_now()[2] == pytest.approx(FLOOR_Z)
+        assert "hl.land" in names(calls, i) and cf.pos_now()[2] == pytest.approx(FLOOR_Z)  # float64 fake, as above
 
 
 @pytest.mark.slow
@@ -165,6 +167,7 @@ def test_a_gross_fence_breach_cuts_that_drone_and_lands_the_others(tmp_path):
         if i == 2:
             assert cf.killed and "supervisor.send_emergency_stop" in mine and "hl.land" not in mine
         else:
+            # the fake's float64 landing position: default approx absorbs a rounding
             assert not cf.killed and "hl.land" in mine and cf.pos_now()[2] == pytest.approx(FLOOR_Z)
     # a breach within the kill margin lands everyone, nobody is cut
     g = Geofence(0.9, 1.2, 0.2, kill_margin=0.5)
@@ -182,6 +185,7 @@ def test_a_tumble_cuts_that_drone_and_lands_the_others():
     assert res.safety == "emergency stop: drone 1 tumbles: tilted 70 deg (limit 60 deg)"
     assert [d for d, _ in res.emergency] == [[1]] and api.cfs[1].killed
     assert all(not api.cfs[i].killed and "hl.land" in names(calls, i) for i in (0, 2, 3))
+    # float64 arccos of exactly 1 and -1: 0 and 180 to a rounding (default approx)
     assert tilt_degrees([[1.0, 0, 0, 0], [0.0, 1.0, 0, 0]]) == pytest.approx([0.0, 180.0])
     assert TumbleGuard(60).violation(np.tile([1.0, 0, 0, 0], (4, 1))) is None
 

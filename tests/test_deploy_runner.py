@@ -36,6 +36,8 @@ def test_alpha_beta_lag_under_constant_acceleration_is_the_closed_form():
             f.update(np.array([[0.5 * a * t * t, -0.25 * a * t * t, 0.0]]), T)
         beta = benedict_bordner_beta(alpha)
         lag = alpha_beta_lag_gain(alpha, beta) * a * T
+        # float64 numpy (basic ops correctly rounded on every CPU): at t = 60 s, x = 3600 m has ulps of 5e-13;
+        # 3000 contracting filter steps keep the recursion within a few hundred of them: 1e-9 is loose
         assert f.vel[0, 0] == pytest.approx(a * t - lag, abs=1e-9)
         assert f.vel[0, 1] == pytest.approx(-0.5 * (a * t - lag), abs=1e-9)
         assert f.pos[0, 0] == pytest.approx(0.5 * a * t * t - a * T * T * (1 - alpha) / beta, abs=1e-9)
@@ -100,6 +102,7 @@ def test_body_rates_from_poses_recover_a_constant_rotation():
                       aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], 1)
         q[1] = -q[1] if q[1, 0] > 0.5 else q[1]  # the sign of q must not matter
     rate = est.update(q, T)
+    # float64 quaternions (sin/cos a few ulps), differenced over T = 0.02 s: ~50 x 1e-16 of rates ~1 rad/s
     assert np.allclose(rate, w, atol=1e-9)
 
 
@@ -126,6 +129,8 @@ def test_flight_world_reproduces_the_env_observation_evader_and_throttles(profil
         obs = env.step(action).obs
         after = env.drones.pos[0].numpy().copy()
         fw.step_evader(before if env.world.evader_sees_drones == "before" else after, 0.016)
+        # float64 flight world vs the float32 env's evader, each integrating ~1 m positions for up to 30 steps:
+        # up to 30 roundings of 6e-8 relative; allclose's rtol 1e-5 of ~1 m adds 1e-5 to atol 1e-6
         assert torch.allclose(torch.tensor(fw.evader_pos, dtype=torch.float32), env.evader_pos[0], atol=1e-6)
         before = after
 
@@ -233,7 +238,10 @@ def test_50hz_in_real_time():
           f"{np.median(period) * 1e3:.2f} ms, max {period.max() * 1e3:.2f} ms")
     ticks = np.array(res.cycle_ticks)
     k = np.rint((ticks - ticks[0]) / T)
-    assert np.allclose(ticks - ticks[0], k * T, atol=1e-9)  # the schedule is t0 + k T
+    # the schedule is t0 + k T: next_t += T 75 times on perf_counter seconds since boot, each addition rounding
+    # at t0's magnitude (ulp 4.7e-10 after 30 days' uptime: 75 half-ulps = 1.7e-8); 1 us is still far below a
+    # sleep's ms overshoot, which a schedule of now + T would add up
+    assert np.allclose(ticks - ticks[0], k * T, atol=1e-6)
     # every tick up to the end ran or was counted as missed (m = the first tick not run, at >= 1.5 s)
     m = res.cycles + res.overruns
     assert m >= 75 and k[-1] <= m - 1 and len(set(k.tolist())) == res.cycles
@@ -411,10 +419,12 @@ def test_dry_run_prints_cflib_setpoints_and_sends_nothing(tmp_path, capsys):
     assert len(cmds) == 3
     for cmd, sp in zip(cmds, sps):
         for i, (c, s) in enumerate(zip(cmd, sp)):
-            assert c[0] == pytest.approx(math.degrees(s[0]), rel=1e-5)  # roll rate, deg/s
-            assert c[1] == pytest.approx(math.degrees(s[1]), rel=1e-5)  # pitch: + = nose down (body +y)
+            # the log rounds to 7 decimals: the rad/s setpoint's 5e-8 becomes 2.9e-6 deg; rel 1e-5 holds for rates
+            # over 0.3 deg/s, abs 1e-5 deg for any (a policy's rate near 0 differs across CPUs)
+            assert c[0] == pytest.approx(math.degrees(s[0]), rel=1e-5, abs=1e-5)  # roll rate, deg/s
+            assert c[1] == pytest.approx(math.degrees(s[1]), rel=1e-5, abs=1e-5)  # pitch: + = nose down (body +y)
             # yaw negated: the firmware's RPYT decoder negates it back ("legacy rate input is inverted")
-            assert c[2] == pytest.approx(-math.degrees(s[2]), rel=1e-5)
+            assert c[2] == pytest.approx(-math.degrees(s[2]), rel=1e-5, abs=1e-5)
             assert 10001 <= c[3] <= 60000
     # the mean action by default; --deterministic (the old spelling) is accepted and changes nothing
     assert flight["meta"]["policy"]["actions"] == "mean" and flight["meta"]["thrust_law"] == "linear"
@@ -517,4 +527,6 @@ def test_fly_an_exported_onnx_policy(tmp_path):
     ref = load_flight_policy(SHIPPED, deterministic=True)
     obs = torch.tensor(flight["cycles"][0]["obs"], dtype=torch.float32)[None]
     got = torch.tensor(flight["cycles"][0]["action"])
-    assert torch.allclose(got, ref(obs)[0], atol=1e-5)  # the ONNX graph is the checkpoint's actor
+    # the ONNX graph is the checkpoint's actor: another runtime's float32 matmuls (own sum order, FMA) on actions
+    # in [-1, 1]: a few ulps (6e-8) per layer; bound 1e-5 (+ rtol 1e-5); the log's 7 decimals add 5e-8
+    assert torch.allclose(got, ref(obs)[0], atol=1e-5)

@@ -38,7 +38,7 @@ def test_posts_roles_chaser_is_nearest_and_each_post_is_held_once():
               [post[2][0], post[2][1] - 0.05, Z]]
     is_chaser, target = WallPostsPolicy().roles(observe(drones, [0.2, -0.5, Z]))
     assert is_chaser[0].tolist() == [False, False, True, False]
-    for drone, k in ((0, 0), (1, 1), (3, 2)):
+    for drone, k in ((0, 0), (1, 1), (3, 2)):  # float32 post positions ~1 m (ulp 1.2e-7): 1e-5 is loose
         assert target[0, drone].tolist() == pytest.approx(list(post[k]), abs=1e-5)
 
 
@@ -49,7 +49,7 @@ def test_posts_policy_flies_to_its_post_and_the_chaser_to_the_evader():
     is_chaser, target = policy.roles(obs)
     assert is_chaser[0].tolist() == [False, False, True, False]
     # the chaser flies straight at the evader (no obstacle, and over 0.15 m from the wall: no push)
-    v = policy.chase.desired_velocity(obs)[0, 2]
+    v = policy.chase.desired_velocity(obs)[0, 2]  # a float32 unit vector (ulp 6e-8 of 1): 1e-4 is loose
     assert v.tolist() == pytest.approx([1 / math.sqrt(2), -1 / math.sqrt(2), 0.0], abs=1e-4)
     # the three post holders' posts are distinct
     held = {tuple(round(c, 4) for c in target[0, d].tolist()) for d in (0, 1, 3)}
@@ -67,7 +67,7 @@ def test_assigned_posts_keep_their_holders_when_the_evader_comes_near_one():
     assert WallPostsPolicy(chaser="nearest").roles(obs)[0][0].tolist() == [True, False, False, False]
     is_chaser, target = WallPostsPolicy(chaser="unassigned").roles(obs)
     assert is_chaser[0].tolist() == [False, False, True, False]
-    for drone, k in ((0, 0), (1, 1), (3, 2)):
+    for drone, k in ((0, 0), (1, 1), (3, 2)):  # float32 positions ~1 m, as above
         assert target[0, drone].tolist() == pytest.approx(list(post[k]), abs=1e-5)
     assert resolve_policy("posts-assigned").chaser_rule == "unassigned"
     with pytest.raises(ValueError, match="'closest'"):
@@ -169,7 +169,8 @@ def test_cage_roles_two_gates_and_the_drone_nearer_the_corner_blocks():
     assert ccw[0].tolist() == [True, True, False, False]
     assert blocker[0].tolist() == [True, False, False, True]
     # the drone ahead in its gate leads its partner by the arc between them, measured at its own radius:
-    # -30 deg leads -60 deg by 30 deg at r 0.8; +40 deg leads +90 deg by 50 deg at r 0.5
+    # -30 deg leads -60 deg by 30 deg at r 0.8; +40 deg leads +90 deg by 50 deg at r 0.5 (float32 atan2 and
+    # radii of ~1 m: a few ulps, 1e-7; 1e-4 is loose)
     assert lead_by[0].tolist() == pytest.approx([0.8 * math.radians(30), 0.0, 0.5 * math.radians(50), 0.0], abs=1e-4)
 
 
@@ -231,6 +232,7 @@ def test_extra_radius_share_plays_part_of_the_training_tasks_at_the_second_radiu
     # training distribution with half of them (15) at the extra d_c 0.12, after the 15 at 0.198
     cfg = DistillConfig(source="dualcl", central_teacher="cage", extra_catch_radius=0.12)
     tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(40, torch.Generator().manual_seed(0))
+    # float32 radii against the decimal text: one rounding (6e-8 relative), inside the default rel 1e-6
     assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 15 + [0.12] * 15 + [0.198] * 10)
     assert tasks.obstacle_active[30:].sum(-1).tolist() == [1] * 10
     with pytest.raises(ValueError, match="extra_catch_radius .* got -0.12"):
@@ -267,7 +269,7 @@ def test_lid_posts_fly_low_and_the_fourth_drone_climbs_then_comes_over_and_down_
 
     def lid_velocity(lid_pos):
         drones = [posts[0], posts[1], lid_pos, posts[2]]
-        v = policy.desired_velocity(observe(drones, e))[0]
+        v = policy.desired_velocity(observe(drones, e))[0]  # float32 velocities <= 1 m/s: 1e-5 / 1e-4 are loose
         for d in (0, 1, 3):
             assert v[d].tolist() == pytest.approx([0.0, 0.0, -0.5], abs=1e-5)
         return v[2].tolist()
@@ -348,6 +350,7 @@ def test_low_central_share_is_of_the_whole_batch_and_the_shares_are_checked():
     tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(40, torch.Generator().manual_seed(0))
     height = (tasks.obstacle_height * tasks.obstacle_active).amax(-1)
     assert tasks.obstacle_active[24:].sum(-1).tolist() == [1] * 16
+    # float32 heights of the decimal text: one rounding, inside the default rel 1e-6
     assert height[24:30].tolist() == pytest.approx([1.2] * 6) and height[30:].tolist() == pytest.approx([0.6] * 10)
     assert tasks.obstacle_xy[30:][tasks.obstacle_active[30:]].abs().max() == 0  # at the centre
     with pytest.raises(ValueError, match="central_share \\+ low_central_share must be < 1.*0.6 \\+ 0.5"):
@@ -388,7 +391,7 @@ def test_anchor_layouts_take_their_share_evenly_and_no_test_layout_is_taken(tmp_
     tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(50, torch.Generator().manual_seed(0))
     count = tasks.obstacle_active.sum(-1)
     assert count[40:].tolist() == [4] * 5 + [5] * 5 and (count[:40] <= 3).all()
-    assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 50)
+    assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 50)  # float32 of 0.198: default rel 1e-6
     with pytest.raises(ValueError, match="anchor scenario '4-curve-search' is a test scenario"):
         distill(DistillConfig(source="dualcl", anchor_scenarios=("4-curve-search",)), Path("unused"))
     with pytest.raises(ValueError, match="my-layout.yaml repeats the test scenario '5-central-tower'"):

@@ -57,7 +57,7 @@ REFERENCE_SUMS = {"release": (25989.147176559734, -60.0, 13769.622943410719),
 def test_switches_off_reproduce_the_world_before_them(profile):
     # a relative 2e-5 covers float32 rounding of other CPUs' vector units over 160 k values, which
     # the evader's direction grows along an episode (AMD EPYC with AVX-512: 4.2e-6 on the release
-    # world's obs sum, 1.2e-6 on its state sum); the reward sum is held exactly
+    # world's obs sum, 1.2e-6 on its state sum); the reward sum is held exactly (whole penalties: -60, -7)
     obs, reward, state = _reference_run(profile)
     ref = REFERENCE_SUMS[profile]
     assert obs.double().sum().item() == pytest.approx(ref[0], rel=2e-5)
@@ -102,11 +102,13 @@ def test_mass_and_thrust_coefficient_change_thrust_to_weight(mass, thrust):
     env.reset(hover_tasks())
     env.step(hover_action(env))
     expected = DT * GRAVITY * (thrust / mass - 1)
+    # one float32 substep of a law the model follows exactly: a few roundings of g dt ~ 0.16 m/s (ulp 1.5e-8)
     assert env.drones.vel[..., 2] == pytest.approx(torch.full((1, 4), expected), abs=1e-5)
     # the analytic hover command: thrust (a + 1) / 2 x T_max = mass / thrust x m g; once the
     # rotors have settled (lag 0.43 per step: 0.57^20 ~ 1e-5 of the throttle change) gravity and thrust cancel and only
     # the drag (0.2 / s) changes the velocity, v' = v (1 - 0.2 dt); the nominal command keeps the
-    # one-step excess acceleration g (thrust / mass - 1) on top of the drag
+    # one-step excess acceleration g (thrust / mass - 1) on top of the drag; the rotors' 1e-5 residual lag is
+    # ~1e-6 m/s in a step (float32 rounding of v ~0.5 m/s only 3e-8): bound 2e-6
     dyn, c = env.dynamics, env.dynamics.params.drag_coefficient
     a_hover = 2 * (mass / thrust * dyn.mass * GRAVITY) / dyn.params.max_total_thrust - 1
     for command, excess in ((a_hover, 0.0), (dyn.hover_thrust_action, expected)):
@@ -121,13 +123,13 @@ def test_mass_and_thrust_coefficient_change_thrust_to_weight(mass, thrust):
 def test_rotor_time_constant_scales_the_lag():
     """Release: the rotor throttle moves 0.43 of the way to its target per 16 ms step, i.e.
     exp(-dt / tau) = 0.57 (tau = 28.5 ms); a time constant s tau moves 1 - 0.57^(1/s)."""
-    assert CrazyflieParams().rotor_time_constant == pytest.approx(-0.016 / math.log(0.57))
+    assert CrazyflieParams().rotor_time_constant == pytest.approx(-0.016 / math.log(0.57))  # float64: default
     for scale in (0.5, 1.0, 2.0):
         env = make_env(rotor_tau_scale=scale)
         env.reset(hover_tasks())
         t0 = env.drones.throttle.clone()
         env.step(hover_action(env, 1.0))  # full thrust, zero rates: every rotor's target is 1
-        alpha = 1 - 0.57 ** (1 / scale)
+        alpha = 1 - 0.57 ** (1 / scale)  # float32 throttle in [0, 1] after one step: a few ulps (6e-8), bound 1e-6
         assert env.drones.throttle == pytest.approx(t0 + alpha * (1 - t0), abs=1e-6)
 
 
@@ -195,6 +197,7 @@ def test_latency_k_applies_the_hover_command_then_action_0_at_step_k_plus_1(k):
     for a, b in zip(actions, fed):
         assert torch.equal(delayed.step(a).obs, plain.step(b).obs)
     # and the hover command is the nominal one: zero rates, thrust = the body's weight
+    # float32 of the float64 hover action: one rounding, inside the default rel 1e-6
     assert hover[0, 0].tolist() == [0.0, 0.0, 0.0, pytest.approx(plain.dynamics.hover_thrust_action)]
 
 
@@ -219,6 +222,7 @@ def test_pose_and_velocity_noise_enter_the_observation_not_the_state():
             assert abs(d.mean().item()) < 4.5 * sigma / math.sqrt(d.numel())
         # x_e - x_i read with the noisy x_i; the evader (virtual, exact) is the state's
         rel = o.obs[..., OBS_LAYOUT["evader_rel_pos"]] + o.obs[..., OBS_LAYOUT["pos"]]
+        # float32: a difference and a sum of ~1 m positions, a few ulps (1.2e-7); 1e-5 is loose
         assert rel == pytest.approx(o.state[:, None, STATE_LAYOUT["evader_pos"]].expand(E, 4, 3), abs=1e-5)
         noise.append(d_pos.flatten())
     corr = torch.corrcoef(torch.stack(noise))[0, 1].item()
@@ -234,15 +238,16 @@ def test_dt_sets_the_step_for_the_evader_the_rotors_and_free_fall():
     env.reset(hover_tasks(1, evader_speed=1.0))
     e0 = env.evader_pos.clone()
     # free fall: rotors stopped, thrust action -1 (thrust 0): v_z = -g dt after one 20 ms step,
-    # z = -g dt^2 / 2 (exact for the trapezoid from rest; drag acts on the old, zero velocity)
+    # z = -g dt^2 / 2 (exact for the trapezoid from rest; drag acts on the old, zero velocity); float32 of
+    # one step: a few ulps of z ~1 m (1.2e-7) and of v ~0.2 m/s, bound 1e-6
     c = env._drones
     env._drones = c._replace(throttle=tuple(torch.zeros_like(t) for t in c.throttle))
     env.step(hover_action(env, -1.0))
     assert env.drones.vel[..., 2] == pytest.approx(torch.full((1, 4), -GRAVITY * 0.02), abs=1e-6)
     assert env.drones.pos[..., 2] == pytest.approx(torch.full((1, 4), 1.0 - 0.5 * GRAVITY * 0.02 ** 2), abs=1e-6)
-    # the evader moves v_e dt
+    # the evader moves v_e dt: a 0.02 m difference of float32 positions ~1 m (ulp 1.2e-7 = 6e-6 of it), rel 1e-4
     assert torch.linalg.vector_norm(env.evader_pos - e0).item() == pytest.approx(1.0 * 0.02, rel=1e-4)
-    # the rotor time constant stays 28.5 ms in seconds: 1 - 0.57^(20 / 16) per step
+    # the rotor time constant stays 28.5 ms in seconds: 1 - 0.57^(20 / 16) per step (float32 throttle: 1e-6)
     env.reset(hover_tasks())
     t0 = env.drones.throttle.clone()
     env.step(hover_action(env, 1.0))

@@ -18,7 +18,8 @@ def hover_action(n_envs=1, n_drones=1, rates=(0.0, 0.0, 0.0)):
 
 
 def test_release_numbers():
-    # 2315^2 * 2.88e-8 = 0.15435 N per rotor, thrust-to-weight 4 * 0.15435 / (0.028 * 9.81) = 2.248
+    # 2315^2 * 2.88e-8 = 0.15435 N per rotor, thrust-to-weight 4 * 0.15435 / (0.028 * 9.81) = 2.248 (float64;
+    # the tolerances only absorb the 6- and 4-digit decimal text: 0.154346 is 1.8e-6 off the product)
     assert P.max_rotor_thrust == pytest.approx(0.154346, rel=1e-5)
     assert P.max_total_thrust / (P.mass * GRAVITY) == pytest.approx(2.248, abs=1e-3)
     # Hover throttle: thrust ~ throttle^2, so sqrt(weight / max thrust).
@@ -27,8 +28,10 @@ def test_release_numbers():
 
 def test_mixer_inverts_allocation():
     A = P.allocation_matrix()
+    # float64 4 x 4 inverse: ulps (2e-16) times the matrix's condition number; 1e-12 is loose
     assert torch.allclose(A @ torch.linalg.inv(A), torch.eye(4, dtype=torch.float64), atol=1e-12)
-    # Equal thrusts give no torque (the X layout and the alternating spins cancel).
+    # Equal thrusts give no torque (the X layout and the alternating spins cancel). float64 sums of +-terms
+    # ~3e-3: exact without FMA, an FMA leaves a product's rounding (~4e-19), far under 1e-15.
     wrench = A @ torch.full((4,), 0.1, dtype=torch.float64)
     assert torch.allclose(wrench[:3], torch.zeros(3, dtype=torch.float64), atol=1e-15)
     assert wrench[3] == pytest.approx(0.4)
@@ -54,6 +57,7 @@ def test_zero_thrust_free_fall_is_exact_without_drag_and_speed_limit():
     for k in range(1, 20):
         s, _ = dyn.step(s, a)
         t = k * DT
+        # trapezoid exact for free fall; float32 roundings of z ~1 m (1.2e-7) over <= 19 steps: ~2e-6, bound 1e-5
         assert s.pos[0, 0, 2].item() == pytest.approx(1.0 - 0.5 * GRAVITY * t * t, abs=1e-5)
         assert s.vel[0, 0, 2].item() == pytest.approx(-GRAVITY * t, abs=1e-5)
 
@@ -73,9 +77,10 @@ def test_zero_thrust_fall_with_drag_then_speed_limit_then_floor():
         t = k * DT
         vz = s.vel[0, 0, 2].item()
         if t < t_limit - DT:
+            # the step's discretisation of the drag ODE against its exact solution, not arithmetic
             assert vz == pytest.approx(-(g / c) * (1 - math.exp(-c * t)), abs=2e-3)
         elif t > t_limit + DT:
-            assert vz == pytest.approx(-1.0, abs=1e-6)
+            assert vz == pytest.approx(-1.0, abs=1e-6)  # v * (1 / |v|) in float32: a few ulps of 1 (1.2e-7)
         assert torch.linalg.vector_norm(s.vel) <= 1.0 + 1e-6
 
 
@@ -108,6 +113,8 @@ def test_quaternion_stays_unit_and_speed_limited_over_long_random_runs():
     for _ in range(1500):
         a = torch.rand(64, 4, 4, generator=g) * 2 - 1
         s, asked = dyn.step(s, a)
+        # renormalised every substep in float32: the norm is 1 to a few ulps (1.2e-7); 1e-5 also allows the norm's
+        # own float32 sum
         assert (torch.linalg.vector_norm(s.quat, dim=-1) - 1).abs().max() < 1e-5
         assert torch.linalg.vector_norm(s.vel, dim=-1).max() <= 1.0 + 1e-6
         assert torch.isfinite(s.ang_vel).all()
@@ -116,7 +123,7 @@ def test_quaternion_stays_unit_and_speed_limited_over_long_random_runs():
 
 def test_actions_are_clipped_to_unit_box():
     dyn = CrazyflieDynamics()
-    rates, thrust = dyn.action_to_command(torch.tensor([[[2.0, -3.0, 0.5, 5.0]]]))
+    rates, thrust = dyn.action_to_command(torch.tensor([[[2.0, -3.0, 0.5, 5.0]]]))  # float32: default rel 1e-6
     assert rates[0].item() == pytest.approx(math.pi) and rates[1].item() == pytest.approx(-math.pi)
     assert rates[2].item() == pytest.approx(0.5 * math.pi)
     assert thrust.item() == pytest.approx(P.max_total_thrust)

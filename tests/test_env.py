@@ -40,6 +40,8 @@ def test_capture_flag_at_threshold(offset, expected):
     out = env.step(hover(env))
     assert bool(out.info["captured"][0]) is expected
     assert torch.allclose(out.reward[0], torch.full((4,), 10.0 if expected else 0.0))
+    # a trimmed hover step moves the drone by ~3e-9 (measured) and float32 0.12 has ulps of 7.5e-9: 2e-5 is
+    # loose on that and still well inside the 1e-4 offset that decides the capture
     assert out.info["min_distance"][0].item() == pytest.approx(d_c + offset, abs=2e-5)
 
 
@@ -119,7 +121,7 @@ def test_episode_end_statistics():
     ep = out.info["episode"]
     assert ep["captured"].tolist() == [True, False]
     assert ep["capture_step"].tolist() == [1, 5]  # T when never caught
-    assert ep["return"].tolist() == pytest.approx([50.0, 0.0])
+    assert ep["return"].tolist() == pytest.approx([50.0, 0.0])  # sums of whole rewards: exact in float32
     # Auto-reset without a sampler replays the same tasks: time restarts at 0.
     assert env.t.tolist() == [0, 0]
     assert torch.allclose(out.obs[:, 0, OBS_LAYOUT["pos"]], tasks.drone_pos[:, 0])
@@ -134,6 +136,8 @@ def test_observation_layout_matches_the_state():
     obs, state = out.obs, out.state
     pos = env.drones.pos
     e, ev = env.evader_pos, env.evader_vel
+    # float32 features vs the same differences of positions ~1 m (ulp 1.2e-7) and velocities <= 2.4 m/s
+    # (ulp 2.4e-7): a few ulps, bounds 1e-6 / 1e-5 (allclose's rtol 1e-5 on top)
     assert torch.allclose(obs[..., OBS_LAYOUT["pos"]], pos)
     assert torch.allclose(obs[..., OBS_LAYOUT["evader_rel_pos"]], e[:, None] - pos, atol=1e-6)
     assert torch.allclose(obs[..., OBS_LAYOUT["evader_rel_vel"]], ev[:, None] - env.drones.vel, atol=1e-5)
@@ -148,6 +152,7 @@ def test_observation_layout_matches_the_state():
     assert torch.allclose(state[:, STATE_LAYOUT["drones"]].reshape(3, 4, 23), obs[..., :23])
     assert torch.allclose(state[:, STATE_LAYOUT["evader_pos"]], e)
     heading = obs[..., OBS_LAYOUT["heading"]]
+    # float32 unit headings: the norm is 1 to a few ulps (1.2e-7); 1e-5 is loose
     assert torch.allclose(torch.linalg.vector_norm(heading, dim=-1), torch.ones(3, 4), atol=1e-5)
 
 
@@ -182,6 +187,7 @@ def test_evader_keeps_its_speed_in_open_space():
     env.reset(tasks)
     env.step(hover(env))
     speed = torch.linalg.vector_norm(env.evader_vel).item()
+    # measured 5.3e-6 under 2.4 after the step (the model, not float32 rounding, which is 6e-8): rel 1e-4
     assert speed == pytest.approx(2.4, rel=1e-4)
 
 
@@ -196,9 +202,10 @@ def test_floor_holds_a_landed_drone_still(profile, floor):
     for _ in range(100):
         env.step(a)
     s = env.drones
+    # the floor clamp sets z to float32(floor) (off the decimal by < 4e-10): 1e-7 only absorbs that
     assert s.pos[0, 0, 2].item() == pytest.approx(floor, abs=1e-7)
     assert s.vel[0, 0].abs().max() == 0 and s.ang_vel[0, 0].abs().max() == 0
-    assert s.pos[0, 0, :2].tolist() == pytest.approx([0.3, 0.0], abs=1e-3)
+    assert s.pos[0, 0, :2].tolist() == pytest.approx([0.3, 0.0], abs=1e-3)  # the fall's sideways drift (physics)
 
 
 @pytest.mark.slow
@@ -225,6 +232,8 @@ def test_same_seed_same_trajectory_and_batch_independence():
     env = PursuitEvasionEnv(1)
     env.reset(tasks[4])
     single = torch.stack([env.step(act[4:5]).obs for act in actions])
+    # a different batch size (1 vs 6): bit-identical on the AVX2 EPYC (measured). NOTE: not an arithmetic bound --
+    # a 1-ulp change of the evader's start grows to 3e-2 (evader velocity) by step 150, so 1e-5 is in effect exact
     assert torch.allclose(single[:, 0], a[:, 4], atol=1e-5)
 
 
@@ -317,7 +326,7 @@ def test_partial_reset_keeps_running_envs():
     assert out.done.tolist() == [True, False]
     assert env.t.tolist() == [0, 5]
     assert torch.allclose(env.drones.pos[0], tasks.drone_pos[0])  # restarted
-    assert torch.allclose(env.drones.pos[1], before, atol=1e-4)  # kept flying (hovering)
+    assert torch.allclose(env.drones.pos[1], before, atol=1e-4)  # kept flying (hovering: a step's sway, physics)
 
 
 def test_state_dict_round_trip_continues_exactly():

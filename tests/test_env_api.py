@@ -100,7 +100,7 @@ def test_spaces_have_the_layout_shapes_and_bounds():
     paper = PursuitEvasionEnv(1, PROFILES["paper"]).observation_space
     from dualcl.env.pursuit import OBS_LAYOUT
     pos, vel, rates = OBS_LAYOUT["pos"], OBS_LAYOUT["vel"], OBS_LAYOUT["ang_vel_body"]
-    assert paper.high[0, 0, pos].tolist() == pytest.approx([0.9, 0.9, 1.2])  # solid arena
+    assert paper.high[0, 0, pos].tolist() == pytest.approx([0.9, 0.9, 1.2])  # solid arena (float32 of the text)
     assert paper.high[0, 0, vel].tolist() == [1.0] * 3  # v_p, no contacts
     assert torch.isinf(paper.high[0, 0, rates]).all()
     assert (env.observation_space.high[0, 0, pos] > 0.9).all()  # open arena (release)

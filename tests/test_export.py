@@ -129,6 +129,7 @@ def test_metadata_round_trips(exported):
     assert side["dt"] == 0.016
     assert side["world"]["profile"] == cfg.world.profile == "release"
     assert side["action"]["clip"] is False  # release: rates unclipped
+    # 0.1543 is the rotor's 0.154346 N to 4 digits (3e-4 off): rel 1e-3 absorbs the decimal text
     assert side["action"]["thrust"]["max_total_n"] == pytest.approx(4 * 0.1543, rel=1e-3)
     assert side["noise"]["distribution"] == "gaussian" and side["noise"]["graph_returns"] == "mean"
     policy = load_policy(run)

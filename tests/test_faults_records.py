@@ -41,6 +41,7 @@ def test_eval_records_the_scenario_files_catch_radius_and_speed(tmp_path, capsys
                  "--evader-speed", "2.4", "--json", str(out), *FAST]) == 0
     text = capsys.readouterr().out
     record = json.loads(out.read_text())
+    # float32 task values written as JSON text: one float32 rounding (6e-8), inside the default rel 1e-6
     assert record["results"][str(scen)]["catch_radius"] == pytest.approx(0.9)
     assert record["results"][str(scen)]["evader_speed"] == 0
     assert record["results"]["empty"]["catch_radius"] == pytest.approx(0.12)
@@ -63,6 +64,7 @@ def test_tune_from_another_folder_writes_the_file_eval_reads(tmp_path, monkeypat
                  *FAST[:-3], "--seeds", "100", "--no-progress"]) == 0
     capsys.readouterr()
     assert package_file.exists() and not (elsewhere / "configs").exists()
+    # a float through YAML text and back: default rel 1e-6
     assert yaml.safe_load(package_file.read_text())["janosov"]["weights"]["c_inter"] == pytest.approx(0.33)
     assert heuristics.make_heuristic("janosov").weights()["c_inter"] == pytest.approx(0.33)  # eval reads it
     record = json.loads((tmp_path / "rec" / "tuning-janosov.json").read_text())

@@ -37,7 +37,7 @@ def test_pursuer_and_evader_on_the_x_axis_gives_plus_x(cls):
     # Other drones mirror-symmetric about the x axis (their y pushes cancel) or exactly at
     # d = 2 lambda = r_inter = 0.4 behind (no APF / Janosov term; Angelani pushes along +x).
     drones = [[-0.3, 0.0, Z], [-0.3, 0.5, Z], [-0.3, -0.5, Z], [-0.7, 0.0, Z]]
-    v = v_of(cls(), observe(drones, [0.3, 0.0, Z]))
+    v = v_of(cls(), observe(drones, [0.3, 0.0, Z]))  # (here and below) float32 unit vectors, ulps 6e-8: 1e-5 is loose
     assert v == pytest.approx([1.0, 0.0, 0.0], abs=1e-5)
 
 
@@ -50,7 +50,7 @@ def test_janosov_pair_closer_than_r_inter_repels_with_length_c_inter(d):
     # chase from (0, -d/2) to (0.5, 0) plus C_inter (0.5) * unit(away from the neighbour) = (0, -0.5)
     obs = observe([[0.0, -d / 2, Z], [0.0, d / 2, Z]] + FAR, [0.5, 0.0, Z])
     chase = unit(0.5, d / 2, 0.0)
-    expected = unit(chase[0], chase[1] - 0.5, 0.0)
+    expected = unit(chase[0], chase[1] - 0.5, 0.0)  # float32 unit vectors (ulps 6e-8): 1e-5 is loose
     assert v_of(JanosovPolicy(), obs) == pytest.approx(expected, abs=1e-5)
     # symmetric for the partner
     assert v_of(JanosovPolicy(), obs, 1) == pytest.approx([expected[0], -expected[1], 0.0], abs=1e-5)
@@ -68,7 +68,7 @@ def test_angelani_fermi_repulsion_magnitude():
     # r_f = d = 0.2 -> F = 1/2; sharp sigma so the far drones (>= 0.6 m) add ~exp(-40) only.
     obs = observe([[0.0, -0.1, Z], [0.0, 0.1, Z]] + FAR, [0.5, 0.0, Z])
     policy = AngelaniPolicy(r_f=0.2, sigma=0.01, repulsion_weight=0.25)
-    chase = unit(0.5, 0.1, 0.0)
+    chase = unit(0.5, 0.1, 0.0)  # float32 unit vector (ulps 6e-8): 1e-5 is loose
     assert v_of(policy, obs) == pytest.approx(unit(chase[0], chase[1] - 0.25 * 0.5, 0.0), abs=1e-5)
     # the documented Fermi shape with the reference sigma: F(0.2) = 1 / (1 + exp(-0.2 / 0.5))
     fermi = 1 / (1 + math.exp((0.2 - 0.4) / 0.5))
@@ -83,7 +83,7 @@ def test_angelani_fermi_repulsion_magnitude():
         d = math.sqrt(sum(c * c for c in rel))
         f = 0.25 / (1 + math.exp((d - 0.4) / 0.5))
         push = [p + f * c / d for p, c in zip(push, rel)]
-    assert v == pytest.approx(unit(*(c + p for c, p in zip(chase, push))), abs=1e-5)
+    assert v == pytest.approx(unit(*(c + p for c, p in zip(chase, push))), abs=1e-5)  # float32 unit vector
 
 
 @pytest.mark.parametrize("d", [0.3, 0.4, 0.5])
@@ -102,7 +102,8 @@ def test_apf_interaction_sign_flips_at_two_lambda(d):
 # ---------------------------------------------------------------------- boundaries
 def test_wall_repulsion_points_inwards():
     # drone 0.1 m from the wall on +x, evader straight "up" the wall: chase (0, 1, 0),
-    # wall push 2 * (0.15 - 0.1) / 0.15 along -x
+    # wall push 2 * (0.15 - 0.1) / 0.15 along -x (a 0.05 m gap from float32 coordinates ~0.8, ulp 6e-8, over 0.15:
+    # ~1e-6 relative; 1e-4 is loose)
     obs = observe([[0.8, 0.0, Z], [-0.5, 0.0, Z], [-0.2, -0.5, Z], [-0.2, 0.5, Z]], [0.8, 0.38, Z])
     v = v_of(JanosovPolicy(), obs)
     assert v == pytest.approx(unit(-2 * 0.05 / 0.15, 1.0, 0.0), abs=1e-4)
@@ -112,7 +113,7 @@ def test_obstacle_side_repulsion_points_away_from_the_axis():
     # tall tower at the origin (r 0.3); drone 0.1 m from its side on +x; push 2 * 0.1/0.2 = 1 along +x
     obs = observe([[0.4, 0.0, Z], [-0.6, 0.0, Z], [0.0, -0.6, Z], [0.0, 0.7, 0.3]], [0.4, 0.5, Z],
                   [(0.0, 0.0, 1.2)])
-    for cls in (JanosovPolicy, AngelaniPolicy):
+    for cls in (JanosovPolicy, AngelaniPolicy):  # float32 unit vectors (ulps 6e-8): 1e-5 is loose
         assert v_of(cls(repulsion_weight=0.0) if cls is AngelaniPolicy else cls(c_inter=0.0), obs) == \
             pytest.approx(unit(1.0, 1.0, 0.0), abs=1e-5)
     # APF's obstacle weight is mu
@@ -129,7 +130,8 @@ def test_low_obstacle_top_repulsion_points_up():
 def test_floor_and_ceiling_repulsion():
     obs = observe([[0.0, 0.0, 0.05], [0.3, 0.0, 1.15], [-0.5, -0.3, Z], [-0.5, 0.3, Z]], [0.3, 0.0, 0.05])
     p = JanosovPolicy(c_inter=0.0)
-    assert v_of(p, obs, 0) == pytest.approx(unit(1.0, 0.0, 2 * 0.10 / 0.15), abs=1e-4)  # floor: up
+    # floor: up (the push's 0.05 m gap from float32 heights, over 0.15: ~1e-6 relative; 1e-4 is loose)
+    assert v_of(p, obs, 0) == pytest.approx(unit(1.0, 0.0, 2 * 0.10 / 0.15), abs=1e-4)
     # drone 1 at 0.05 below the ceiling chases straight down (1.1 m to go): ceiling push adds -z
     v1 = v_of(p, obs, 1)
     assert v1 == pytest.approx([0.0, 0.0, -1.0], abs=1e-5)
@@ -148,8 +150,10 @@ def test_outputs_finite_unit_speed_and_batch_consistent(name):
     v = policy.desired_velocity(obs)
     assert torch.isfinite(v).all()
     speed = torch.linalg.vector_norm(v, dim=-1)
+    # float32 unit speeds: a few ulps of 1 (1.2e-7); 1e-5 is loose
     assert torch.allclose(speed[2:], torch.ones_like(speed[2:]), atol=1e-5)
-    # batched = one env at a time (no coupling across envs)
+    # batched = one env at a time (no coupling across envs); another batch size may round elementwise ops
+    # differently (vector lanes vs the scalar tail): a few ulps of a unit vector, atol 1e-6 + rtol 1e-5
     for e in (3, 17, 30):
         assert torch.allclose(v[e:e + 1], policy.desired_velocity(obs[e:e + 1]), atol=1e-6)
     a = policy(obs)
@@ -165,6 +169,7 @@ def test_angelani_alignment_follows_the_neighbours_estimated_velocity():
     s = OBS_LAYOUT["others_rel_pos"].start
     nxt[0, 0, s:s + 9:3] += 1.0 * DT  # every other drone moved +x at 1 m/s relative to drone 0
     nxt[0, :, OBS_LAYOUT["time_fraction"]] += 1 / 800
+    # the neighbours' velocity: float32 differences of positions <= 0.6 m (ulp 6e-8) over DT = 0.016, ~4e-6: 1e-4
     assert v_of(p, nxt) == pytest.approx(unit(0.5, 1.0, 0.0), abs=1e-4)
     # a new episode (time fraction falls) forgets the previous observation
     assert v_of(p, obs) == pytest.approx(unit(0.0, 1.0, 0.0), abs=1e-5)

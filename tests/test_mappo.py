@@ -24,7 +24,7 @@ def test_gae_hand_computed_with_truncation():
     #          d2 = 3 + .9*2 - 1.5 = 3.3;  A2 = 3.3 + .72*4.7 = 6.684
     #          d1 = 2 + .9*10 - 1 = 10 (truncation: bootstrap V(final), cut the recursion); A1 = 10
     #          d0 = 1 + .9*1 - .5 = 1.4;  A0 = 1.4 + .72*10 = 8.6
-    expected = torch.tensor([8.6, 10.0, 6.684, 4.7])
+    expected = torch.tensor([8.6, 10.0, 6.684, 4.7])  # float32 recursion over 4 steps of values ~10 (ulp 1e-6): 1e-5
     assert torch.allclose(adv.view(-1), expected, atol=1e-5)
     assert torch.allclose(ret.view(-1), expected + v.view(-1), atol=1e-5)
 
@@ -53,12 +53,14 @@ def test_value_norm_round_trip_and_statistics():
     mean, std = vn.stats()
     assert abs(mean.item() - 40) < 1.0 and abs(std.item() - 7) < 0.5
     y = torch.randn(100, dtype=torch.float64) * 5 + 3
+    # float64 round trip (y - mean) / std * std + mean of values ~3 +- 15 against mean ~40: a few ulps of 40 (7e-15)
     assert torch.allclose(vn.denormalize(vn.normalize(y)), y, atol=1e-10)
     z = vn.normalize(torch.randn(10000, generator=g, dtype=torch.float64) * 7 + 40)
     assert abs(z.mean().item()) < 0.15 and abs(z.std().item() - 1) < 0.1
     rms = RunningMeanStd(3)
     x = torch.randn(1000, 3, generator=g) * torch.tensor([1.0, 2.0, 3.0]) + 5
     rms.update(x[:400]), rms.update(x[400:])
+    # merged running moments vs float32 moments of 1000 values ~5 (var <= 9): sums of 1000 terms, ~1e-6; loose
     assert torch.allclose(rms.mean.float(), x.mean(0), atol=1e-4)
     assert torch.allclose(rms.var.float(), x.var(0, unbiased=False), atol=1e-3)
 
@@ -118,6 +120,8 @@ def test_actions_clipped_for_the_env_but_stored_unclipped():
     learner, st = _batch(cfg)
     assert st.actions.abs().max() > 1.0
     dist = torch.distributions.Normal(learner._mean(st.obs), learner.actor.log_std.exp())
+    # torch's Normal vs the rollout's log-prob: two float32 paths, 4 terms of a few units each: ~1e-6, + rtol 1e-5;
+    # the mean recomputed on the whole batch (the rollout ran one step's) may round a matmul differently
     assert torch.allclose(dist.log_prob(st.actions).sum(-1), st.logp, atol=1e-5)
 
 
@@ -127,10 +131,11 @@ def test_networks_shapes_and_init():
     obs, state = torch.randn(5, 4, OBS_DIM), torch.randn(5, STATE_DIM)
     a = actor(obs)
     assert a.shape == (5, 4, 4) and a.abs().max() <= 1
-    assert torch.allclose(actor.mean(obs)[..., 3], torch.full((5, 4), -0.11), atol=0.05)  # near hover
+    # near hover: the head's bias trims the thrust, the small-gain random weights move it; init, not arithmetic
+    assert torch.allclose(actor.mean(obs)[..., 3], torch.full((5, 4), -0.11), atol=0.05)
     assert critic(state).shape == (5, 4)
     assert Critic(STATE_DIM, 4, input_mode="heads")(state).shape == (5, 4)
-    w = actor.net[0].weight  # orthogonal rows scaled by sqrt(2)
+    w = actor.net[0].weight  # orthogonal rows scaled by sqrt(2); float32 dot products of ~70 terms: ~1e-6, bound 1e-4
     assert torch.allclose(w @ w.T / 2, torch.eye(w.shape[0]), atol=1e-4) or \
         torch.allclose(w.T @ w / 2, torch.eye(w.shape[1]), atol=1e-4)
 
@@ -164,6 +169,8 @@ def test_micro_batches_accumulate_the_minibatch_gradient():
         learner.optimizer.step = step
     s1, s2 = whole.update(batch), pieces.update(batch)
     assert len(grads["whole"]) == len(grads["pieces"]) == SMALL["epochs"] * SMALL["minibatches"]
+    # the same sums in another grouping (pieces of 3 rows): float32 rounding, ~1e-6 relative; a wrong weight is off
+    # by O(1). The losses pass through Adam steps and a ratio: rel 1e-3
     for g, h in zip(grads["whole"], grads["pieces"]):  # Adam would hide a wrong scale; the gradients do not
         assert torch.allclose(g, h, rtol=1e-4, atol=1e-6)
     for p, q, b in zip(whole.actor.parameters(), pieces.actor.parameters(), before):

@@ -67,6 +67,8 @@ def test_averaged_gradient_is_the_gradient_of_the_whole_minibatch(critic_input):
     single.losses(_fixed_batch(single))["loss"].backward()  # mean over all 16 rows = mean of the two half-means
     g = torch.cat([p.grad.reshape(-1) for p in single._actor_params + single._critic_params])
     assert torch.equal(g0, g1) and torch.equal(p0, p1)  # the copies stay identical
+    # the same sums in another order (two 8-row halves, then their mean): float32 rounding, ~1e-6 relative; where
+    # |g| < 1e-3 the differences measured 1e-8 (test_world's twin), 10x under atol; a wrong share is off by O(1)
     assert torch.allclose(g0, g, rtol=1e-5, atol=1e-7)
     assert g.abs().max() > 1e-3  # not a vacuous comparison
 

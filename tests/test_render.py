@@ -144,7 +144,7 @@ def test_png_pixels_show_obstacles(tmp_path):
         px, py = to_px((x, y))
         return img[img.shape[0] - 1 - int(round(py)), int(round(px))]
 
-    dark = to_rgb(render.TALL_COLOUR)
+    dark = to_rgb(render.TALL_COLOUR)  # 8-bit PNG channels (1/255 = 0.004 a level) and antialiasing: 0.02
     assert np.allclose(colour(0.0, 0.0), dark, atol=0.02)
     assert np.allclose(colour(0.27, 0.0), dark, atol=0.02)
     assert np.allclose(colour(0.33, 0.0), (1, 1, 1), atol=0.02)

@@ -49,6 +49,7 @@ def test_frames_hold_the_recorded_positions_and_the_capture_mark():
     slider = fig.layout.sliders[0]
     assert [s.args[0][0] for s in slider.steps] == [f.name for f in fig.frames]
     trail = int(round(0.6 / 0.016))
+    # the page rounds coordinates to DECIMALS = 4: half of 1e-4 is the 5e-5 below
     for f in fig.frames:
         s = int(f.name)
         for i in range(4):
@@ -73,7 +74,8 @@ def test_obstacles_and_arena_are_to_scale():
     assert len(meshes) == 2
     for mesh, (x, y, h, r) in zip(meshes, (TALL, LOW)):
         vx, vy, vz = map(np.asarray, (mesh.x, mesh.y, mesh.z))
-        assert np.allclose(np.hypot(vx[:-1] - x, vy[:-1] - y), r, atol=1e-4)  # rings at radius r
+        # rings at radius r; each vertex coordinate rounded to 4 decimals (5e-5), so the radius is within ~7e-5
+        assert np.allclose(np.hypot(vx[:-1] - x, vy[:-1] - y), r, atol=1e-4)
         assert vz.min() == 0 and np.isclose(vz.max(), h)  # from the floor to its height
         assert max(max(mesh.i), max(mesh.j), max(mesh.k)) == len(vx) - 1
     assert meshes[0].color != meshes[1].color  # tall (reaches the ceiling) vs low
@@ -211,7 +213,7 @@ def test_slider_moves_the_scene_to_the_recorded_positions(page):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     driver, ep = page
-    before = _state(driver)
+    before = _state(driver)  # the page's coordinates are rounded to 4 decimals: 5e-5 here and below
     assert before["active"] == 0 and np.allclose([before["x"], before["y"], before["z"]], ep.drone_pos[0, 0], atol=5e-5)
     pixels_before = _scene_pixels(driver)
     rail = driver.find_element(By.CSS_SELECTOR, ".slider-rail-rect")

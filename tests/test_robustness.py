@@ -56,7 +56,7 @@ def test_the_command_writes_the_table_with_its_command_cpu_and_date(tmp_path, ca
     for row in data["rows"]:  # each row's cell is its JSON summary
         r = row["results"][str(SHIPPED)]
         assert f"| {row['label']} |" in md and r["summary"]["capture_rate"]["text"] in md
-        # capture time in seconds: the capture timestep (steps) x that row's dt
+        # capture time in seconds: the capture timestep (steps) x that row's dt (float64 through JSON: default rel)
         assert r["capture_time_s"]["mean"] == pytest.approx(r["summary"]["capture_timestep"]["mean"] * row["dt"])
 
 

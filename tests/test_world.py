@@ -53,7 +53,9 @@ def test_gloo_collectives_over_loopback():
     backend, f32, f64, gathered = launch(_collectives, 3)
     assert backend == "gloo"
     assert f32.dtype == torch.float32 and f32.tolist() == [6.0, 6.0 * 2 ** 20]  # 1+2+3, (1+2+3) * 2^20
-    assert f64.dtype == torch.float64 and abs(f64.item() - 0.6) < 1e-15  # summed in float64, not float32
+    # summed in float64, not float32 (0.1 k for k = 1..3 in float64: ulps of 0.6 are 1.1e-16;
+    # float32 would be ~1e-8 off)
+    assert f64.dtype == torch.float64 and abs(f64.item() - 0.6) < 1e-15
     assert [g["rank"] for g in gathered] == [0, 1, 2]
     assert all(torch.equal(g["t"], torch.full((2,), r)) for r, g in enumerate(gathered))
 

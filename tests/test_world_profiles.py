@@ -49,12 +49,14 @@ def test_release_drone_term_and_direction_for_one_drone():
     e = point(0.0, 0.0, 0.6)
     drone = tuple(c[:, None] for c in point(0.3, 0.0, 0.6))
     fx, fy, fz = release_drone_force(e, drone)
+    # float32 basic ops only (+ - * / sqrt, correctly rounded, the same on every CPU): a few roundings of the
+    # float32 0.3 (4e-8 each), rel 1e-6; the y and z terms are exactly 0 by symmetry, the bounds say 'zero'
     assert fx.item() == pytest.approx(-0.3 / (0.3 + 1e-5) ** 2, rel=1e-6)  # (x_e - x_p) / (d + 1e-5)^2
     assert fy.item() == 0 and fz.item() == 0
     ux, uy, uz = evader_direction_release_components(e, drone, ARENA, ())
     f = 0.3 / (0.3 + 1e-5) ** 2
     assert ux.item() == pytest.approx(-f / (f + 1e-5), rel=1e-6) and abs(uy.item()) < 1e-9 and abs(uz.item()) < 1e-6
-    # the paper's law agrees on the direction here
+    # the paper's law agrees on the direction here (a float32 unit component: a few ulps, 1e-6)
     assert evader_direction_components(e, drone, ARENA, ())[0].item() == pytest.approx(-1.0, abs=1e-6)
 
 
@@ -63,6 +65,8 @@ def test_release_drone_term_and_direction_for_one_drone():
 def test_wall_term(r, release, paper):
     # release: -xy / ((R - r)^2 + 1e-5) = 0.41, 6.67, 79.9 inward; paper: 1 / (R - r) = 1.43, 3.33, 10
     fx, fy, fz = release_boundary_force(point(r, 0.0, 0.6), ARENA)
+    # R - r = 0.1 from float32 0.9 and 0.8 cancels to 6e-7 relative, squared 1.2e-6: rel 1e-5; floor and
+    # ceiling terms ~2.8 cancel to ulps (2.4e-7): 1e-4; the paper's ratio of unit components: rel 1e-4
     assert fx.item() == pytest.approx(-release, rel=1e-5) and fy.item() == 0
     assert fz.item() == pytest.approx(0.0, abs=1e-4)  # floor and ceiling balance at z = 0.6
     # the paper's law, alone with the wall: a far drone straight outside adds a known 1/d term
@@ -74,7 +78,9 @@ def test_wall_term(r, release, paper):
 def test_obstacle_side_term():
     # tall obstacle at (0.5, 0), r 0.3; evader at the origin: gap 0.2 from its side
     f = release_obstacle_force(point(0.0, 0.0, 0.6), slot(0.5, 0.0, 1.2))
-    assert f[0].item() == pytest.approx(-1 / (0.2 - 0.05), rel=1e-6)  # release: r_hat / (gap - 0.05)
+    # release: r_hat / (gap - 0.05); float32 basic ops on 0.5 - 0.3 - 0.05: a few roundings (~1e-7), rel 1e-6;
+    # the paper's ratio of two normalised float32 components below: rel 1e-4 is loose
+    assert f[0].item() == pytest.approx(-1 / (0.2 - 0.05), rel=1e-6)
     assert f[1].item() == 0 and f[2].item() == 0
     # the paper: r_hat / gap (checked through the normalised direction against a drone term)
     e, drone = point(0.0, 0.0, 0.6), tuple(c[:, None] for c in point(0.0, 0.5, 0.6))
@@ -86,7 +92,8 @@ def test_obstacle_side_term():
 
 def test_low_obstacle_above_beside_and_below_its_top():
     low = slot(0.0, 0.0, 0.6)
-    # above its top, inside its radius: pushed up by 1 / (dz - 0.05), dz = 0.2
+    # above its top, inside its radius: pushed up by 1 / (dz - 0.05), dz = 0.2 (float32 basic ops on decimals
+    # ~0.1-0.8: a few roundings, ~2e-7; rel 1e-6, and 1e-5 where |v|^2 adds a square)
     f = release_obstacle_force(point(0.1, 0.0, 0.8), low)
     assert (f[0].item(), f[1].item()) == (0.0, 0.0) and f[2].item() == pytest.approx(1 / 0.15, rel=1e-6)
     # beside and above the rim: gap 0.2, dz 0.2, pushed off the rim edge by v / |v|^2 = (2.5, 2.5)
@@ -99,6 +106,7 @@ def test_low_obstacle_above_beside_and_below_its_top():
     e, drone = point(0.1, 0.0, 0.8), tuple(c[:, None] for c in point(0.1, 0.5, 0.8))
     ux, uy, uz = evader_direction_components(e, drone, ARENA, (low,))
     with_none = evader_direction_components(e, drone, ARENA, ())
+    # the low obstacle adds an exact 0: the same float32 sums; 1e-7 is ~2 ulps of a unit component
     assert (ux.item(), uy.item(), uz.item()) == pytest.approx(tuple(c.item() for c in with_none), abs=1e-7)
 
 
@@ -114,7 +122,7 @@ def test_release_evader_reads_the_drones_before_their_step():
     law = lambda drones: evader_direction_release_components(e0, drones, ARENA, env._slots_evader)  # noqa: E731
     expect = [c + 2.4 * DT * u for c, u in zip(e0, law(before))]
     after = [c + 2.4 * DT * u for c, u in zip(e0, law(env._drones.pos))]
-    got = env.evader_pos[0]
+    got = env.evader_pos[0]  # the same float32 law recomputed; allclose's rtol 1e-5 of ~1 m dominates atol 1e-7
     assert torch.allclose(got, torch.cat(expect), atol=1e-7)
     assert (got - torch.cat(after)).abs().max() > 1e-5  # the other choice is measurably different
 
@@ -160,6 +168,7 @@ def test_release_action_mapping_is_unclipped_and_thrust_saturates_in_the_rotors(
     release, paper = CrazyflieDynamics(clip_actions=False), CrazyflieDynamics(clip_actions=True)
     a = torch.tensor([[[2.0, -3.0, 0.5, 1.5]]])
     (rx, ry, rz), thrust = release.action_to_command(a)
+    # float32 scalings of pi and of the thrust: one or two roundings, inside the default rel 1e-6
     assert (rx.item(), ry.item(), rz.item()) == pytest.approx((2 * math.pi, -3 * math.pi, 0.5 * math.pi))
     f_total = CrazyflieParams().max_total_thrust
     assert thrust.item() == pytest.approx(1.25 * f_total)  # asks for more than the rotors give ...
@@ -179,15 +188,21 @@ def test_release_action_mapping_is_unclipped_and_thrust_saturates_in_the_rotors(
 def test_release_body_hovers_at_its_own_weight_and_torque_is_092x():
     w_ = PROFILES["release"]
     dyn = CrazyflieDynamics(substeps=1, body_mass=w_["body_mass"], body_arm_length=w_["body_arm_length"])
+    # float64 constants: the default rel 1e-6 only absorbs a rounding
     assert dyn.hover_thrust_action == pytest.approx(2 * 0.0274 * GRAVITY / CrazyflieParams().max_total_thrust - 1)
     s = DroneComponents.of(dyn.hover_state(torch.tensor([[[0.0, 0.0, 0.6]]])))
     for _ in range(100):
         s, _ = dyn.step_components(s, torch.tensor([[[0.0, 0.0, 0.0, dyn.hover_thrust_action]]]))
+    # the float32 hover action's trim: 2.4e-8 m measured after 100 steps; 1e-4 is loose
     assert abs(s.pos[2].item() - 0.6) < 1e-4
     # the physics applies the thrusts at 0.0396 m, the mixer plans for 0.043 m: 0.921x the roll torque
     A, M = torch.tensor(dyn.allocation), torch.tensor(dyn.mixer)
     realised = A @ M @ torch.tensor([1e-4, 0.0, 0.0, 0.27])
-    assert realised[0].item() == pytest.approx(1e-4 * 0.0396 / 0.043, rel=1e-5)
+    # float32 BLAS products (FMA and summation order differ between CPUs): M @ x rounds each rotor's
+    # 0.0675 + 8.2e-4 (half-ulp 3.7e-9), the roll row then cancels the 0.0675s: 4 x 3.7e-9 x 0.028 plus product
+    # roundings, up to ~1e-5 of the 9.2e-5 torque (6e-8 measured here); rel 1e-4 (was 1e-5). The thrust row
+    # sums 4 x 0.0675 without cancelling: rel 1e-6
+    assert realised[0].item() == pytest.approx(1e-4 * 0.0396 / 0.043, rel=1e-4)
     assert realised[3].item() == pytest.approx(0.27, rel=1e-6)
 
 
@@ -228,6 +243,7 @@ def test_contact_passes_resolve_a_chain_of_three_by_hand(passes):
     still = tuple(torch.zeros(1, 4) for _ in range(3))
     (px, py, pz), _, touching = _separate((x, y, z), still, 0.06, 0.0125, passes, None)
     gaps = px[0, 1:3] - px[0, 0:2]
+    # float32 positions 0-0.33 (ulps <= 3e-8), basic ops only (the same on every CPU): 1e-7 is a few ulps
     assert 0.12 - gaps[0].item() == pytest.approx(0.0075 / 4 ** (passes - 1), abs=1e-7)
     assert 0.12 - gaps[1].item() == pytest.approx(0.0, abs=1e-7)
     assert px[0, :3].sum().item() == pytest.approx(0.33, abs=1e-7)
@@ -264,7 +280,7 @@ def test_drone_contact_never_lets_two_drones_overlap():
                 pen = torch.minimum(0.12 - rho, 0.025 - dz).clamp(min=0)
                 worst = max(worst, pen.max().item())
     contacts = out.info["episode"]["drone_contacts"].sum().item()
-    assert worst < 1e-4
+    assert worst < 1e-4  # the contact passes' residual overlap (the resolver's design), not arithmetic
     assert contacts > 100  # they really were pressed together
 
 
@@ -274,6 +290,7 @@ def test_downwash_force_of_a_drone_above():
     up = (torch.zeros(1, 2), torch.zeros(1, 2), torch.ones(1, 2))
     fx, fy, fz = downwash_force(pos, up, torch.full((1, 2), T), kz=0.3)
     # drone 0 is 0.3 m below and 0.1 m beside drone 1: -T exp(-(2 * 0.1 / 0.3)^2 / 2) / (1 + 0.3 * 0.3)^2
+    # float32 exp (SIMD or scalar path: a few ulps) and a few roundings: ~5e-7, rel 1e-5; -0.674: 3 decimals
     assert fz[0, 0].item() == pytest.approx(-T * math.exp(-0.5 * (2 * 0.1 / 0.3) ** 2) / (1 + 0.09) ** 2, rel=1e-5)
     assert fx[0, 0].item() == 0 and fz[0, 1].item() == 0  # the upper drone feels nothing
     assert fz[0, 0].item() / (m * GRAVITY) == pytest.approx(-0.674, abs=1e-3)  # two thirds of its weight
@@ -365,7 +382,7 @@ def test_joint_layout_weighting_matches_literal_joint_rejection():
     # the issue's figure: three tall obstacles in a line are drawn 0.06x as often as uniform
     line = [i for i in range(L.num_layouts) if L.obstacle_active[i, :3].all() and L.count[i] == 3
             and (L.obstacle_height[i, :3] == 1.2).all()]
-    assert joint.layout_weights[line[0]].item() * 80 == pytest.approx(0.0598, abs=0.001)
+    assert joint.layout_weights[line[0]].item() * 80 == pytest.approx(0.0598, abs=0.001)  # the issue's 3 decimals
 
 
 # ---------------------------------------------------------------------- the paper profile is the old world
