@@ -119,6 +119,10 @@ POSTS_TARGET_RUN := runs/dualcl-posts-target-paper-s0
 dualcl-posts-target: setup
 	$(call two_stage_train,$(POSTS_TARGET_RUN),docs/results/dualcl-posts-policy,20)
 
+# Test layouts in these distillations: the kept starts distill-cage-s0, distill-assigned*-s0 and
+# distill-lid-s0 played a quarter of each round in 1-Central Tower (a test scenario) with the cage
+# teacher; `distill` now refuses that share, so a distillation rerun here plays the training
+# distribution alone and labels the lone central tower only where it draws it (not the kept runs).
 # DualCL with two demonstrations (issue 9; not the paper's method): the shipped dualcl-posts policy
 # taught the scripted cage team's capture round a lone tall central tower too (`dualcl distill
 # --central-teacher cage`, a quarter of each round's episodes in that layout; ~40 min on 2 cores, kept

@@ -223,18 +223,19 @@ def test_shared_sampler_takes_its_share_from_the_extra_sampler():
     assert active[:30].tolist() == [0] * 30 and active[30:].tolist() == [1] * 10
     with pytest.raises(ValueError, match="central_share must be in \\[0, 1\\), got 1.5"):
         distill(DistillConfig(source="dualcl", central_teacher="cage", central_share=1.5), Path("unused"))
+    with pytest.raises(ValueError, match="central_share = 0.25 would play .*'1-central-tower', a test scenario"):
+        distill(DistillConfig(source="dualcl", central_teacher="cage", central_share=0.25), Path("unused"))
     with pytest.raises(ValueError, match="central_teacher 'nobody'"):
         distill(DistillConfig(source="dualcl", central_teacher="nobody"), Path("unused"))
 
 
 def test_extra_radius_share_plays_part_of_the_training_tasks_at_the_second_radius():
-    # 40 tasks, central share 0.25 (10 in 1-Central Tower at d_c 0.198, last), the other 30 from the
-    # training distribution with half of them (15) at the extra d_c 0.12, after the 15 at 0.198
+    # 40 tasks from the training distribution, half of them (20) at the extra d_c 0.12 after the 20 at
+    # 0.198; a central teacher adds no share of its own (1-Central Tower is a test scenario)
     cfg = DistillConfig(source="dualcl", central_teacher="cage", extra_catch_radius=0.12)
     tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(40, torch.Generator().manual_seed(0))
     # float32 radii against the decimal text: one rounding (6e-8 relative), inside the default rel 1e-6
-    assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 15 + [0.12] * 15 + [0.198] * 10)
-    assert tasks.obstacle_active[30:].sum(-1).tolist() == [1] * 10
+    assert tasks.catch_radius.tolist() == pytest.approx([0.198] * 20 + [0.12] * 20)
     with pytest.raises(ValueError, match="extra_catch_radius .* got -0.12"):
         distill(DistillConfig(source="dualcl", extra_catch_radius=-0.12), Path("unused"))
     with pytest.raises(ValueError, match="extra_radius_share must be in \\[0, 1\\], got 2"):
@@ -342,19 +343,17 @@ def test_mixed_teacher_takes_the_low_central_teacher_only_over_a_lone_low_centra
 
 
 def test_low_central_share_is_of_the_whole_batch_and_the_shares_are_checked():
-    # 40 tasks, low-central share 0.25: the last 10 over the low central cylinder; of the 30 before
-    # them the central share 0.2 (6, in 1-Central Tower) comes last, the 24 first from the training
-    # distribution at d_c 0.198
-    cfg = DistillConfig(source="dualcl", central_teacher="cage", central_share=0.2, low_central_teacher="lid",
-                        low_central_share=0.25)
+    # 40 tasks, low-central share 0.25: the last 10 over the low central cylinder, the 30 first from the
+    # training distribution at d_c 0.198 (a central teacher adds no share: 1-Central Tower is a test scenario)
+    cfg = DistillConfig(source="dualcl", central_teacher="cage", low_central_teacher="lid", low_central_share=0.25)
     tasks = build_sampler(cfg, EnvConfig(world=WorldConfig("paper"))).sample(40, torch.Generator().manual_seed(0))
     height = (tasks.obstacle_height * tasks.obstacle_active).amax(-1)
-    assert tasks.obstacle_active[24:].sum(-1).tolist() == [1] * 16
+    assert tasks.obstacle_active[30:].sum(-1).tolist() == [1] * 10
     # float32 heights of the decimal text: one rounding, inside the default rel 1e-6
-    assert height[24:30].tolist() == pytest.approx([1.2] * 6) and height[30:].tolist() == pytest.approx([0.6] * 10)
+    assert height[30:].tolist() == pytest.approx([0.6] * 10)
     assert tasks.obstacle_xy[30:][tasks.obstacle_active[30:]].abs().max() == 0  # at the centre
-    with pytest.raises(ValueError, match="central_share \\+ low_central_share must be < 1.*0.6 \\+ 0.5"):
-        distill(DistillConfig(source="dualcl", central_share=0.6, low_central_share=0.5), Path("unused"))
+    with pytest.raises(ValueError, match="low_central_share must be in \\[0, 1\\), got 1.0"):
+        distill(DistillConfig(source="dualcl", low_central_share=1.0), Path("unused"))
     with pytest.raises(ValueError, match="low_central_teacher 'nobody'"):
         distill(DistillConfig(source="dualcl", low_central_teacher="nobody"), Path("unused"))
 

@@ -429,15 +429,16 @@ def register_distill(subparsers) -> None:
                    "posts-assigned catches more)")
     d.add_argument("--central-teacher", help="built-in policy for one tall central cylinder alone (e.g. cage; "
                    "default none: the source's own actions there)")
-    d.add_argument("--central-share", type=float, help="share of each round's episodes in that layout when a "
-                   "central teacher is given (default 0.25)")
+    d.add_argument("--central-share", type=float, help="withdrawn: any share above 0 is refused (it would play "
+                   "1-Central Tower, a test scenario); the central teacher labels that layout only where the "
+                   "training distribution draws it")
     d.add_argument("--low-central-teacher", help="built-in policy for one low central cylinder alone (e.g. lid; "
                    "default none: the source's own actions there)")
     d.add_argument("--low-central-share", type=float, help="share of each round's episodes in that layout when a "
                    "low-central teacher is given (default 0.15)")
     d.add_argument("--anchor-scenarios", nargs="+", help="scenario layout files (YAML; never a test scenario or "
                    "a copy of one's obstacles) also played (at --catch-radius) and "
-                   "labelled as the layouts with obstacles, e.g. 4-curve-search 5-central-tower (default none)")
+                   "labelled as the layouts with obstacles, e.g. your own 4- or 5-obstacle layouts (default none)")
     d.add_argument("--anchor-share", type=float, help="their share of each round's episodes, split evenly "
                    "(default 0.2)")
     d.add_argument("--obstacle-source", help="trained run folder / checkpoint (or shipped name) whose mean action "

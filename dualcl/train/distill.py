@@ -11,7 +11,8 @@ The teacher, per episode: the built-in ``teacher`` policy (default ``posts``,
 dualcl.policies.scripted.WallPostsPolicy, the kept runs' teacher; ``posts-assigned``, its roles kept
 stable, catches more: 0.97 against 0.89 in the open arena at d_c 0.198, AMD EPYC) where the layout has no obstacle, the ``central_teacher``
 (e.g. ``cage``, CentralCagePolicy; none by default) where one tall cylinder stands alone in the centre
-(then a ``central_share`` of each round's episodes is played there), the ``low_central_teacher``
+(only where the training distribution draws that layout: a share played in 1-Central Tower, a test
+scenario, is refused; it is measured each round, never played for labels), the ``low_central_teacher``
 (e.g. ``lid``) over one low central cylinder alone (a ``low_central_share`` played there), and the source actor's own
 mean action elsewhere (so the obstacle skill is a target too, not something to forget; or another
 trained actor's, ``obstacle_source``). With ``extra_catch_radius`` a share of the training tasks is
@@ -73,11 +74,13 @@ class DistillConfig:
     # defaults: the run kept in runs-kept/distill-posts-s0 (its README)
     source: str  # run folder / checkpoint of a trained MAPPO actor: the student's start and the obstacle teacher
     teacher: str = "posts"  # built-in policy that teaches the obstacle-free layouts
-    # built-in policy that teaches the layouts of one tall central cylinder alone (e.g. cage; None: the
-    # source's own actions there, as in the kept run), and the share of each round's episodes played
-    # in that layout (it is ~2.5 % of the training distribution, too few to learn from otherwise)
+    # built-in policy that labels the layouts of one tall central cylinder alone (e.g. cage; None: the
+    # source's own actions there), where the training distribution draws that layout. central_share
+    # must stay 0: that layout is 1-Central Tower's, a test scenario, and test layouts never enter a
+    # distillation (the kept runs distill-cage-s0 / -assigned* / -lid-s0 played 0.25 there before this
+    # rule; their READMEs say so). The field stays so that those runs' recorded configs still read.
     central_teacher: str | None = None
-    central_share: float = 0.25
+    central_share: float = 0.0
     # the same for one low cylinder (0.6 m) alone in the centre (e.g. lid; None: the source's actions)
     low_central_teacher: str | None = None
     low_central_share: float = 0.15
@@ -130,6 +133,11 @@ class DistillConfig:
         for name in ("central_share", "low_central_share"):
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(f"distill: {name} must be in [0, 1), got {getattr(self, name)}")
+        if self.central_share > 0:
+            raise ValueError(f"distill: central_share = {self.central_share:g} would play that share of each round in "
+                             f"{CENTRAL_SCENARIO!r}, a test scenario: test layouts never enter a distillation (they "
+                             "measure generalisation); the central teacher labels that layout only where the "
+                             "training distribution draws it (central_share 0)")
         if not 0 <= self.anchor_share < 1:
             raise ValueError(f"distill: anchor_share must be in [0, 1), got {self.anchor_share}")
         from dualcl.env.scenario_specs import SCENARIO_NAMES, load_scenario_file, test_layout_of
@@ -142,9 +150,6 @@ class DistillConfig:
             if same is not None:
                 raise ValueError(f"distill: anchor layout {name} repeats the test scenario {same!r}'s obstacles: test "
                                  "layouts never enter a distillation (they measure generalisation)")
-        if self.central_share + self.low_central_share >= 1:
-            raise ValueError(f"distill: central_share + low_central_share must be < 1 (the rest is the training "
-                             f"distribution), got {self.central_share} + {self.low_central_share}")
         if self.extra_catch_radius is not None and not (self.extra_catch_radius > 0 and math.isfinite(self.extra_catch_radius)):
             raise ValueError(f"distill: extra_catch_radius must be a positive number of metres, got {self.extra_catch_radius}")
         if not 0 <= self.extra_radius_share <= 1:
@@ -273,16 +278,14 @@ def build_teacher(cfg: DistillConfig, source: TrainedPolicy) -> MixedTeacher:
 
 def build_sampler(cfg: DistillConfig, config: EnvConfig):
     """The rounds' tasks: the training distribution at catch_radius (an extra_radius_share of it at
-    extra_catch_radius, when given), then a central_share in 1-Central Tower when a central teacher is
-    given, then a low_central_share over a lone low central cylinder when a low-central teacher is."""
+    extra_catch_radius, when given), then a low_central_share over a lone low central cylinder when a
+    low-central teacher is given, then the anchor layouts (files of one's own). No test scenario: a
+    central teacher labels 1-Central Tower's layout only where the training distribution draws it."""
     weighting = config.world.layout_weighting
     sampler = TrainingTaskSampler(cfg.catch_radius, cfg.evader_speed, layout_weighting=weighting)
     if cfg.extra_catch_radius is not None and cfg.extra_radius_share > 0:
         sampler = SharedSampler(sampler, TrainingTaskSampler(cfg.extra_catch_radius, cfg.evader_speed,
                                                              layout_weighting=weighting), cfg.extra_radius_share)
-    if cfg.central_teacher is not None and cfg.central_share > 0:
-        sampler = SharedSampler(sampler, sampler_for(CENTRAL_SCENARIO, cfg.catch_radius, cfg.evader_speed,
-                                                      config=config), cfg.central_share)
     if cfg.low_central_teacher is not None and cfg.low_central_share > 0:
         # of the whole batch: the samplers so far get the rest (their shares are of what they get)
         sampler = SharedSampler(sampler, low_central_sampler(cfg.catch_radius, cfg.evader_speed),
