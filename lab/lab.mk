@@ -189,3 +189,16 @@ $(addprefix arm-,$(ARMS)): arm-%: setup
 	nohup $(BIN)/dualcl train --resume runs/arm-$*-s0 $(ARM_SET_$*) --set max_minutes=0 \
 	  --frames $(ARM_BUDGET) >> runs/arm-$*-s0.log 2>&1 &
 	@echo "training runs/arm-$*-s0 in the background; log: runs/arm-$*-s0.log"
+
+# (f) from scratch: the release's order (d_c down at v_e 1.3, then v_e up) and its team distance reward
+# before the target row (lab/configs/arm-f-release-order.yaml), compared with the control at equal
+# frames (its eval.csv and curriculum.csv). Started fresh, resumed from runs/ or the kept copy.
+ARM_F_RUN := runs/arm-f-release-order-s0
+arm-f-release-order: setup
+	test -e $(ARM_F_RUN) || { test -d runs-kept/arm-f-release-order-s0 && mkdir -p runs && \
+	  cp -r runs-kept/arm-f-release-order-s0 $(ARM_F_RUN); } || true
+	if test -e $(ARM_F_RUN)/checkpoint.pt; then \
+	  nohup $(BIN)/dualcl train --resume $(ARM_F_RUN) >> $(ARM_F_RUN).log 2>&1 & \
+	else mkdir -p runs && nohup $(BIN)/dualcl train --config lab/configs/arm-f-release-order.yaml \
+	  --run-dir $(ARM_F_RUN) >> $(ARM_F_RUN).log 2>&1 & fi
+	@echo "training $(ARM_F_RUN) in the background; log: $(ARM_F_RUN).log"
