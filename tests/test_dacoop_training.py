@@ -127,6 +127,36 @@ def test_dualcl_eval_plays_the_dacoop_checkpoint(dacoop_run, tmp_path):
     assert 0 < got["min_distance"] < 10  # the drones flew (a closest approach inside the arena)
 
 
+def test_dualcl_eval_deterministic_plays_the_most_probable_index(dacoop_run, tmp_path):
+    """`dualcl eval --deterministic` on a DACOOP run plays each drone's argmax index (DACOOP's own
+    greedy evaluation, argmax Q): the numbers of the policy whose every drone flies the APF of
+    ``argmax(logits)``, which differ from the sampled default's on the same seed."""
+    from dualcl.cli import main
+    from dualcl.env.pursuit import EnvConfig
+    from dualcl.env.scenarios import get_scenario
+    from dualcl.eval.evaluate import evaluate
+    from dualcl.eval.specs import load_policy_spec
+    out = tmp_path / "eval.json"
+    args = ["eval", "--policy", str(dacoop_run), "--scenario", "3-central-tower", "--catch-radius", "0.3",
+            "--evader-speed", "1.0", "--episodes", "3", "--seeds", "0", "--steps", "20", "--no-progress"]
+    assert main(args + ["--deterministic", "--json", str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert record["policy"]["actions"] == "most probable index"
+    cfg = EnvConfig(episode_length=20)
+    greedy, _ = load_policy_spec(str(dacoop_run), config=cfg)
+    greedy.deterministic = True  # the sampled policy's actor, argmax instead of a draw
+    obs = torch.randn(5, 4, OBS_DIM)
+    assert torch.equal(greedy.indices(obs), greedy.actor.logits(obs).argmax(-1))
+    sampler = get_scenario("3-central-tower", 0.3, 1.0)
+    ref = evaluate(greedy, sampler, 3, (0,), config=cfg, progress=False)["per_seed"][0]
+    got = record["results"]["3-central-tower"]["per_seed"][0]
+    for k in ("capture_rate", "capture_timestep", "min_distance", "collisions"):
+        assert got[k] == ref[k], k
+    sampled, _ = load_policy_spec(str(dacoop_run), config=cfg)
+    other = evaluate(sampled, sampler, 3, (0,), config=cfg, progress=False)["per_seed"][0]
+    assert other["min_distance"] != ref["min_distance"]  # the flag changed what was played
+
+
 def test_trainer_evaluates_dacoop_through_its_policy(tmp_path):
     """The trainer's periodic / final evaluation plays the DACOOP policy (CTBR from the indices)."""
     res = Trainer(_cfg(frames=PER_ITER, final_eval_episodes=2, final_eval_seeds=[0]), tmp_path / "r",

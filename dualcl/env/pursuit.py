@@ -410,6 +410,9 @@ class PursuitEvasionEnv:
          ep_closest_step, ep_closest_drone, ep_closest_evader) = counters
         if w.evader_sees_drones == "before":  # the release reads the poses before the physics step
             direction = self._evader_law(evader, drones.pos, arena, slots_e)
+        prev_dist = None  # each drone's distance to the evader before the step (the approach term's d_prev)
+        if cfg.rewards.approach_weight:
+            prev_dist = torch.sqrt(sum((p - e[:, None]) ** 2 for p, e in zip(drones.pos, evader)))
         d, asked = self.dynamics.step_components(drones, actions, perturb)
         # The floor holds a landed drone still (its collision cylinder resting on it).
         (px, py, pz), (vx, vy, vz) = d.pos, d.vel
@@ -440,7 +443,7 @@ class PursuitEvasionEnv:
         collision = surface_gap_components(pos, slots_d) < cfg.collision_radius  # [E, N]
 
         reward = step_reward(cfg.rewards, cfg.max_speed, arena, w.solid_arena, captured, collision, asked, pos, vel,
-                             hit, dist, min_dist)
+                             hit, dist, min_dist, prev_dist, catch_radius)
 
         first = captured & ~ep_captured
         closer = min_dist < ep_min_distance  # strictly: the first step that reaches the minimum keeps it

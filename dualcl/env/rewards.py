@@ -2,6 +2,7 @@
 per-drone reward of one step (:func:`step_reward`)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -33,6 +34,10 @@ class RewardConfig:
     # "drone": -weight * each drone's own distance to the evader; "team" (the release's first
     # stages): -weight * the team's smallest distance, to every drone, while it is above d_c
     distance_shaping_kind: str = "drone"
+    # DACOOP-A's closing-in term r_app (off = the DualCL paper's reward): weight * (d_prev - d) / d_c
+    # to each drone on every step, d its distance to the evader after the step, d_prev before it,
+    # d_c its env's task catch radius
+    approach_weight: float = 0.0
 
 
 def resolve_rewards(rewards: RewardConfig, switches: dict) -> RewardConfig:
@@ -40,6 +45,9 @@ def resolve_rewards(rewards: RewardConfig, switches: dict) -> RewardConfig:
     if rewards.distance_shaping_kind not in DISTANCE_SHAPING_KINDS:
         raise ValueError(f"rewards.distance_shaping_kind must be one of {DISTANCE_SHAPING_KINDS}, "
                          f"got {rewards.distance_shaping_kind!r}")
+    w = rewards.approach_weight
+    if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
+        raise ValueError(f"rewards.approach_weight must be a finite number >= 0 (0 = off), got {w!r}")
     if rewards.speed_penalty_reads not in (None, "asked", "measured"):
         raise ValueError(f"rewards.speed_penalty_reads must be 'asked' or 'measured', "
                          f"got {rewards.speed_penalty_reads!r}")
@@ -48,10 +56,12 @@ def resolve_rewards(rewards: RewardConfig, switches: dict) -> RewardConfig:
 
 
 def step_reward(rw: RewardConfig, max_speed: float, arena: Arena, solid_arena: bool, captured, collision, asked,
-                pos: tuple, vel: tuple, hit, dist, min_dist) -> torch.Tensor:
+                pos: tuple, vel: tuple, hit, dist, min_dist, prev_dist=None, catch_radius=None) -> torch.Tensor:
     """Reward [E, N] of one step: ``captured`` [E], ``collision`` [E, N], ``asked`` the speed the
     dynamics asked for [E, N], ``pos`` / ``vel`` the drones' new components, ``hit`` [E, N] the wall
-    or ceiling pushed back, ``dist`` [E, N] each drone's distance to the evader, ``min_dist`` [E]."""
+    or ceiling pushed back, ``dist`` [E, N] each drone's distance to the evader, ``min_dist`` [E];
+    with ``rw.approach_weight`` != 0 also ``prev_dist`` [E, N] (``dist`` before the step) and
+    ``catch_radius`` [E] (each env's d_c)."""
     reward = rw.capture * captured[:, None].float() + rw.collision * collision.float()
     if rw.speed_penalty:
         speed = asked if rw.speed_penalty_reads == "asked" else torch.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
@@ -66,4 +76,8 @@ def step_reward(rw: RewardConfig, max_speed: float, arena: Arena, solid_arena: b
         reward = reward - rw.distance_weight * (min_dist * (~captured).to(min_dist.dtype))[:, None]
     elif rw.distance_shaping:
         reward = reward - rw.distance_weight * dist
+    if rw.approach_weight:
+        if prev_dist is None or catch_radius is None:
+            raise ValueError("rewards.approach_weight needs prev_dist and catch_radius")
+        reward = reward + rw.approach_weight * (prev_dist - dist) / catch_radius[:, None]
     return reward

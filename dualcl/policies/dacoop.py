@@ -14,6 +14,13 @@ index it gives exactly (bit for bit) APFPolicy's actions for that (mu, lambda).
 :class:`DACOOPEnv` wraps a :class:`~dualcl.env.pursuit.PursuitEvasionEnv` so that ``step`` takes
 the indices (integer, or float-encoded as the MAPPO learner stores them, [E, N] or [E, N, 1]):
 the learner's rollout loop (:func:`dualcl.train.mappo.collect_rollout`) drives it unchanged.
+
+:func:`start_distribution` and :func:`start_actor_at` give a fresh categorical actor the start
+``dacoop.start: tuned`` asks for: probability ``start_prob`` on the grid index of the tuned APF's
+own (mu, lambda) (:func:`tuned_index`), the rest spread evenly, the same for every observation.
+That start is our addition, not DACOOP's (its D3QN starts from random weights and uniform-random
+actions, below its fixed APF; lab/dacoop-sources.md): it makes the chooser start where the APF
+is good, and its greedy action at step 0 is the tuned APF exactly.
 """
 from __future__ import annotations
 
@@ -272,10 +279,44 @@ def policy_from_checkpoint(tensors: dict, meta: dict, device="cpu", world=None, 
                         deterministic=deterministic, seed=seed)
 
 
+def tuned_index(config: DACOOPConfig, apf: APFPolicy) -> int:
+    """The grid index whose (mu, lambda) are exactly ``apf``'s own (the tuned APF: greedy on it,
+    DACOOP flies that APF bit for bit); ValueError naming both when the grid lacks them."""
+    want = (float(apf.mu), float(apf.lam))
+    for i in range(config.num_actions):
+        if config.weights(i) == want:
+            return i
+    raise ValueError(f"dacoop.start = tuned: the grid mu {list(config.mu)} x lam {list(config.lam)} does not "
+                     f"hold the tuned APF's (mu, lam) = {want} (the world profile's weights file); add them")
+
+
+def start_distribution(config: DACOOPConfig, apf: APFPolicy, start_prob: float) -> torch.Tensor:
+    """float64 [num_actions]: ``start_prob`` on :func:`tuned_index`, (1 - start_prob) / (A - 1) on each other."""
+    if not 1.0 / config.num_actions < start_prob < 1.0:
+        raise ValueError(f"dacoop.start_prob = {start_prob!r}: must lie in (1 / {config.num_actions}, 1) "
+                         "(above uniform, so greedy picks the tuned APF; below 1, so every action is explored)")
+    probs = torch.full((config.num_actions,), (1.0 - start_prob) / (config.num_actions - 1), dtype=torch.float64)
+    probs[tuned_index(config, apf)] = start_prob
+    return probs
+
+
+@torch.no_grad()
+def start_actor_at(actor, probs: torch.Tensor) -> None:
+    """Make a categorical actor's logits log(``probs``) for every observation: its last layer's
+    weights zeroed (the logits no longer depend on the input until PPO moves them), its bias log p."""
+    head = actor.net[-1]
+    if not isinstance(head, torch.nn.Linear) or head.out_features != len(probs):
+        raise ValueError(f"dacoop start: the actor's last layer must be a Linear with {len(probs)} outputs, "
+                         f"got {head}")
+    head.weight.zero_()
+    head.bias.copy_(probs.log().to(head.bias.dtype))
+
+
 def fixed_index_policy(i: int, config: DACOOPConfig | None = None, **apf_overrides) -> APFPolicy:
     """The APFPolicy that DACOOP's action ``i`` for every drone flies (tuned APF, that (mu, lambda))."""
     mu, lam = (config or DACOOPConfig()).weights(i)
     return make_heuristic("apf", **apf_overrides, mu=mu, lam=lam)
 
 
-__all__ = ["DACOOPConfig", "DACOOPEnv", "DACOOPPolicy", "policy_from_checkpoint", "is_dacoop_meta", "dacoop_actions", "apf_desired_velocity", "as_indices", "fixed_index_policy"]
+__all__ = ["DACOOPConfig", "DACOOPEnv", "DACOOPPolicy", "policy_from_checkpoint", "is_dacoop_meta", "dacoop_actions", "apf_desired_velocity", "as_indices", "fixed_index_policy",
+           "tuned_index", "start_distribution", "start_actor_at"]

@@ -10,7 +10,7 @@ The thrust channel's mean starts at the hover thrust (``action_bias``): an untra
 
 ``CategoricalActor`` (``NetworkConfig.action_type = "categorical"``, e.g. DACOOP's (mu, lambda) grid,
 dualcl.policies.dacoop): the same MLP body with a logits head (gain 0.01: near uniform at the
-start); the learner stores the sampled index as a float [.., 1].
+start, unless dacoop.start: tuned); the learner stores the sampled index as a float [.., 1].
 
 Critic: centralised. Rewards differ per drone (the collision penalty), so the critic gives one
 value per drone. Two input schemes (``MAPPOConfig.critic_input``):
@@ -153,8 +153,8 @@ class Actor(nn.Module):
 
 class CategoricalActor(nn.Module):
     """Discrete actor (DACOOP's (mu, lambda) grid): obs [.., OBS_DIM] -> the same MLP body as
-    :class:`Actor` -> logits [.., num_actions]; the logits head starts with gain 0.01 (a near
-    uniform policy). The learner stores the sampled index as a float [.., 1]."""
+    :class:`Actor` -> logits [.., num_actions]; head gain 0.01: near uniform (dacoop.start: tuned
+    sets it otherwise, dacoop.start_actor_at). The learner stores the index as a float [.., 1]."""
 
     def __init__(self, obs_dim: int, num_actions: int = 12, hidden=(256, 128, 128), layernorm: bool = True,
                  obs_norm: bool = False):

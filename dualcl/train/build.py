@@ -1,6 +1,7 @@
 """The factories of a training run, from its config: the task sampler (the training distribution or
 a scenario), the curriculum's sampler, the env's config and the env itself (CTBR actions, or
-wrapped to take DACOOP's grid indices), and the reward weight a curriculum phase trains with."""
+wrapped to take DACOOP's grid indices), a fresh DACOOP actor's start, and the reward weight a
+curriculum phase trains with."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,7 +11,7 @@ from dualcl.curriculum.external import ARCHIVE_SCORES
 from dualcl.env.profiles import WorldConfig
 from dualcl.env.pursuit import EnvConfig, PursuitEvasionEnv
 from dualcl.env.scenarios import sampler_for
-from dualcl.policies.dacoop import DACOOPEnv
+from dualcl.policies.dacoop import DACOOPEnv, start_actor_at
 from dualcl.train.config import TaskConfig, TrainConfig, check_proposer
 
 
@@ -63,3 +64,15 @@ def make_env(cfg: TrainConfig, num_envs: int, device, sampler, seed: int):
         env = DACOOPEnv(env, cfg.dacoop.grid())
     return env
 
+
+def start_actor(cfg: TrainConfig, actor, env) -> None:
+    """A fresh run's actor as ``dacoop.start`` says (call it for a new run only, not on resume or
+    init_from): unchanged for ``uniform`` or policy mappo; for ``tuned``, logits log p for every
+    observation, p = start_prob on the grid index of ``env``'s APF (the world profile's tuned
+    weights, which DACOOPEnv flies) and the rest even. A grid without that (mu, lam) is refused
+    here, before the first env-step, naming both."""
+    if cfg.policy != "dacoop":
+        return
+    probs = cfg.dacoop.start_probs(env.apf)
+    if probs is not None:
+        start_actor_at(actor, probs)

@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
 from dualcl.config import from_dict
+from dualcl.curriculum.dualcl import CURRICULA
 from dualcl.env.profiles import GAME_FIELDS, WorldConfig
 from dualcl.env.rewards import RewardConfig
 from dualcl.files import read_yaml_mapping
-from dualcl.policies.dacoop import DACOOPConfig
+from dualcl.policies.dacoop import DACOOPConfig, start_distribution
 from dualcl.train.mappo import MAPPOConfig
 
 @dataclass
@@ -81,6 +82,47 @@ class CurriculumConfig:
     archive_beta: float = 0.3  # rank temperature (Robust PLR / ACCEL)
     archive_rho: float = 0.3  # staleness share (Robust PLR / ACCEL)
 
+    def options(self):
+        """The options of this section's kind (dualcl.curriculum.CURRICULA: its options dataclass),
+        from the fields it reads; ValueError naming an unknown kind."""
+        if self.kind not in CURRICULA:
+            raise ValueError(f"curriculum.kind = {self.kind!r}: one of {', '.join(CURRICULA)}")
+        options_type = CURRICULA[self.kind][1]
+        values = {f.name: getattr(self, f.name) for f in fields(options_type)}
+        if "min_step" in values:
+            values["min_step"] = tuple(values["min_step"])
+        return options_type(**values)
+
+
+#: The curriculum section's fields that no kind's options hold: which kind, the mode (the defaults
+#: the options leave unset) and the phase judge's evaluations. Every kind accepts them; kind none
+#: runs no phase judge, so it reads none of them (configs may still set them: nothing happens).
+CURRICULUM_COMMON = ("kind", "mode", "eval_every_frames", "eval_episodes", "eval_seed", "eval_deterministic")
+
+
+def unread_curriculum_fields(cc: CurriculumConfig) -> list[str]:
+    """The fields of ``cc`` set away from their default that its kind does not read (neither in its
+    options dataclass nor common), in the section's order."""
+    read = {f.name for f in fields(CURRICULA[cc.kind][1])} | set(CURRICULUM_COMMON)
+    default = CurriculumConfig()
+    return [f.name for f in fields(CurriculumConfig)
+            if f.name not in read and getattr(cc, f.name) != getattr(default, f.name)]
+
+
+def check_curriculum_kind(cc: CurriculumConfig) -> None:
+    """A new run's curriculum section sets only fields its kind reads: ValueError naming the first
+    field that it does not read, its value and the kind (and an unknown kind). Not for a resumed run
+    or a saved config, whose values load as they were."""
+    cc.options()  # an unknown kind, named
+    unread = unread_curriculum_fields(cc)
+    if unread:
+        key = unread[0]
+        owners = [k for k, (_, t) in CURRICULA.items() if key in {f.name for f in fields(t)}]
+        raise ValueError(f"curriculum.{key} = {getattr(cc, key)!r} is not read by curriculum.kind {cc.kind!r} "
+                         f"(read by kind {' / '.join(owners)}); remove it, or pick a kind that reads it"
+                         + (f" (also not read: {', '.join('curriculum.' + k for k in unread[1:])})"
+                            if len(unread) > 1 else ""))
+
 
 @dataclass
 class DACOOPGridConfig:
@@ -89,9 +131,35 @@ class DACOOPGridConfig:
 
     mu: list[float] = field(default_factory=lambda: [0.0, 1.0])
     lam: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.5, 0.7, 1.0, 1.5])
+    # the fresh actor's first distribution (a new run only: resume and init_from load their actor):
+    # uniform (near-uniform logits, DACOOP's own start) | tuned (ours, not DACOOP's: start_prob on
+    # the grid index of the world profile's tuned APF, the rest even; dualcl.policies.dacoop)
+    start: str = "uniform"
+    start_prob: float | None = None  # needed by start: tuned (and only there), e.g. 0.9
+
+    def __post_init__(self):
+        if self.start not in DACOOP_STARTS:
+            raise ValueError(f"dacoop.start = {self.start!r}: expected one of {', '.join(DACOOP_STARTS)}")
+        p = self.start_prob
+        if p is not None and (isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p < 1.0):
+            raise ValueError(f"dacoop.start_prob = {p!r}: a probability in (0, 1)")
 
     def grid(self):
         return DACOOPConfig(tuple(self.mu), tuple(self.lam))
+
+    def start_probs(self, apf):
+        """None (start: uniform), or float64 [A]: start_prob on the grid index of ``apf``'s own
+        (mu, lam), the rest even (refused, naming both, when the grid lacks that pair). A new run
+        calls it before its first env-step: start_prob must be given with tuned, and only then."""
+        if (self.start_prob is None) != (self.start == "uniform"):
+            raise ValueError(f"dacoop.start = {self.start!r} with dacoop.start_prob = {self.start_prob!r}: start "
+                             "tuned needs a start_prob, start uniform takes none")
+        if self.start == "uniform":
+            return None
+        return start_distribution(self.grid(), apf, float(self.start_prob))
+
+
+DACOOP_STARTS = ("uniform", "tuned")
 
 
 POLICY_KINDS = ("mappo", "dacoop")

@@ -58,7 +58,7 @@ from dualcl.config import to_dict
 from dualcl.env.pursuit import OBS_DIM, STATE_DIM
 from dualcl.train import distributed
 from dualcl.train import lock as run_lock
-from dualcl.train.build import make_curriculum_sampler, make_env, make_sampler
+from dualcl.train.build import make_curriculum_sampler, make_env, make_sampler, start_actor
 from dualcl.train.checkpointer import Checkpointer
 from dualcl.train.config import SCENARIO_DIGEST_NAME, TrainConfig, check_policy, check_workers, scenario_digest
 from dualcl.train.distributed import SOLO, Group
@@ -108,6 +108,8 @@ class Trainer:
             self.env.compile()
         self.learner = MAPPO(p, OBS_DIM, STATE_DIM, self.env.num_drones, device=self.device, seed=cfg.seed,
                              hover_thrust=self.env.dynamics.hover_thrust_action, group=group)
+        if not resume and not cfg.init_from:  # a fresh actor: dacoop.start's first distribution
+            start_actor(cfg, self.learner.actor, self.env)
         # one stored action per drone and step: 4 CTBR numbers, or 1 float-encoded index (categorical)
         self.storage = RolloutStorage(p.rollout_steps, self.num_envs, self.env.num_drones, OBS_DIM, STATE_DIM,
                                       self.learner.act_dim, self.device)
