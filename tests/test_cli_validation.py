@@ -218,6 +218,40 @@ def test_training_distribution_has_both_names(capsys, monkeypatch):
     assert seen["task"] == "train"
 
 
+class _Drawn(Exception):
+    """Raised once the command has its sampler: nothing is played."""
+
+
+@pytest.mark.parametrize("command", [["eval", "--policy", "chase", *FAST], ["render", "--steps", "5"],
+                                     ["replay", "--policy", "chase", "--steps", "5"]])
+def test_every_command_resolves_scenario_names_through_sampler_for(command, capsys, monkeypatch, tmp_path,
+                                                                    no_episodes):
+    """eval, render and replay read a scenario name through the one dualcl.env.scenarios.sampler_for:
+    both names of the training distribution (and their :K forms) give the training sampler, a test
+    scenario its fixed tasks, and an unknown name is refused naming it before anything is played."""
+    import dualcl.env.scenarios as scenarios
+    from dualcl.cli.checks import scenario_name
+    real, drawn = scenarios.sampler_for, []
+
+    def spy(name, *a, **k):
+        drawn.append(real(name, *a, **k))
+        raise _Drawn
+    monkeypatch.setattr(scenarios, "sampler_for", spy)
+    out = {"eval": ["--json", str(tmp_path / "e.json")], "render": ["--out", str(tmp_path / "r")],
+           "replay": ["--out", str(tmp_path / "r.html")]}[command[0]]
+    for name, count in (("training", None), ("train", None), ("training:2", 2), ("train:2", 2)):
+        with pytest.raises(_Drawn):
+            main([*command, "--scenario", name, *out])
+        assert isinstance(drawn[-1], scenarios.TrainingTaskSampler) and drawn[-1].obstacle_count == count, name
+    assert [scenario_name(n) for n in ("training", "train", "train:2", "3-central-tower")] == [
+        "training", "training", "train:2", "3-central-tower"]  # the name eval's record keeps
+    with pytest.raises(_Drawn):
+        main([*command, "--scenario", "3-central-tower", *out])
+    assert not isinstance(drawn[-1], scenarios.TrainingTaskSampler)
+    monkeypatch.setattr(scenarios, "sampler_for", real)
+    assert_refused(capsys, [*command, "--scenario", "no-such-place", *out], "'no-such-place'")
+
+
 # ---------------------------------------------------------------------- row 8: render
 def test_render_mp4_without_ffmpeg(tmp_path, capsys, monkeypatch, no_episodes):
     import dualcl.eval.render as render

@@ -5,6 +5,8 @@ import argparse
 import importlib
 import sys
 
+from dualcl.env.scenarios import TRAINING_ALIASES
+
 #: (module, function) registering each group of subcommands with ``function(subparsers)``, in the
 #: order `dualcl --help` lists them. Every subcommand's parser and ``cmd_*`` live in dualcl.cli.
 SUBCOMMANDS: list[tuple[str, str]] = [
@@ -37,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "train" and getattr(args, "task", None) == "training":
+    if args.command == "train" and getattr(args, "task", None) in TRAINING_ALIASES:
         args.task = "train"  # alias: `dualcl eval --scenario training` names the same distribution
     try:
         return args.fn(args)

@@ -8,10 +8,10 @@ from pathlib import Path
 import torch
 
 from dualcl.env.pursuit import EnvConfig
+from dualcl.env.scenarios import TRAINING, TRAINING_ALIASES
 from dualcl.machine import pick_device
 
 SEED_MAX = 2 ** 63 - 1
-TRAINING_ALIASES = ("training", "train")  # both names of the training distribution, in eval and train
 
 #: An output folder with less free space than this is refused before the work starts (results are
 #: JSON, PNG, GIF: well under this for a table; a long GIF can exceed it, and then the write fails
@@ -20,6 +20,13 @@ MIN_FREE_BYTES = 1 << 20
 
 #: the world a built-in policy plays in when --profile is not given: the authors' code's
 DEFAULT_PROFILE = "release"
+
+
+def scenario_name(text: str) -> str:
+    """The name a record keeps for a scenario argument: any alias of the training distribution
+    (dualcl.env.scenarios.TRAINING_ALIASES, the ones sampler_for reads) as its one name, anything
+    else (a test scenario, a file, ``training:K``) as given; sampler_for refuses an unknown one."""
+    return TRAINING if text in TRAINING_ALIASES else text
 
 
 def check_min(flag: str, value, minimum: int = 1) -> None:
@@ -115,10 +122,10 @@ def common_args(p, episodes: int = 1000, seeds=(0, 1, 2)) -> None:
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--compile", action="store_true",
-                   help="torch.compile the env step (the step training runs): ~30-150 s once, then the env's "
-                        "part of each step ~6x faster at 1000 envs (Intel Xeon); pays on long evaluations (Table I, sweeps). Same "
-                        "statistics, not the same episodes: float rounding differs and the chase amplifies "
-                        "it (APF, 3-Central Tower, 400 tasks: 102 changed outcome, 50 one way, 52 the other)")
+                   help="torch.compile the env step (the step training runs): a compile once per process, then "
+                        "the env's part of each step several times faster at 1000 envs; pays on long evaluations "
+                        "(Table I, sweeps). Same statistics, not the same episodes: float rounding differs and the "
+                        "chase amplifies it (figures: docs/commands.md, --compile)")
     profile_args(p)
 
 
@@ -161,10 +168,15 @@ def resolve_profile(args) -> str:
             why = "the default for built-in policies; --profile paper plays the printed equations"
     args._game_fields = trained_game_fields(args)
     if not getattr(args, "_profile_said", False):
-        game = "".join(f", {k} {v} (as trained)" for k, v in args._game_fields.items())
-        print(f"world profile: {args.profile} ({why}){game}")
+        print(profile_line(args.profile, why, args._game_fields))
         args._profile_said = True
     return args.profile
+
+
+def profile_line(profile: str, why: str, game_fields: dict) -> str:
+    """The line a command says once about the world it plays (eval, tune, experiment, fly): the
+    profile, why that one, and the game fields it plays as the policy was trained."""
+    return f"world profile: {profile} ({why})" + "".join(f", {k} {v} (as trained)" for k, v in game_fields.items())
 
 
 def trained_game_fields(args) -> dict:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from dualcl.cli.checks import check_out_dir, check_out_file, check_seeds, check_task_values
+from dualcl.cli.checks import (check_out_dir, check_out_file, check_seeds, check_task_values, profile_line,
+                               trained_game_fields)
 
 EXAMPLES = """examples:
   dualcl export dualcl --out runs/export/dualcl            # the shipped DualCL policy
@@ -101,13 +102,14 @@ def task_defaults(policy, args):
 
 def build_flight(args, clock=None, printer=print, policy=None):
     """(runner, log) of ``dualcl fly``'s arguments; every check happens before anything starts."""
-    import torch
-
+    import dataclasses
     import math
+
+    import torch
 
     from dualcl.deploy import flightlog, observe, runner, safety, sim
     from dualcl.deploy.policy import load_flight_policy
-    from dualcl.env.profiles import WorldConfig, check_profile_match
+    from dualcl.env.profiles import GAME_FIELDS, WorldConfig, check_profile_match
     from dualcl.env.scenarios import check_plausible
     from dualcl.sim.crazyflie import GRAVITY
 
@@ -147,12 +149,15 @@ def build_flight(args, clock=None, printer=print, policy=None):
         raise ValueError("--virtual-time applies to --backend sim only")
     # the mean action unless --sample (--deterministic: the old spelling of the default, accepted)
     policy = policy or load_flight_policy(args.policy, deterministic=not args.sample, seed=args.seed)
-    world = policy.world()
+    # the game fields the run switched (GAME_FIELDS: world.evader_law) fly as `dualcl eval` plays them,
+    # under --profile too: the run's record (trained_game_fields), or an export's recorded overrides
+    game = {**{k: v for k, v in policy.world_overrides.items() if k in GAME_FIELDS}, **trained_game_fields(args)}
+    world = dataclasses.replace(policy.world(), **game)
     if args.profile is not None and args.profile != policy.profile:
         check_profile_match(policy.profile, args.profile, f"policy {args.policy!r}", args.allow_profile_mismatch)
-        world = WorldConfig(args.profile)
-    printer(f"world profile: {world.profile} (" + ("--profile" if args.profile is not None else
-                                                     f"the world {args.policy} was trained in") + ")")
+        world = WorldConfig(args.profile, **game)
+    printer(profile_line(world.profile, "--profile" if args.profile is not None else
+                         f"the world {args.policy} was trained in", game))
     dc, ve = task_defaults(policy, args)
     check_task_values(dc, ve)
     from dualcl.env.pursuit import EnvConfig

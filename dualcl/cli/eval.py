@@ -6,8 +6,8 @@ import json
 import os
 from pathlib import Path
 
-from dualcl.cli.checks import (TRAINING_ALIASES, check_out_file, check_task_values, check_weights_apply, common_args,
-                               parse_params, setup, weights_arg, weights_file)
+from dualcl.cli.checks import (check_out_file, check_task_values, check_weights_apply, common_args, parse_params,
+                               scenario_name, setup, weights_arg, weights_file)
 from dualcl.files import atomic_write_text
 
 #: where experiment, tune and behaviour write when --out / --record is not given: never docs/ (the
@@ -56,7 +56,7 @@ def cmd_eval(args) -> int:
     if args.all_scenarios and args.scenario:
         raise ValueError("give either --scenario or --all-scenarios, not both")
     scenarios = list(SCENARIO_NAMES) if args.all_scenarios else (args.scenario or [])
-    scenarios = ["training" if s in TRAINING_ALIASES else s for s in scenarios]
+    scenarios = [scenario_name(s) for s in scenarios]
     if not scenarios:
         raise ValueError("give --scenario NAME|FILE (one or more) or --all-scenarios; valid names: "
                          f"{', '.join(SCENARIO_NAMES)}, training")

@@ -87,8 +87,7 @@ def cmd_replay(args) -> int:
     check_out_file(args.out, "--out")
     import_plotly()
     config = EnvConfig(episode_length=args.steps, world=world_config(args))
-    scenario = "training" if args.scenario in ("training", "train") else args.scenario
-    sampler = sampler_for(scenario, args.catch_radius, args.evader_speed, device, config)
+    sampler = sampler_for(args.scenario, args.catch_radius, args.evader_speed, device, config)  # aliases too
     check_plausible(args.catch_radius, args.evader_speed, sampler)
     tasks = sampler.sample(1, torch.Generator(device=device).manual_seed(args.seed))
     print(f"replay: playing {args.scenario} / {args.policy} (seed {args.seed}), one episode of {args.steps} steps",

@@ -98,6 +98,8 @@ def cmd_train(args) -> int:
         if not args.run_dir:
             raise ValueError("give --run-dir DIR for a new run (or --resume DIR to continue one)")
         cfg = load_config(args.config, over)
+        from dualcl.train.config import check_curriculum_kind
+        check_curriculum_kind(cfg.curriculum)  # a new run sets only what its kind reads (a resume: as saved)
         run_dir = Path(args.run_dir)
         if (run_dir / ckpt.CHECKPOINT_NAME).exists():
             _, meta = ckpt.load_checkpoint(run_dir)

@@ -23,18 +23,15 @@ the share, bit for bit (the extra rows are drawn after them). The failing counts
 from __future__ import annotations
 
 import math
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 
 import torch
 
-from dualcl.curriculum.external import (ARCHIVE_BETA, ARCHIVE_CAPACITY, ARCHIVE_RHO, ARCHIVE_SCORES,
-                                        REPLAY_PROBABILITY, ExternalGenerator)
-from dualcl.curriculum.intrinsic import (CAPTURE_THRESHOLD, MIN_STEP, TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED,
-                                         IntrinsicCurriculum)
+from dualcl.curriculum.external import ARCHIVE_SCORES, ExternalGenerator, ExternalOptions
+from dualcl.curriculum.intrinsic import TARGET_CATCH_RADIUS, TARGET_EVADER_SPEED, IntrinsicCurriculum, IntrinsicOptions
 from dualcl.env.scenarios import TrainingTaskSampler
 from dualcl.env.task import TaskBatch, TaskSampler
 
-KINDS = ("none", "intrinsic", "external", "dualcl")
 MODES = ("paper", "release")
 # mode -> (intrinsic schedule, external admission, external mixing)
 MODE_DEFAULTS = {"paper": ("paper", "paper", "bernoulli"), "release": ("release", "release", "split")}
@@ -157,16 +154,73 @@ class CurriculumSampler:
         self.failing_classes = tuple(int(k) for k in d.get("failing_classes", ()))
 
 
-def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str | list | None = None,
-                    threshold: float = CAPTURE_THRESHOLD, start_phase: int = 0, p: float = REPLAY_PROBABILITY,
-                    capacity: int = ARCHIVE_CAPACITY, admission: str | None = None, mixing: str | None = None,
-                    replay_from: str | None = None, archive_score: str = "none",
-                    archive_beta: float = ARCHIVE_BETA, archive_rho: float = ARCHIVE_RHO,
-                    adaptive_after: int = 0, min_step=MIN_STEP, grow_after: int = 0,
-                    failing_class_share: float = 0.0,
+@dataclass(frozen=True)
+class NoCurriculumOptions:
+    """Kind none (MAPPO on Q_valid at the task's d_c / v_e): no curriculum field is read but the
+    section's common ones (dualcl.train.config.CURRICULUM_COMMON)."""
+
+
+@dataclass(frozen=True)
+class DualCLOptions(IntrinsicOptions, ExternalOptions):
+    """Kind dualcl: the fields of both sides."""
+
+
+def curriculum_sampler(options, mode: str, valid_sampler: TaskSampler, device) -> CurriculumSampler:
+    """The sampler of ``options``: an intrinsic side where they are IntrinsicOptions, an external one
+    where they are ExternalOptions (both for DualCLOptions, neither for NoCurriculumOptions), the
+    parts the options leave unset (schedule, admission, mixing) from ``mode`` (MODE_DEFAULTS)."""
+    default_schedule, default_admission, default_mixing = MODE_DEFAULTS[mode]
+    intrinsic = external = None
+    if isinstance(options, IntrinsicOptions):
+        intrinsic = options.intrinsic_curriculum(default_schedule)
+    if isinstance(options, ExternalOptions):
+        external = options.external_generator(valid_sampler, default_admission, default_mixing, device)
+    share = options.failing_class_share if isinstance(options, IntrinsicOptions) else 0.0
+    return CurriculumSampler(intrinsic, external, valid_sampler, share)
+
+
+#: Every curriculum kind: kind -> (factory(options, mode, valid_sampler, device) -> its task sampler,
+#: its options dataclass: the fields of the run config's ``curriculum`` section it reads). A new kind
+#: adds its row here, its options dataclass beside its class and those fields to CurriculumConfig.
+CURRICULA: dict[str, tuple] = {
+    "none": (curriculum_sampler, NoCurriculumOptions),
+    "intrinsic": (curriculum_sampler, IntrinsicOptions),
+    "external": (curriculum_sampler, ExternalOptions),
+    "dualcl": (curriculum_sampler, DualCLOptions),
+}
+KINDS = tuple(CURRICULA)
+#: every field some kind's options hold (the keywords make_curriculum takes for them)
+OPTION_FIELDS = tuple(dict.fromkeys(f.name for _, t in CURRICULA.values() for f in fields(t)))
+
+
+def options_of(kind: str, values: dict):
+    """The options of ``kind`` from ``values`` (field -> value; any kind's fields): the ones the kind
+    reads, the rest left out, after the checks every kind makes of them (the proposer's options need
+    an intrinsic side, archive_score a known score, with an archive or without)."""
+    unknown = sorted(set(values) - set(OPTION_FIELDS))
+    if unknown:
+        raise TypeError(f"no curriculum option {', '.join(map(repr, unknown))}; the options: {', '.join(OPTION_FIELDS)}")
+    options_type = CURRICULA[kind][1]
+    if not issubclass(options_type, IntrinsicOptions):
+        for name in ("adaptive_after", "grow_after", "failing_class_share"):
+            value = values.get(name, 0)
+            if value != 0:
+                raise ValueError(f"{name} = {value!r} needs an intrinsic curriculum (kind intrinsic or "
+                                 f"dualcl), got kind {kind!r}")
+    score = values.get("archive_score", "none")
+    if not issubclass(options_type, ExternalOptions) and score not in ARCHIVE_SCORES:
+        raise ValueError(f"archive_score must be one of {ARCHIVE_SCORES}, got {score!r}")
+    return options_type(**{f.name: values[f.name] for f in fields(options_type) if f.name in values})
+
+
+def make_curriculum(kind: str = "dualcl", mode: str = "paper", options=None, *,
                     catch_radius: float = TARGET_CATCH_RADIUS, evader_speed: float = TARGET_EVADER_SPEED,
-                    valid_sampler: TaskSampler | None = None, device: torch.device | str = "cpu") -> CurriculumSampler:
-    """One of the paper's four learners' task samplers.
+                    valid_sampler: TaskSampler | None = None, device: torch.device | str = "cpu",
+                    **option_values) -> CurriculumSampler:
+    """One of the paper's four learners' task samplers, built by its kind's factory (CURRICULA) from
+    its options: ``options`` (the kind's options dataclass), or the options' fields as keywords
+    (``option_values``, any kind's: the ones the kind does not read are left out, as a run config's
+    are; :func:`options_of`).
 
     kind: "none" (MAPPO: Q_valid at (catch_radius, evader_speed)), "intrinsic", "external",
     "dualcl" (both). mode: "paper" or "release" picks the defaults of schedule, admission and
@@ -184,23 +238,13 @@ def make_curriculum(kind: str = "dualcl", mode: str = "paper", *, schedule: str 
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    default_schedule, default_admission, default_mixing = MODE_DEFAULTS[mode]
+    factory, options_type = CURRICULA[kind]
+    if options is None:
+        options = options_of(kind, option_values)
+    elif option_values:
+        raise TypeError(f"give the options of kind {kind!r} or their fields as keywords, not both")
+    elif type(options) is not options_type:
+        raise TypeError(f"kind {kind!r} takes {options_type.__name__}, got {type(options).__name__}")
     valid = valid_sampler if valid_sampler is not None else TrainingTaskSampler(catch_radius, evader_speed,
                                                                                 device=device)
-    intrinsic = external = None
-    if kind not in ("intrinsic", "dualcl"):
-        for name, value, off in (("adaptive_after", adaptive_after, 0), ("grow_after", grow_after, 0),
-                                 ("failing_class_share", failing_class_share, 0)):
-            if value != off:
-                raise ValueError(f"{name} = {value!r} needs an intrinsic curriculum (kind intrinsic or "
-                                 f"dualcl), got kind {kind!r}")
-    if kind in ("intrinsic", "dualcl"):
-        intrinsic = IntrinsicCurriculum(schedule or default_schedule, threshold, start_phase,
-                                        adaptive_after=adaptive_after, min_step=min_step, grow_after=grow_after)
-    if kind in ("external", "dualcl"):
-        external = ExternalGenerator(valid, p, capacity, admission or default_admission,
-                                     mixing or default_mixing, device, replay_from, archive_score,
-                                     archive_beta, archive_rho)
-    elif archive_score not in ARCHIVE_SCORES:  # (no archive to score, but a bad value is still refused)
-        raise ValueError(f"archive_score must be one of {ARCHIVE_SCORES}, got {archive_score!r}")
-    return CurriculumSampler(intrinsic, external, valid, failing_class_share)
+    return factory(options, mode, valid, device)

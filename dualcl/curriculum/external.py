@@ -50,7 +50,7 @@ Which archive row a replay draws, ``archive_score`` (beyond the paper and the re
 """
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 
 import torch
 
@@ -237,6 +237,30 @@ class TaskArchive:
             setattr(self, name, value.to(self.device, torch.long).clone())
         self.next_id = int(stats["next_id"])
         self.clock = stats.get("clock", torch.zeros((), dtype=torch.long)).to(self.device, torch.long).clone()
+
+
+@dataclass(frozen=True)
+class ExternalOptions:
+    """The run config's fields (``curriculum.*``, flat in the YAML) that the external side of a
+    curriculum reads (kinds external and dualcl): the archive's replay share, size, admission and
+    mixing, what a row replays from and how a replay picks its row. Defaults: those of
+    dualcl.train.config.CurriculumConfig (a test holds them equal)."""
+
+    p: float = REPLAY_PROBABILITY
+    capacity: int = ARCHIVE_CAPACITY
+    admission: str | None = None  # paper | release; None: the mode's
+    mixing: str | None = None  # bernoulli | split; None: the mode's
+    replay_from: str | None = None  # spawn | closest; None: the admission's
+    archive_score: str = "none"
+    archive_beta: float = ARCHIVE_BETA
+    archive_rho: float = ARCHIVE_RHO
+
+    def external_generator(self, valid_sampler: TaskSampler, default_admission: str, default_mixing: str,
+                           device: torch.device | str | None = None) -> "ExternalGenerator":
+        """The generator of these options over Q_valid ``valid_sampler``; the defaults: the mode's."""
+        return ExternalGenerator(valid_sampler, self.p, self.capacity, self.admission or default_admission,
+                                 self.mixing or default_mixing, device, self.replay_from, self.archive_score,
+                                 self.archive_beta, self.archive_rho)
 
 
 class ExternalGenerator:

@@ -60,6 +60,8 @@ before them loads as the plain schedule. ``base_phase``: the schedule row the cu
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from dualcl.env.scenarios import TrainingTaskSampler
 from dualcl.sim.geometry import ARENA_RADIUS
 
@@ -127,6 +129,35 @@ def check_min_step(value, name: str = "min_step") -> tuple[float, float]:
     if not ok:
         raise ValueError(f"{name} = {value!r}: expected [d_c step > 0, v_e step > 0]")
     return float(value[0]), float(value[1])
+
+
+@dataclass(frozen=True)
+class IntrinsicOptions:
+    """The run config's fields (``curriculum.*``, flat in the YAML) that the intrinsic side of a
+    curriculum reads (kinds intrinsic and dualcl): the schedule and its judge (IntrinsicCurriculum),
+    the phase evaluation by obstacle count (the trainer's judge), the proposer's adaptive steps, the
+    failing-class share (dualcl.curriculum.dualcl.CurriculumSampler) and the schedule row from which
+    the distance reward is off (the trainer). Defaults: those of dualcl.train.config.CurriculumConfig
+    (a test holds them equal)."""
+
+    schedule: str | None = None  # paper | release; None: the mode's
+    rows: list | None = None  # an explicit schedule [[d_c, v_e], ...]; wins over schedule
+    threshold: float = CAPTURE_THRESHOLD
+    start_phase: int = 0
+    judge_by_count: bool = False
+    adaptive_after: int = 0
+    min_step: tuple = MIN_STEP
+    grow_after: int = 0
+    failing_class_share: float = 0.0
+    distance_reward_until_phase: int | None = None
+
+    def intrinsic_curriculum(self, default_schedule: str) -> "IntrinsicCurriculum":
+        """The proposer of these options; ``default_schedule``: the mode's, when neither rows nor
+        schedule is given."""
+        schedule = self.rows if self.rows is not None else self.schedule
+        return IntrinsicCurriculum(schedule or default_schedule, self.threshold, self.start_phase,
+                                   adaptive_after=self.adaptive_after, min_step=self.min_step,
+                                   grow_after=self.grow_after)
 
 
 class IntrinsicCurriculum:

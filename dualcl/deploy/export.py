@@ -39,6 +39,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from dualcl.files import display_path
 from dualcl.policies.onnx import (INPUT_NAME, META_KEY, META_NAME, ONNX_NAME, OUTPUT_NAME,  # noqa: F401
                                   WEIGHTS_NAME, OnnxPolicy, layout_dict, layout_sha256, read_onnx_metadata)
 
@@ -152,7 +153,7 @@ def build_metadata(actor, meta: dict, run_dir, checkpoint_sha256: str) -> dict:
                   "graph_returns": "mean",
                   "sampling": "action = mean + exp(log_std) * N(0, 1), drawn outside the graph "
                               "(dualcl TrainedPolicy: torch.randn(mean.shape, generator) on the mean's device)"},
-        "source": {"run": str(Path(run_dir).resolve()), "checkpoint_sha256": checkpoint_sha256,
+        "source": {"run": display_path(run_dir), "checkpoint_sha256": checkpoint_sha256,
                    "counters": meta.get("counters"), "task": cfg.get("task"), "seed": cfg.get("seed")},
     }
 
@@ -188,7 +189,8 @@ def export_actor(run, out, force: bool = False, source: str | None = None) -> di
     """Write actor.safetensors and policy.json (no ONNX; needs only safetensors) of run folder
     ``run`` into ``out``: what a shipped policy keeps as package data
     (dualcl.policies.packaged). ``source``: the run's name recorded in policy.json in place of its
-    absolute path (a package must not carry the path of the machine that built it)."""
+    display path (dualcl.files.display_path: repository-relative inside the checkout, else absolute;
+    a package must not carry the path of the machine that built it)."""
     from dualcl.files import atomic_write_bytes
 
     policy, meta, sha, _ = _load_run(run)

@@ -52,8 +52,8 @@ from dualcl.deploy.safety import BatteryMonitor, EmergencyStop, Geofence, LandAl
 #: acting at every tick; an occasional missed tick (a scheduler hiccup, a GC pause: the 50 Hz test
 #: schedule with 4 of 500 ticks missed keeps 99 %) holds the previous command 20 ms longer and
 #: changes little, but a loop that misses more than one tick in twenty acts at a visibly lower
-#: rate with longer, irregular latencies -- the flight then says nothing about the policy (a busy
-#: machine once ran 5 control cycles and missed 1,470 ticks, 0.3 %, and the flight exited 0).
+#: rate with longer, irregular latencies -- the flight then says nothing about the policy, and must
+#: not exit 0 as if it did.
 MIN_KEPT_TICKS = 0.95
 #: The window [s] over which ``dualcl fly`` also asks a real-time loop for MIN_KEPT_TICKS of its
 #: ticks while it flies (at 50 Hz: at most 5 of the last 100 ticks missed): a loop that falls

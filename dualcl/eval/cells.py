@@ -15,10 +15,10 @@ that run an episode (simulator, environment, policies, the evaluation loop). Any
 those plays the cell again. A cell does not depend on the cells played before it in the process: a
 sampled policy's noise restarts from each evaluation seed (dualcl.eval.evaluate.run_seed), so a rerun
 that reuses some cells plays the others as an uninterrupted run would. Not in the key: the CPU model (another CPU's float kernels can round
-differently, which changes episodes but not their statistics) and the torch thread count (the
-shipped DualCL policy, 200 episodes of 3-Central Tower, gave the same per-episode figures to the
-last bit with 1 and 2 threads, AMD EPYC); each cell records where and with how many threads it was
-played, and the experiment's page names those machines.
+differently, which changes episodes but not their statistics) and the torch thread count (an
+episode's figures do not depend on it; the check is in lab/dualcl.md, "Evidence moved out of the
+code"); each cell records where and with how many threads it was played, and the experiment's page
+names those machines.
 """
 from __future__ import annotations
 

@@ -107,12 +107,12 @@ def play_tasks(policy, tasks, env_seed: int, device: torch.device | str = "cpu",
                progress: tqdm | None = None, compile_env: bool = False) -> dict:
     """Play one episode of each task row, all in parallel, for T steps; the env's episode record.
     ``compile_env``: the step through torch.compile (the step training runs; tests/test_compiled_env.py
-    holds it to the eager step): compiles once per process (~30-150 s on 2 cores), then the env's
-    part of a step is ~6x faster at 1000 envs (1.6 against 10.7 ms, Intel Xeon, under load), so it
-    pays on long evaluations (Table I: 18 x 800 steps per method). The statistics agree, single
-    episodes do not: one step agrees to 1e-5, but over 800 steps the pursuit amplifies the different
-    float rounding (APF on 400 tasks of 3-Central Tower: capture rate 0.695 eager, 0.700 compiled;
-    102 episodes changed outcome, 50 one way and 52 the other). Published numbers say which ran."""
+    holds it to the eager step): it compiles once per process, then the env's part of a step is
+    several times faster at large batches, so it pays on long evaluations (Table I: 18 x 800 steps
+    per method). The statistics agree, single episodes do not: one step agrees to 1e-5, but over 800
+    steps the pursuit amplifies the different float rounding, so some episodes change outcome, either
+    way. Published numbers say which ran (records: ``compile_env``); the measured compile time,
+    speed-up and changed episodes are in docs/commands.md ("--compile")."""
     # the env's own generator (domain-randomisation draws, observation noise) is seeded too
     env = PursuitEvasionEnv(tasks.num_envs, config, device=torch.device(device), seed=env_seed)
     if compile_env:

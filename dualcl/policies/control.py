@@ -28,8 +28,8 @@ class VelocityGains:
 
 #: Gains per world profile. The release's rate loop runs once per 16 ms step and rings, and the
 #: release's own heuristics flew a PID straight to the rotors, not through it: a stiffer velocity
-#: loop and a softer attitude loop fly best through it (a search on the training distribution with
-#: APF, docs/results/controller-gains.md: capture rate 0.005 at (12, 6) -> 0.29 at k_att 6, k_vel 20).
+#: loop and a softer attitude loop fly best through it (the search on the training distribution with
+#: APF that chose these: docs/results/controller-gains.md).
 PROFILE_GAINS = {"paper": VelocityGains(), "release": VelocityGains(k_vel=20.0, k_att=6.0)}
 
 

@@ -121,14 +121,13 @@ class WallPostsPolicy:
     ``posts-assigned``): the three posts go to the three of the four drones that make the summed
     distance smallest and the fourth chases, so a post holder stays on its post when the evader comes
     near it (with "nearest" it turns chaser and leaves its post open, and the old chaser has to cross
-    the arena to fill it). Measured, same setting as below, default gains: "unassigned" 0.97 at d_c
-    0.198 and 0.715 at 0.12 ("nearest" 0.89 and 0.335; with (6, 12) 0.985 and 0.49). Each drone works the
+    the arena to fill it), so "unassigned" catches more in the open arena. Each drone works the
     assignment out from its own observation (own position, the others' relative positions, the
     evader's position) and flies its own part. ``gains``: the velocity loop's; the default (k_vel 6,
-    k_att 6) is softer in attitude than VelocityController's (6, 12), which a network imitates badly:
-    measured in the paper world, obstacle-free training layouts, d_c 0.198, v_e 2.4, 200 episodes, seed 7,
-    AMD EPYC:
-    (6, 12) 0.94, (6, 6) 0.865-0.89, (4, 6) 0.065 (the posts need the fast velocity loop).
+    k_att 6) is softer in attitude than VelocityController's (6, 12), which a network imitates badly,
+    and keeps the fast velocity loop the posts need (a slower k_vel hardly catches). The measurements
+    behind both choices: lab/dualcl.md, "DualCL with a demonstration" and "The posts' roles kept
+    stable: `posts-assigned`".
     """
 
     PERMUTATIONS = torch.tensor(list(itertools.permutations(range(3))))  # the 6 orders of 3 posts
@@ -190,13 +189,11 @@ class CentralCagePolicy:
     the ring; pushers ``pusher_offset`` m from it along the corner diagonal, half that arc short of
     it. Each drone flies along the ring to its target azimuth (the drone ahead in its gate waiting
     for the other over ``wait_arc`` m) and to the target's radius and height, velocity = ``gain`` x
-    the error, at most 1 m/s. Measured, paper world, 1-Central Tower (grid spawns), v_e 2.4, AMD EPYC,
-    `dualcl eval --policy cage --profile paper --scenario 1-central-tower --catch-radius 0.198
-    --episodes 500 --seeds 0 1 2`: 0.998 (0.002), capture timestep 348.7; at d_c 0.12 0.136 (seed 0);
-    a low central cylinder (0.6 m, flown over) 0.041 (0.008). A scratch prototype of this class
-    (not kept), 200 episodes of seed 7 at d_c 0.198: 1.000 with gain 5, 0.945 (6),
-    0.055 (4), 0.04 (8), 0.065 with k_att 6 instead of 12: a narrow band; at d_c 0.12 at most 0.33
-    (pusher_offset 0.1).
+    the error, at most 1 m/s. It catches round a lone tall central tower at phase 19's d_c 0.198, far
+    less at the target's 0.12 (its blockers stop ``blocker_arc`` short, beyond d_c: ``cage-tight``
+    closes them) and not over a low cylinder the evader flies over; it works in a narrow band of
+    ``gain`` and needs the fast attitude loop (k_att 12). The measurements: lab/dualcl.md, "The lone
+    central tower: a scripted cage".
     """
 
     def __init__(self, blocker_arc: float = 0.2, pusher_offset: float = 0.15, gain: float = 5.0,
@@ -266,12 +263,12 @@ class LidPolicy:
     comes within d_c. Over a low cylinder the evader lands on its top, which does not push back at
     all. Roles from the state, the same for every drone: the posts go to the three of the four
     drones that make the summed distance smallest (as ``posts-assigned``), the fourth is the lid.
-    Measured, paper world, v_e 2.4, grid spawns, seed 7, 300 episodes, AMD EPYC
-    (docs/results/lid-teams.py): open arena (training:0) 1.000 at d_c 0.198, 0.983 at 0.12
-    (posts-assigned 0.963 / 0.663); a low central cylinder alone (0.6 m) 0.990 / 0.970 (posts-assigned
-    and cage <= 0.043); on the cylinder at 0.198 posts at height 0.6 / 0.4 / 0.3 m 0.160 / 0.690 /
-    0.977, a lid height of 1.0 m 0.027; with k_att 6 instead of 12 0.613 in the open arena. With a tall
-    tower it does not work (1-Central Tower 0.030: the evader runs round the tower ahead of the lid).
+    It catches in the open arena and over a low central cylinder at the target's d_c 0.12, where the
+    posts and the cage do not; the posts must be low (``post_height``: the one setting that matters
+    over the cylinder), the lid near the ceiling (``lid_height``) and the attitude loop fast (k_att 12). With a
+    tall tower it does not work: the evader runs round the tower ahead of the lid. The measurements:
+    lab/dualcl.md, "The lid: the open arena and the low central cylinder" (lab/probes/lid-teams.py,
+    docs/results/lid-teams.json).
     """
 
     def __init__(self, post_radius: float = 0.8, post_height: float = 0.2, lid_height: float = 1.1,
@@ -312,9 +309,8 @@ POLICIES = {"hover": HoverPolicy, "random": RandomPolicy, "chase": ChasePolicy, 
             "posts-assigned": functools.partial(WallPostsPolicy, chaser="unassigned"), "cage": CentralCagePolicy,
             "lid": LidPolicy,
             # the cage closed tighter (blocker_arc 0.2 -> 0.12, pusher_offset 0.15 -> 0.14): the default's
-            # blockers stop 0.2 m of arc short of the evader, beyond the target's d_c 0.12. Measured, paper
-            # world, 1-Central Tower, v_e 2.4, seed 7, 200 episodes, AMD EPYC: 0.985 at d_c 0.12 (the
-            # default 0.15 over 60), 0.99 at 0.198; at 0.12 over 60 episodes (blocker_arc, pusher_offset)
-            # (0.12, 0.12) 0.95, (0.12, 0.10) 0.80, (0.12, 0.08) 0.25, (0.10, 0.12) 0.983, (0.14, 0.10) 0.633
+            # blockers stop 0.2 m of arc short of the evader, beyond the target's d_c 0.12; blockers no
+            # farther than d_c catch at the target (the sweep that chose these values: lab/dualcl.md,
+            # "Evidence moved out of the code")
             "cage-tight": functools.partial(CentralCagePolicy, blocker_arc=0.12, pusher_offset=0.14)}
 

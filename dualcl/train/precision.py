@@ -1,7 +1,8 @@
 """Choose the matmul precision by measuring it, not by assuming the CPU.
 
-On an Intel Xeon with AMX, bf16 matmuls of the actor's shapes run 3.7-7x faster than fp32; on an
-AMD EPYC with AVX2 only, bf16 is emulated and ~35x slower (docs/results/train-bench.md, issue 9).
+Where the CPU has bf16 matrix units (AMX), bf16 matmuls of the actor's shapes run several times
+faster than fp32; where it has AVX2 only, bf16 is emulated and many times slower (the measured
+figures of both: docs/results/train-bench.md, issue 9).
 :func:`measure` times one minibatch-sized matmul of each of the network's layer shapes in both
 precisions (a fraction of a second) and :func:`choose` takes bf16 only where it is clearly faster.
 The trainer does this at start-up when ``auto_precision: true`` and records it in precision.json.
