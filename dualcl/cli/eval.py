@@ -195,6 +195,7 @@ def register(sub) -> None:
     e.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override one weight of a built-in policy (repeatable), e.g. --param c_inter=0.3")
     e.add_argument("--deterministic", action="store_true",
-                   help="trained policies: play the mean action instead of sampling (the default, as trained)")
+                   help="trained policies: play the mean action (a DACOOP run: its most probable grid index) instead of "
+                        "sampling (the default, as trained)")
     e.add_argument("--json", help="write the full record (results, parameters, version, commit, device, time) here")
     e.set_defaults(fn=cmd_eval)
